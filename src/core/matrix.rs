@@ -1,0 +1,125 @@
+//! Row-major dense matrices: one observation (a pose, an embedded frame) per
+//! row, shape `(rows, cols)`. The pipeline's stages pass these between each
+//! other; nalgebra is used inside a stage where linear algebra is needed.
+
+use std::fmt;
+
+/// A row-major `(rows, cols)` matrix of `f64`. Invariant: `cols > 0` and
+/// `data.len() == rows * cols`.
+#[derive(Clone, PartialEq)]
+pub struct Rows {
+    data: Vec<f64>,
+    cols: usize,
+}
+
+/// A buffer whose length is not a whole number of rows, or zero columns.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("a matrix of {cols} columns cannot hold {len} values")]
+pub struct ShapeError {
+    pub len: usize,
+    pub cols: usize,
+}
+
+impl Rows {
+    /// Wraps a row-major buffer of `len / cols` rows.
+    pub fn new(data: Vec<f64>, cols: usize) -> Result<Self, ShapeError> {
+        if cols == 0 || data.len() % cols != 0 {
+            return Err(ShapeError { len: data.len(), cols });
+        }
+        Ok(Self { data, cols })
+    }
+
+    /// An empty matrix (no rows yet) of `cols` columns; `cols` must be > 0.
+    pub fn with_cols(cols: usize) -> Result<Self, ShapeError> {
+        Self::new(Vec::new(), cols)
+    }
+
+    pub fn zeros(rows: usize, cols: usize) -> Result<Self, ShapeError> {
+        Self::new(vec![0.0; rows * cols], cols)
+    }
+
+    pub fn rows(&self) -> usize {
+        self.data.len() / self.cols
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+
+    /// Row `i`; panics when `i >= rows()` like slice indexing does.
+    pub fn row(&self, i: usize) -> &[f64] {
+        &self.data[i * self.cols..(i + 1) * self.cols]
+    }
+
+    pub fn row_mut(&mut self, i: usize) -> &mut [f64] {
+        let c = self.cols;
+        &mut self.data[i * c..(i + 1) * c]
+    }
+
+    pub fn iter(&self) -> std::slice::ChunksExact<'_, f64> {
+        self.data.chunks_exact(self.cols)
+    }
+
+    pub fn as_slice(&self) -> &[f64] {
+        &self.data
+    }
+
+    pub fn as_mut_slice(&mut self) -> &mut [f64] {
+        &mut self.data
+    }
+
+    pub fn into_vec(self) -> Vec<f64> {
+        self.data
+    }
+
+    /// Appends one row; panics when its length is not `cols()`.
+    pub fn push_row(&mut self, row: &[f64]) {
+        assert_eq!(row.len(), self.cols, "row length must equal the column count");
+        self.data.extend_from_slice(row);
+    }
+
+    /// The rows at `indices`, in that order.
+    pub fn select(&self, indices: &[usize]) -> Rows {
+        let mut data = Vec::with_capacity(indices.len() * self.cols);
+        for &i in indices {
+            data.extend_from_slice(self.row(i));
+        }
+        Rows { data, cols: self.cols }
+    }
+
+    /// Rows `start..end` as a new matrix.
+    pub fn slice_rows(&self, start: usize, end: usize) -> Rows {
+        Rows { data: self.data[start * self.cols..end * self.cols].to_vec(), cols: self.cols }
+    }
+}
+
+impl fmt::Debug for Rows {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "Rows({} x {})", self.rows(), self.cols)
+    }
+}
+
+/// Squared Euclidean distance of two equal-length vectors.
+pub fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
+    debug_assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_buffer_that_is_not_whole_rows_is_rejected() {
+        assert!(Rows::new(vec![1.0, 2.0, 3.0], 2).is_err());
+        assert!(Rows::new(vec![], 0).is_err());
+        let m = Rows::new(vec![1.0, 2.0, 3.0, 4.0], 2).unwrap();
+        assert_eq!(m.rows(), 2);
+        assert_eq!(m.row(1), &[3.0, 4.0]);
+        assert_eq!(m.select(&[1, 0]).as_slice(), &[3.0, 4.0, 1.0, 2.0]);
+    }
+}

@@ -1,0 +1,12 @@
+//! The pure core: BVH, features and every stage of the retrieval pipeline.
+//! Nothing under this module performs IO, spawns tasks or touches sled;
+//! everything is a function of its inputs (and an explicit seed).
+
+pub mod bvh;
+pub mod cluster;
+pub mod embed;
+pub mod features;
+pub mod hmm;
+pub mod matrix;
+pub mod sets;
+pub mod strings;

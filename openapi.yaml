@@ -1,0 +1,297 @@
+openapi: 3.0.3
+info:
+  title: motiondb
+  version: 0.1.0
+  description: |
+    A motion-capture database that finds BVH clips by what they look like.
+    Every error answers `{"error": {"code", "message", ...}}` (schema `Error`).
+  license:
+    name: MIT OR Apache-2.0
+servers:
+  - url: http://127.0.0.1:8080
+paths:
+  /healthz:
+    get:
+      summary: Liveness check
+      operationId: healthz
+      responses:
+        "200":
+          description: The service is up
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  status: {type: string, example: ok}
+                  version: {type: string}
+  /collections:
+    get:
+      summary: List collections
+      operationId: listCollections
+      responses:
+        "200":
+          description: All collections, by name
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  collections:
+                    type: array
+                    items: {$ref: "#/components/schemas/Collection"}
+  /collections/{collection}:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+    get:
+      summary: Show a collection (skeleton, clip count, settings)
+      operationId: getCollection
+      responses:
+        "200":
+          description: The collection
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Collection"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+    put:
+      summary: Create a collection, or replace its settings
+      operationId: putCollection
+      requestBody:
+        required: false
+        description: Index settings as a JSON object; an empty body keeps the current (or default) settings.
+        content:
+          application/json:
+            schema: {type: object, additionalProperties: true}
+      responses:
+        "200":
+          description: The collection existed; its settings were replaced
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Collection"}
+        "201":
+          description: The collection was created
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Collection"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+    delete:
+      summary: Delete a collection and all of its clips
+      operationId: deleteCollection
+      responses:
+        "204": {description: Deleted}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+  /collections/{collection}/clips:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+    get:
+      summary: List a collection's clips in upload order
+      operationId: listClips
+      parameters:
+        - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 1000, default: 50}}
+        - {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}}
+      responses:
+        "200":
+          description: One page of clips
+          content:
+            application/json:
+              schema:
+                type: object
+                required: [clips, total, limit, offset]
+                properties:
+                  clips:
+                    type: array
+                    items: {$ref: "#/components/schemas/Clip"}
+                  total: {type: integer}
+                  limit: {type: integer}
+                  offset: {type: integer}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+    post:
+      summary: Upload one clip (raw body) or several (multipart/form-data)
+      description: |
+        A raw body (`application/octet-stream`, `text/plain` or curl's default
+        `application/x-www-form-urlencoded`) is one BVH file named by `name`.
+        A `multipart/form-data` body holds one or more file fields, each named
+        by its file name (or by `name` when there is exactly one). The first
+        upload creates the collection. Either every file of a request is
+        stored, or none is.
+      operationId: uploadClips
+      parameters:
+        - {name: name, in: query, schema: {type: string, maxLength: 255}, description: The clip's name}
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          multipart/form-data:
+            schema:
+              type: object
+              properties:
+                file:
+                  type: array
+                  items: {type: string, format: binary}
+      responses:
+        "200":
+          description: Every file was already stored (same bytes); nothing was written
+          content:
+            application/json:
+              schema:
+                oneOf:
+                  - $ref: "#/components/schemas/UploadedClip"
+                  - $ref: "#/components/schemas/UploadedClips"
+        "201":
+          description: Stored. A raw upload answers the clip; a multipart upload answers `{"clips": [...]}`
+          headers:
+            Location:
+              schema: {type: string}
+              description: The new clip's URL (raw uploads)
+          content:
+            application/json:
+              schema:
+                oneOf:
+                  - $ref: "#/components/schemas/UploadedClip"
+                  - $ref: "#/components/schemas/UploadedClips"
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "413": {$ref: "#/components/responses/TooLarge"}
+        "415": {$ref: "#/components/responses/UnsupportedMediaType"}
+        "422": {$ref: "#/components/responses/SkeletonMismatch"}
+  /collections/{collection}/clips/{id}:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+      - $ref: "#/components/parameters/ClipId"
+    get:
+      summary: A clip's metadata
+      operationId: getClip
+      responses:
+        "200":
+          description: The clip
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Clip"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+    delete:
+      summary: Delete a clip
+      operationId: deleteClip
+      responses:
+        "204": {description: Deleted}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+  /collections/{collection}/clips/{id}/bvh:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+      - $ref: "#/components/parameters/ClipId"
+    get:
+      summary: The clip's original bytes, unchanged
+      operationId: getClipBvh
+      responses:
+        "200":
+          description: The uploaded file
+          content:
+            application/octet-stream:
+              schema: {type: string, format: binary}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+components:
+  parameters:
+    Collection:
+      name: collection
+      in: path
+      required: true
+      description: 1-64 ASCII letters, digits, `-`, `_` or `.`, starting with a letter or digit
+      schema: {type: string, pattern: "^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$"}
+    ClipId:
+      name: id
+      in: path
+      required: true
+      schema: {type: string, pattern: "^[0-9a-f]{16}$"}
+  responses:
+    BadRequest:
+      description: Malformed request or BVH file; `line`, `column`, `joint`, `file`, `field` say where
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    NotFound:
+      description: No such collection, clip or route
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    TooLarge:
+      description: The body is larger than the server's limit
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    UnsupportedMediaType:
+      description: The body's content type is not a BVH upload
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    SkeletonMismatch:
+      description: The clip's skeleton differs from the collection's; `joint` names the first joint that differs
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+  schemas:
+    Error:
+      type: object
+      required: [error]
+      properties:
+        error:
+          type: object
+          required: [code, message]
+          properties:
+            code:
+              type: string
+              description: Stable machine-readable code
+              enum: [invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, http_error, internal]
+            message: {type: string}
+            line: {type: integer, description: 1-based line in the BVH file (or JSON body)}
+            column: {type: integer, description: 1-based column}
+            joint: {type: string, description: The joint concerned}
+            file: {type: string, description: The multipart file concerned}
+            field: {type: string, description: The parameter or settings field at fault}
+            reason: {type: string, description: "Finer stable reason within code, e.g. the BVH error kind (unknown_channel, too_few_frames, ...)"}
+    Clip:
+      type: object
+      required: [id, name, frames, frame_time, joints, duration_s, sha256, created_at, bytes]
+      properties:
+        id: {type: string, pattern: "^[0-9a-f]{16}$"}
+        name: {type: string}
+        frames: {type: integer}
+        frame_time: {type: number, description: Seconds per frame}
+        joints: {type: integer}
+        duration_s: {type: number}
+        sha256: {type: string, description: Hex SHA-256 of the original bytes}
+        created_at: {type: string, format: date-time}
+        bytes: {type: integer, description: Size of the original file}
+    UploadedClip:
+      allOf:
+        - $ref: "#/components/schemas/Clip"
+        - type: object
+          required: [status]
+          properties:
+            status: {type: string, enum: [created, existing]}
+    UploadedClips:
+      type: object
+      required: [clips]
+      properties:
+        clips:
+          type: array
+          items: {$ref: "#/components/schemas/UploadedClip"}
+    Collection:
+      type: object
+      required: [name, created_at, clips, frames, settings]
+      properties:
+        name: {type: string}
+        created_at: {type: string, format: date-time}
+        clips: {type: integer}
+        frames: {type: integer}
+        skeleton:
+          nullable: true
+          type: object
+          properties:
+            joints: {type: integer}
+            names: {type: array, items: {type: string}}
+            fingerprint: {type: string}
+        settings: {type: object, additionalProperties: true}

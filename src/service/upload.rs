@@ -1,0 +1,146 @@
+//! Turns an upload request (a raw body or `multipart/form-data`) into named
+//! files, then into parsed clips. Parsing runs on the blocking pool: a 50 MB
+//! clip takes a quarter of a second, too long for an async worker thread.
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Multipart, Request};
+use axum::http::{StatusCode, header};
+use sha2::{Digest, Sha256};
+
+use super::error::AppError;
+use crate::core::bvh::{self, Clip, ParseLimits};
+
+/// One uploaded file, not yet parsed.
+pub struct UploadFile {
+    pub name: String,
+    pub bytes: Bytes,
+}
+
+/// The body's shape, which decides the answer's shape.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum UploadKind {
+    Raw,
+    Multipart,
+}
+
+/// Content types accepted as a raw BVH body. curl's `--data-binary` without
+/// `-H` sends `application/x-www-form-urlencoded`, so that is accepted too.
+const RAW_TYPES: &[&str] =
+    &["application/octet-stream", "text/plain", "application/x-bvh", "text/x-bvh", "application/x-www-form-urlencoded"];
+
+pub const MAX_NAME_LEN: usize = 255;
+
+/// Cleans a client-given clip name: the last path component of a file name,
+/// no control characters, at most `MAX_NAME_LEN` bytes.
+pub fn clip_name(raw: &str, field: &str) -> Result<String, AppError> {
+    let base = raw.rsplit(['/', '\\']).next().unwrap_or(raw).trim();
+    if base.is_empty() || base == "." || base == ".." {
+        return Err(AppError::invalid_parameter(field, format!("clip name {raw:?} is empty")));
+    }
+    if base.len() > MAX_NAME_LEN {
+        return Err(AppError::invalid_parameter(field, format!("clip name is {} bytes long; the limit is {MAX_NAME_LEN}", base.len())));
+    }
+    if base.chars().any(char::is_control) {
+        return Err(AppError::invalid_parameter(field, "clip name contains control characters"));
+    }
+    Ok(base.to_owned())
+}
+
+fn body_error(status: StatusCode, text: String, limit: usize) -> AppError {
+    if status == StatusCode::PAYLOAD_TOO_LARGE {
+        AppError::new(status, "payload_too_large", format!("request body is larger than the limit of {limit} bytes"))
+    } else {
+        AppError::bad_request("invalid_body", text)
+    }
+}
+
+/// Reads the files of an upload. `name` (the query parameter) names a raw
+/// upload, or the single file of a multipart one.
+pub async fn read_upload(req: Request, name: Option<&str>, limit: usize) -> Result<(UploadKind, Vec<UploadFile>), AppError> {
+    let content_type = req.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_owned();
+    let mime = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    if mime == "multipart/form-data" {
+        let files = read_multipart(req, limit).await?;
+        let files = match (name, files.len()) {
+            (Some(n), 1) => {
+                let n = clip_name(n, "name")?;
+                files.into_iter().map(|f| UploadFile { name: n.clone(), bytes: f.bytes }).collect()
+            }
+            _ => files,
+        };
+        return Ok((UploadKind::Multipart, files));
+    }
+    if !mime.is_empty() && !RAW_TYPES.contains(&mime.as_str()) {
+        return Err(AppError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            format!("content type {mime:?} is not accepted: send the BVH file as application/octet-stream or as multipart/form-data"),
+        ));
+    }
+    let bytes = Bytes::from_request(req, &()).await.map_err(|e| body_error(e.status(), e.body_text(), limit))?;
+    let name = match name {
+        Some(n) => clip_name(n, "name")?,
+        None => format!("clip-{}", &hex::encode(Sha256::digest(&bytes))[..12]),
+    };
+    Ok((UploadKind::Raw, vec![UploadFile { name, bytes }]))
+}
+
+async fn read_multipart(req: Request, limit: usize) -> Result<Vec<UploadFile>, AppError> {
+    let mut mp = Multipart::from_request(req, &()).await.map_err(|e| AppError::bad_request("invalid_multipart", e.body_text()))?;
+    let mut files = Vec::new();
+    loop {
+        let field = match mp.next_field().await {
+            Ok(Some(f)) => f,
+            Ok(None) => break,
+            Err(e) => return Err(multipart_error(e.status(), e.body_text(), limit)),
+        };
+        // Plain form fields (no file name, not named `file`) are not clips.
+        let file_name = field.file_name().map(str::to_owned);
+        if file_name.is_none() && field.name() != Some("file") {
+            continue;
+        }
+        let index = files.len() + 1;
+        let bytes = field.bytes().await.map_err(|e| multipart_error(e.status(), e.body_text(), limit))?;
+        let name = match file_name {
+            Some(f) => clip_name(&f, "filename").map_err(|e| e.with_file(f.clone()))?,
+            None => format!("file-{index}"),
+        };
+        files.push(UploadFile { name, bytes });
+    }
+    if files.is_empty() {
+        return Err(AppError::bad_request("invalid_multipart", "the multipart body holds no file field (send files as -F file=@clip.bvh)"));
+    }
+    Ok(files)
+}
+
+fn multipart_error(status: StatusCode, text: String, limit: usize) -> AppError {
+    if status == StatusCode::PAYLOAD_TOO_LARGE {
+        body_error(status, text, limit)
+    } else {
+        AppError::bad_request("invalid_multipart", text)
+    }
+}
+
+/// A file that parsed.
+pub struct ParsedFile {
+    pub name: String,
+    pub bytes: Bytes,
+    pub clip: Clip,
+    pub sha256: [u8; 32],
+}
+
+/// Parses every file on the blocking pool; the first failure names its file.
+pub async fn parse_files(files: Vec<UploadFile>, limits: ParseLimits) -> Result<Vec<ParsedFile>, AppError> {
+    tokio::task::spawn_blocking(move || {
+        files
+            .into_iter()
+            .map(|f| {
+                let clip = bvh::parse(&f.bytes, &limits).map_err(|e| AppError::invalid_bvh(&e).with_file(f.name.clone()))?;
+                let sha256: [u8; 32] = Sha256::digest(&f.bytes).into();
+                Ok(ParsedFile { name: f.name, bytes: f.bytes, clip, sha256 })
+            })
+            .collect()
+    })
+    .await
+    .map_err(|e| AppError::internal("parse task", e))?
+}

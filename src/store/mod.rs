@@ -1,0 +1,475 @@
+//! The store: the only module that imports sled.
+//!
+//! A collection holds clips of one skeleton. Each clip is kept three ways,
+//! written together in one transaction: its original bytes (`clip_bvh`,
+//! exactly as uploaded: the source of truth, everything else can be rebuilt
+//! from it), its metadata (`clips`) and its parsed pose data (`clip_pose`).
+//! `clip_sha` maps a content hash to the clip so a re-upload finds it.
+//!
+//! Durability contract: every public write method returns only after
+//! `flush_async` has completed, so a caller that answers 2xx after it has
+//! data on disk. Multi-key writes are one sled transaction, so a crash
+//! leaves either all of a write or none of it.
+
+mod codec;
+mod keys;
+pub mod migrations;
+
+use serde::{Deserialize, Serialize};
+use sled::transaction::{ConflictableTransactionError, TransactionError, TransactionalTree};
+use sled::Transactional;
+
+use crate::core::bvh::{Channel, Clip, Joint, Skeleton, SkeletonDifference};
+use keys::*;
+
+pub use codec::CodecError;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("storage failure: {0}")]
+    Sled(#[from] sled::Error),
+    #[error(transparent)]
+    Migration(#[from] migrations::MigrationError),
+    #[error("stored record is damaged: {0}")]
+    Corrupt(String),
+    #[error("store task failed: {0}")]
+    Task(String),
+    #[error("clip {index} has a different skeleton than the collection: joint {}: {}", .difference.joint, .difference.reason)]
+    SkeletonMismatch { index: usize, difference: SkeletonDifference },
+}
+
+impl From<CodecError> for StoreError {
+    fn from(e: CodecError) -> Self {
+        StoreError::Corrupt(e.to_string())
+    }
+}
+
+impl From<serde_json::Error> for StoreError {
+    fn from(e: serde_json::Error) -> Self {
+        StoreError::Corrupt(e.to_string())
+    }
+}
+
+/// A collection as stored. `revision` grows with every change to its clips,
+/// so an index built at revision r is stale when the record says r' > r.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct CollectionRecord {
+    pub id: u64,
+    pub name: String,
+    pub created_at: String,
+    pub settings: serde_json::Value,
+    pub skeleton: Option<StoredSkeleton>,
+    pub clips: u64,
+    pub frames: u64,
+    pub revision: u64,
+}
+
+/// The part of a skeleton that decides whether two clips are comparable:
+/// names, parents and channels (offsets differ between performers).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct StoredSkeleton {
+    pub fingerprint: String,
+    pub joints: Vec<StoredJoint>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct StoredJoint {
+    pub name: String,
+    pub parent: Option<usize>,
+    pub channels: Vec<String>,
+}
+
+impl StoredSkeleton {
+    pub fn from_skeleton(s: &Skeleton) -> Self {
+        StoredSkeleton {
+            fingerprint: s.fingerprint(),
+            joints: s
+                .joints
+                .iter()
+                .map(|j| StoredJoint {
+                    name: j.name.clone(),
+                    parent: j.parent,
+                    channels: j.channels.iter().map(|c| c.name().to_owned()).collect(),
+                })
+                .collect(),
+        }
+    }
+
+    /// The skeleton with zero offsets, for comparisons that ignore offsets.
+    pub fn to_skeleton(&self) -> Result<Skeleton, StoreError> {
+        let mut joints = Vec::with_capacity(self.joints.len());
+        let mut start = 0;
+        for j in &self.joints {
+            let channels = j
+                .channels
+                .iter()
+                .map(|c| Channel::from_name(c).ok_or_else(|| StoreError::Corrupt(format!("channel {c}"))))
+                .collect::<Result<Vec<_>, _>>()?;
+            let n = channels.len();
+            joints.push(Joint { name: j.name.clone(), parent: j.parent, offset: [0.0; 3], channels, channel_start: start, end_sites: vec![] });
+            start += n;
+        }
+        Ok(Skeleton { joints, channel_count: start })
+    }
+}
+
+/// What the service shows of a clip.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ClipMeta {
+    pub id: u64,
+    pub name: String,
+    pub frames: u64,
+    pub frame_time: f64,
+    pub joints: u64,
+    pub duration_s: f64,
+    pub sha256: String,
+    pub created_at: String,
+    pub bytes: u64,
+}
+
+/// A clip about to be stored: the caller has parsed and hashed it.
+pub struct NewClip {
+    pub name: String,
+    pub bytes: bytes::Bytes,
+    pub clip: Clip,
+    pub sha256: [u8; 32],
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Inserted {
+    Created(ClipMeta),
+    /// The same bytes were already in the collection: nothing was written.
+    Existing(ClipMeta),
+}
+
+impl Inserted {
+    pub fn meta(&self) -> &ClipMeta {
+        match self {
+            Inserted::Created(m) | Inserted::Existing(m) => m,
+        }
+    }
+}
+
+/// One stored clip, read back whole.
+pub struct StoredClip {
+    pub meta: ClipMeta,
+    pub clip: Clip,
+}
+
+#[derive(Clone)]
+pub struct Store {
+    db: sled::Db,
+    meta: sled::Tree,
+    collections: sled::Tree,
+    clips: sled::Tree,
+    clip_bvh: sled::Tree,
+    clip_pose: sled::Tree,
+    clip_sha: sled::Tree,
+}
+
+/// Errors raised inside a transaction closure (aborts, not retries).
+enum Abort {
+    Skeleton { index: usize, difference: SkeletonDifference },
+    Corrupt(String),
+}
+
+type TxResult<T> = Result<T, ConflictableTransactionError<Abort>>;
+
+fn abort<T>(a: Abort) -> TxResult<T> {
+    Err(ConflictableTransactionError::Abort(a))
+}
+
+fn from_tx(e: TransactionError<Abort>) -> StoreError {
+    match e {
+        TransactionError::Abort(Abort::Skeleton { index, difference }) => StoreError::SkeletonMismatch { index, difference },
+        TransactionError::Abort(Abort::Corrupt(s)) => StoreError::Corrupt(s),
+        TransactionError::Storage(e) => StoreError::Sled(e),
+    }
+}
+
+fn now_rfc3339() -> String {
+    time::OffsetDateTime::now_utc()
+        .format(&time::format_description::well_known::Rfc3339)
+        .unwrap_or_else(|_| "1970-01-01T00:00:00Z".to_owned())
+}
+
+impl Store {
+    /// Opens (or creates) the data folder and brings its layout up to date.
+    pub fn open(path: &std::path::Path) -> Result<Store, StoreError> {
+        let db = sled::Config::new().path(path).mode(sled::Mode::HighThroughput).open()?;
+        migrations::migrate(&db)?;
+        Ok(Store {
+            meta: db.open_tree(TREE_META)?,
+            collections: db.open_tree(TREE_COLLECTIONS)?,
+            clips: db.open_tree(TREE_CLIPS)?,
+            clip_bvh: db.open_tree(TREE_CLIP_BVH)?,
+            clip_pose: db.open_tree(TREE_CLIP_POSE)?,
+            clip_sha: db.open_tree(TREE_CLIP_SHA)?,
+            db,
+        })
+    }
+
+    pub fn schema_version(&self) -> Result<u32, StoreError> {
+        let v = self.meta.get(KEY_SCHEMA_VERSION)?.ok_or_else(|| StoreError::Corrupt("no schema_version".into()))?;
+        let b: [u8; 4] = v.as_ref().try_into().map_err(|_| StoreError::Corrupt("schema_version".into()))?;
+        Ok(u32::from_be_bytes(b))
+    }
+
+    /// A blocking flush, for shutdown.
+    pub fn flush_now(&self) -> Result<(), StoreError> {
+        self.db.flush()?;
+        Ok(())
+    }
+
+    async fn flush(&self) -> Result<(), StoreError> {
+        self.db.flush_async().await?;
+        Ok(())
+    }
+
+    // ---- collections -------------------------------------------------
+
+    pub fn collection(&self, name: &str) -> Result<Option<CollectionRecord>, StoreError> {
+        match self.collections.get(name.as_bytes())? {
+            None => Ok(None),
+            Some(v) => Ok(Some(serde_json::from_slice(&v)?)),
+        }
+    }
+
+    pub fn collections(&self) -> Result<Vec<CollectionRecord>, StoreError> {
+        self.collections.iter().values().map(|v| Ok(serde_json::from_slice(&v?)?)).collect()
+    }
+
+    /// Creates the collection, or replaces the settings of an existing one.
+    /// Answers the record and whether it was created.
+    pub async fn put_collection(&self, name: &str, settings: Option<serde_json::Value>) -> Result<(CollectionRecord, bool), StoreError> {
+        let out = (&self.meta, &self.collections)
+            .transaction(|(meta, colls)| {
+                let (mut rec, created) = match read_collection(colls, name)? {
+                    Some(rec) => (rec, false),
+                    None => (new_collection(meta, name)?, true),
+                };
+                if let Some(s) = &settings {
+                    rec.settings = s.clone();
+                }
+                write_collection(colls, &rec)?;
+                Ok((rec, created))
+            })
+            .map_err(from_tx)?;
+        self.flush().await?;
+        Ok(out)
+    }
+
+    /// Deletes the collection and every clip in it. Answers false when it
+    /// did not exist.
+    pub async fn delete_collection(&self, name: &str) -> Result<bool, StoreError> {
+        let Some(rec) = self.collection(name)? else { return Ok(false) };
+        let prefix = collection_prefix(rec.id);
+        let clip_keys: Vec<sled::IVec> = self.clips.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
+        let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
+        (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha)
+            .transaction(|(colls, clips, bvh, pose, sha)| {
+                colls.remove(name.as_bytes())?;
+                for k in &clip_keys {
+                    clips.remove(k)?;
+                    bvh.remove(k)?;
+                    pose.remove(k)?;
+                }
+                for k in &sha_keys {
+                    sha.remove(k)?;
+                }
+                Ok(())
+            })
+            .map_err(from_tx)?;
+        self.flush().await?;
+        Ok(true)
+    }
+
+    // ---- clips -------------------------------------------------------
+
+    /// Stores all of `new` in one transaction, or none of them. Creates the
+    /// collection (default settings) when missing. A clip whose bytes are
+    /// already stored answers `Existing` and is not written again; a clip
+    /// whose skeleton differs from the collection's aborts the whole batch.
+    pub async fn insert_clips(&self, collection: &str, new: Vec<NewClip>) -> Result<Vec<Inserted>, StoreError> {
+        let this = self.clone();
+        let collection = collection.to_owned();
+        // The transaction copies every clip's bytes (up to the body limit):
+        // run it where blocking is allowed, then flush without blocking.
+        let out = tokio::task::spawn_blocking(move || this.insert_clips_tx(&collection, &new))
+            .await
+            .map_err(|e| StoreError::Task(e.to_string()))??;
+        self.flush().await?;
+        Ok(out)
+    }
+
+    fn insert_clips_tx(&self, collection: &str, new: &[NewClip]) -> Result<Vec<Inserted>, StoreError> {
+        let poses: Vec<Vec<u8>> = new.iter().map(|n| codec::encode_clip(&n.clip)).collect();
+        let skeletons: Vec<StoredSkeleton> = new.iter().map(|n| StoredSkeleton::from_skeleton(&n.clip.skeleton)).collect();
+        let created_at = now_rfc3339();
+        (&self.meta, &self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha)
+            .transaction(|(meta, colls, clips, bvh, pose, sha)| {
+                let mut rec = match read_collection(colls, collection)? {
+                    Some(rec) => rec,
+                    None => new_collection(meta, collection)?,
+                };
+                let mut results = Vec::with_capacity(new.len());
+                for (i, n) in new.iter().enumerate() {
+                    match &rec.skeleton {
+                        None => rec.skeleton = Some(skeletons[i].clone()),
+                        Some(s) if s.fingerprint == skeletons[i].fingerprint => {}
+                        Some(s) => {
+                            let theirs = s.to_skeleton().or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
+                            let difference = theirs.first_difference(&n.clip.skeleton).unwrap_or_else(|| SkeletonDifference {
+                                joint: n.clip.skeleton.joints.first().map(|j| j.name.clone()).unwrap_or_default(),
+                                reason: "skeleton fingerprints differ".into(),
+                            });
+                            return abort(Abort::Skeleton { index: i, difference });
+                        }
+                    }
+                    let skey = sha_key(rec.id, &n.sha256);
+                    if let Some(id) = sha.get(skey)? {
+                        let id = decode_u64(&id).ok_or_else(|| ConflictableTransactionError::Abort(Abort::Corrupt("sha index".into())))?;
+                        let m = clips.get(clip_key(rec.id, id))?.ok_or_else(|| ConflictableTransactionError::Abort(Abort::Corrupt("sha index points at no clip".into())))?;
+                        let m: ClipMeta = serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
+                        results.push(Inserted::Existing(m));
+                        continue;
+                    }
+                    let id = next_id(meta, KEY_NEXT_CLIP_ID)?;
+                    let m = ClipMeta {
+                        id,
+                        name: n.name.clone(),
+                        frames: n.clip.frames as u64,
+                        frame_time: n.clip.frame_time,
+                        joints: n.clip.skeleton.joints.len() as u64,
+                        duration_s: n.clip.duration_s(),
+                        sha256: hex::encode(n.sha256),
+                        created_at: created_at.clone(),
+                        bytes: n.bytes.len() as u64,
+                    };
+                    let key = clip_key(rec.id, id);
+                    clips.insert(&key, serde_json::to_vec(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?)?;
+                    bvh.insert(&key, n.bytes.as_ref())?;
+                    pose.insert(&key, poses[i].as_slice())?;
+                    sha.insert(&skey[..], &id.to_be_bytes())?;
+                    rec.clips += 1;
+                    rec.frames += m.frames;
+                    rec.revision += 1;
+                    results.push(Inserted::Created(m));
+                }
+                write_collection(colls, &rec)?;
+                Ok(results)
+            })
+            .map_err(from_tx)
+    }
+
+    /// One page of a collection's clips in id (upload) order, and the total.
+    pub fn list_clips(&self, rec: &CollectionRecord, limit: usize, offset: usize) -> Result<Vec<ClipMeta>, StoreError> {
+        self.clips
+            .scan_prefix(collection_prefix(rec.id))
+            .values()
+            .skip(offset)
+            .take(limit)
+            .map(|v| Ok(serde_json::from_slice(&v?)?))
+            .collect()
+    }
+
+    pub fn clip_meta(&self, rec: &CollectionRecord, id: u64) -> Result<Option<ClipMeta>, StoreError> {
+        match self.clips.get(clip_key(rec.id, id))? {
+            None => Ok(None),
+            Some(v) => Ok(Some(serde_json::from_slice(&v)?)),
+        }
+    }
+
+    /// The original bytes, exactly as uploaded.
+    pub fn clip_bvh(&self, rec: &CollectionRecord, id: u64) -> Result<Option<sled::IVec>, StoreError> {
+        Ok(self.clip_bvh.get(clip_key(rec.id, id))?)
+    }
+
+    pub fn clip(&self, rec: &CollectionRecord, id: u64) -> Result<Option<StoredClip>, StoreError> {
+        let key = clip_key(rec.id, id);
+        let (Some(m), Some(p)) = (self.clips.get(key)?, self.clip_pose.get(key)?) else { return Ok(None) };
+        Ok(Some(StoredClip { meta: serde_json::from_slice(&m)?, clip: codec::decode_clip(&p)? }))
+    }
+
+    /// Every clip of the collection, in id order. sled has no snapshots: a
+    /// caller that needs a consistent set compares the collection's
+    /// `revision` before and after reading.
+    pub fn all_clips(&self, rec: &CollectionRecord) -> Result<Vec<StoredClip>, StoreError> {
+        let prefix = collection_prefix(rec.id);
+        let mut out = Vec::new();
+        for item in self.clips.scan_prefix(prefix) {
+            let (k, m) = item?;
+            let Some(p) = self.clip_pose.get(&k)? else { continue };
+            out.push(StoredClip { meta: serde_json::from_slice(&m)?, clip: codec::decode_clip(&p)? });
+        }
+        Ok(out)
+    }
+
+    /// Removes a clip. Answers false when it did not exist.
+    pub async fn delete_clip(&self, collection: &str, id: u64) -> Result<bool, StoreError> {
+        let removed = (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha)
+            .transaction(|(colls, clips, bvh, pose, sha)| {
+                let Some(mut rec) = read_collection(colls, collection)? else { return Ok(false) };
+                let key = clip_key(rec.id, id);
+                let Some(m) = clips.remove(&key)? else { return Ok(false) };
+                let m: ClipMeta = serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
+                bvh.remove(&key)?;
+                pose.remove(&key)?;
+                let mut digest = [0u8; 32];
+                if hex::decode_to_slice(&m.sha256, &mut digest).is_ok() {
+                    sha.remove(&sha_key(rec.id, &digest)[..])?;
+                }
+                rec.clips = rec.clips.saturating_sub(1);
+                rec.frames = rec.frames.saturating_sub(m.frames);
+                rec.revision += 1;
+                if rec.clips == 0 {
+                    // An empty collection takes the skeleton of its next upload.
+                    rec.skeleton = None;
+                }
+                write_collection(colls, &rec)?;
+                Ok(true)
+            })
+            .map_err(from_tx)?;
+        if removed {
+            self.flush().await?;
+        }
+        Ok(removed)
+    }
+}
+
+fn read_collection(colls: &TransactionalTree, name: &str) -> TxResult<Option<CollectionRecord>> {
+    match colls.get(name.as_bytes())? {
+        None => Ok(None),
+        Some(v) => serde_json::from_slice(&v).map(Some).or_else(|e| abort(Abort::Corrupt(e.to_string()))),
+    }
+}
+
+fn write_collection(colls: &TransactionalTree, rec: &CollectionRecord) -> TxResult<()> {
+    let v = serde_json::to_vec(rec).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
+    colls.insert(rec.name.as_bytes(), v)?;
+    Ok(())
+}
+
+fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRecord> {
+    Ok(CollectionRecord {
+        id: next_id(meta, KEY_NEXT_COLLECTION_ID)?,
+        name: name.to_owned(),
+        created_at: now_rfc3339(),
+        settings: serde_json::Value::Object(Default::default()),
+        skeleton: None,
+        clips: 0,
+        frames: 0,
+        revision: 0,
+    })
+}
+
+/// Counters live in `meta` and move inside the transaction, so ids are
+/// dense and never reused, even by an aborted batch's retry.
+fn next_id(meta: &TransactionalTree, key: &[u8]) -> TxResult<u64> {
+    let current = match meta.get(key)? {
+        None => 1,
+        Some(v) => decode_u64(&v).ok_or_else(|| ConflictableTransactionError::Abort(Abort::Corrupt("id counter".into())))?,
+    };
+    meta.insert(key, &(current + 1).to_be_bytes())?;
+    Ok(current)
+}

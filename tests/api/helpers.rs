@@ -1,0 +1,146 @@
+//! Starts the real application on port 0 and talks to it over HTTP.
+
+use std::path::{Path, PathBuf};
+
+use motiondb::config::Config;
+use motiondb::service::Application;
+use tokio::sync::oneshot;
+
+pub struct TestApp {
+    pub base: String,
+    pub client: reqwest::Client,
+    pub data_dir: PathBuf,
+    // Held so the folder lives as long as the app (None when the caller owns it).
+    _tmp: Option<tempfile::TempDir>,
+    shutdown: Option<oneshot::Sender<()>>,
+    handle: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
+}
+
+/// A fresh server on a fresh data folder.
+pub async fn spawn_app() -> TestApp {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let dir = tmp.path().join("data");
+    let mut app = spawn_app_with(Config::for_data_dir(dir)).await;
+    app._tmp = Some(tmp);
+    app
+}
+
+/// A server with the given configuration (its data folder is kept).
+pub async fn spawn_app_with(config: Config) -> TestApp {
+    let data_dir = config.data_dir.clone();
+    let app = Application::build(config).await.expect("application starts");
+    let base = format!("http://{}", app.local_addr());
+    let (tx, rx) = oneshot::channel::<()>();
+    let handle = tokio::spawn(app.run_until(async move {
+        let _ = rx.await;
+    }));
+    TestApp { base, client: reqwest::Client::new(), data_dir, _tmp: None, shutdown: Some(tx), handle: Some(handle) }
+}
+
+impl TestApp {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+
+    /// Stops the server and waits until it has released the data folder;
+    /// answers the temp folder (if this app owned one) so a restart can reuse it.
+    pub async fn stop(mut self) -> (PathBuf, Option<tempfile::TempDir>) {
+        if let Some(tx) = self.shutdown.take() {
+            let _ = tx.send(());
+        }
+        if let Some(h) = self.handle.take() {
+            h.await.expect("server task").expect("server ran");
+        }
+        (self.data_dir.clone(), self._tmp.take())
+    }
+
+    pub async fn upload_raw(&self, collection: &str, name: &str, bytes: Vec<u8>) -> reqwest::Response {
+        self.client
+            .post(self.url(&format!("/collections/{collection}/clips?name={name}")))
+            .header("content-type", "application/octet-stream")
+            .body(bytes)
+            .send()
+            .await
+            .expect("request sent")
+    }
+
+    pub async fn upload_multipart(&self, collection: &str, files: &[(&str, Vec<u8>)]) -> reqwest::Response {
+        let mut form = reqwest::multipart::Form::new();
+        for (name, bytes) in files {
+            form = form.part("file", reqwest::multipart::Part::bytes(bytes.clone()).file_name(name.to_string()));
+        }
+        self.client
+            .post(self.url(&format!("/collections/{collection}/clips")))
+            .multipart(form)
+            .send()
+            .await
+            .expect("request sent")
+    }
+
+    pub async fn get_json(&self, path: &str) -> (u16, serde_json::Value) {
+        let r = self.client.get(self.url(path)).send().await.expect("request sent");
+        let status = r.status().as_u16();
+        (status, r.json().await.expect("JSON body"))
+    }
+
+    pub async fn clip_total(&self, collection: &str) -> u64 {
+        let (status, body) = self.get_json(&format!("/collections/{collection}/clips")).await;
+        if status == 404 {
+            return 0;
+        }
+        body["total"].as_u64().expect("total")
+    }
+}
+
+/// `../shared/data/{sub}` next to the project; fails loudly when missing.
+pub fn shared_data(sub: &str) -> PathBuf {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(sub);
+    assert!(p.is_dir(), "test data folder {} is missing: these tests need ../shared/data next to the project", p.display());
+    p
+}
+
+pub fn bandai(n: usize) -> Vec<(String, Vec<u8>)> {
+    let mut names: Vec<PathBuf> = std::fs::read_dir(shared_data("bandai-sample"))
+        .expect("read bandai-sample")
+        .map(|e| e.expect("dir entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "bvh"))
+        .collect();
+    names.sort();
+    names
+        .into_iter()
+        .take(n)
+        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).expect("read clip")))
+        .collect()
+}
+
+pub fn corpus(name: &str) -> Vec<u8> {
+    std::fs::read(shared_data("bvh-corpus").join(name)).expect("read corpus file")
+}
+
+/// Asserts the API's error shape and answers the `error` object.
+pub async fn expect_error(resp: reqwest::Response, status: u16, code: &str) -> serde_json::Value {
+    assert_eq!(resp.status().as_u16(), status, "status");
+    let ct = resp.headers().get("content-type").and_then(|v| v.to_str().ok()).unwrap_or("").to_owned();
+    assert!(ct.starts_with("application/json"), "error content type {ct}");
+    let body: serde_json::Value = resp.json().await.expect("JSON error body");
+    assert_eq!(body["error"]["code"], code, "error body {body}");
+    assert!(body["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "message in {body}");
+    body["error"].clone()
+}
+
+/// Sends `GET {path}` over a bare TCP connection, byte for byte: HTTP
+/// clients normalise paths (`%2E%2E` becomes `..` and is resolved), which
+/// would hide what a hostile client can send.
+pub async fn raw_get(app: &TestApp, path: &str) -> (u16, serde_json::Value) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let addr = app.base.trim_start_matches("http://");
+    let mut s = tokio::net::TcpStream::connect(addr).await.expect("connect");
+    let req = format!("GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n");
+    s.write_all(req.as_bytes()).await.expect("write");
+    let mut buf = Vec::new();
+    s.read_to_end(&mut buf).await.expect("read");
+    let text = String::from_utf8_lossy(&buf);
+    let status: u16 = text.split(' ').nth(1).and_then(|c| c.parse().ok()).expect("status line");
+    let body = text.split("\r\n\r\n").nth(1).unwrap_or("");
+    (status, serde_json::from_str(body).unwrap_or(serde_json::Value::Null))
+}

@@ -1,2 +1,15 @@
-//! motiondb: a motion-capture database that finds BVH clips by what they look like.
+//! motiondb: a motion-capture database that finds BVH clips by what they
+//! look like. ARCHITECTURE.md maps the code; in reading order:
+//!
+//! - `core`: pure code, no IO: BVH parsing and the retrieval pipeline
+//!   (features -> embedding -> pose clusters -> motion strings -> motion
+//!   sets -> HMMs).
+//! - `store`: the only module that touches sled: collections, clips, and
+//!   their durable key layout.
+//! - `service`: the axum HTTP API over the store.
+//! - `config`: flags and environment variables, checked once.
+
+pub mod config;
 pub mod core;
+pub mod service;
+pub mod store;

@@ -12,6 +12,9 @@ pub const TREE_CLIP_SHA: &str = "clip_sha";
 
 pub const TREES_V1: [&str; 6] = [TREE_META, TREE_COLLECTIONS, TREE_CLIPS, TREE_CLIP_BVH, TREE_CLIP_POSE, TREE_CLIP_SHA];
 
+/// Version 2: index generations, stored in chunks.
+pub const TREE_INDEX: &str = "index_chunks";
+
 pub const KEY_SCHEMA_VERSION: &[u8] = b"schema_version";
 pub const KEY_NEXT_COLLECTION_ID: &[u8] = b"next_collection_id";
 pub const KEY_NEXT_CLIP_ID: &[u8] = b"next_clip_id";
@@ -31,6 +34,21 @@ pub fn sha_key(collection: u64, sha: &[u8; 32]) -> [u8; 40] {
     k[..8].copy_from_slice(&collection.to_be_bytes());
     k[8..].copy_from_slice(sha);
     k
+}
+
+/// `collection id (8) ++ generation (8) ++ chunk number (4)`: one chunk of
+/// a built index. Chunks keep single values small however large the index.
+pub fn index_chunk_key(collection: u64, generation: u64, chunk: u32) -> [u8; 20] {
+    let mut k = [0u8; 20];
+    k[..8].copy_from_slice(&collection.to_be_bytes());
+    k[8..16].copy_from_slice(&generation.to_be_bytes());
+    k[16..].copy_from_slice(&chunk.to_be_bytes());
+    k
+}
+
+/// The generation number inside an `index_chunk_key`.
+pub fn generation_of_chunk_key(key: &[u8]) -> Option<u64> {
+    decode_u64(key.get(8..16)?)
 }
 
 pub fn collection_prefix(collection: u64) -> [u8; 8] {

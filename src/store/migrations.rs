@@ -12,7 +12,10 @@ pub struct Migration {
     apply: fn(&sled::Db) -> sled::Result<()>,
 }
 
-pub const MIGRATIONS: &[Migration] = &[Migration { version: 1, name: "0001_initial_layout", apply: initial_layout }];
+pub const MIGRATIONS: &[Migration] = &[
+    Migration { version: 1, name: "0001_initial_layout", apply: initial_layout },
+    Migration { version: 2, name: "0002_index_generations", apply: index_generations },
+];
 
 pub fn latest_version() -> u32 {
     MIGRATIONS.last().map_or(0, |m| m.version)
@@ -58,6 +61,14 @@ fn initial_layout(db: &sled::Db) -> sled::Result<()> {
     for name in super::keys::TREES_V1 {
         db.open_tree(name)?;
     }
+    Ok(())
+}
+
+/// Version 2 adds the tree of index chunks. Collection records gain an
+/// optional `index` pointer, which version-1 records lack and decode as
+/// "no index yet" (`#[serde(default)]`), so no record is rewritten.
+fn index_generations(db: &sled::Db) -> sled::Result<()> {
+    db.open_tree(super::keys::TREE_INDEX)?;
     Ok(())
 }
 

@@ -17,6 +17,7 @@ pub mod migrations;
 
 use serde::{Deserialize, Serialize};
 use sled::transaction::{ConflictableTransactionError, TransactionError, TransactionalTree};
+use sha2::Digest;
 use sled::Transactional;
 
 use crate::core::bvh::{Channel, Clip, Joint, Skeleton, SkeletonDifference};
@@ -62,7 +63,29 @@ pub struct CollectionRecord {
     pub clips: u64,
     pub frames: u64,
     pub revision: u64,
+    /// The current index generation (schema version 2; absent before).
+    #[serde(default)]
+    pub index: Option<IndexPointer>,
+    /// The last generation number handed out for this collection.
+    #[serde(default)]
+    pub last_generation: u64,
 }
+
+/// Where a collection's current index lives and what it was built from.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct IndexPointer {
+    pub generation: u64,
+    /// The collection's clip revision the index was built from.
+    pub revision: u64,
+    pub bytes: u64,
+    pub chunks: u32,
+    pub sha256: String,
+    pub built_at: String,
+    pub build_seconds: f64,
+}
+
+/// Size of one stored index chunk.
+const INDEX_CHUNK: usize = 1 << 20;
 
 /// The part of a skeleton that decides whether two clips are comparable:
 /// names, parents and channels (offsets differ between performers).
@@ -165,6 +188,7 @@ pub struct Store {
     clip_bvh: sled::Tree,
     clip_pose: sled::Tree,
     clip_sha: sled::Tree,
+    index: sled::Tree,
 }
 
 /// Errors raised inside a transaction closure (aborts, not retries).
@@ -205,6 +229,7 @@ impl Store {
             clip_bvh: db.open_tree(TREE_CLIP_BVH)?,
             clip_pose: db.open_tree(TREE_CLIP_POSE)?,
             clip_sha: db.open_tree(TREE_CLIP_SHA)?,
+            index: db.open_tree(TREE_INDEX)?,
             db,
         })
     }
@@ -266,8 +291,12 @@ impl Store {
         let prefix = collection_prefix(rec.id);
         let clip_keys: Vec<sled::IVec> = self.clips.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
         let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
-        (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha)
-            .transaction(|(colls, clips, bvh, pose, sha)| {
+        let chunk_keys: Vec<sled::IVec> = self.index.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
+        (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha, &self.index)
+            .transaction(|(colls, clips, bvh, pose, sha, index)| {
+                for k in &chunk_keys {
+                    index.remove(k)?;
+                }
                 colls.remove(name.as_bytes())?;
                 for k in &clip_keys {
                     clips.remove(k)?;
@@ -437,6 +466,119 @@ impl Store {
     }
 }
 
+impl Store {
+    // ---- index generations -------------------------------------------
+
+    /// Stores `data` as a new index generation of the collection, built from
+    /// clip `revision`, and makes it current. The chunks are written and
+    /// flushed before one transaction moves the pointer, so a crash at any
+    /// point leaves the previous generation current. Older generations'
+    /// chunks are removed afterwards. Answers `None` when the collection was
+    /// deleted meanwhile (its chunks are removed again).
+    pub async fn write_generation(&self, collection: &str, revision: u64, build_seconds: f64, data: Vec<u8>) -> Result<Option<IndexPointer>, StoreError> {
+        let this = self.clone();
+        let name = collection.to_owned();
+        let generation = tokio::task::spawn_blocking(move || this.write_chunks(&name, data))
+            .await
+            .map_err(|e| StoreError::Task(e.to_string()))??;
+        let Some((id, generation, chunks, bytes, sha256)) = generation else { return Ok(None) };
+        self.flush().await?;
+        let pointer = IndexPointer { generation, revision, bytes, chunks, sha256, built_at: now_rfc3339(), build_seconds };
+        let switched = self
+            .collections
+            .transaction(|colls| {
+                let Some(mut rec) = read_collection(colls, collection)? else { return Ok(false) };
+                rec.index = Some(pointer.clone());
+                write_collection(colls, &rec)?;
+                Ok(true)
+            })
+            .map_err(from_tx)?;
+        self.flush().await?;
+        let rec = self.collection(collection)?.filter(|r| r.id == id);
+        self.remove_unused_generations_of(id, rec.as_ref())?;
+        self.flush().await?;
+        Ok(switched.then_some(pointer))
+    }
+
+    fn write_chunks(&self, collection: &str, data: Vec<u8>) -> Result<Option<(u64, u64, u32, u64, String)>, StoreError> {
+        // Hand out the generation number first, so two builds never share one.
+        let reserved = self
+            .collections
+            .transaction(|colls| {
+                let Some(mut rec) = read_collection(colls, collection)? else { return Ok(None) };
+                rec.last_generation += 1;
+                write_collection(colls, &rec)?;
+                Ok(Some((rec.id, rec.last_generation)))
+            })
+            .map_err(from_tx)?;
+        let Some((id, generation)) = reserved else { return Ok(None) };
+        let mut batch = sled::Batch::default();
+        let mut chunks = 0u32;
+        for (i, chunk) in data.chunks(INDEX_CHUNK).enumerate() {
+            let n = u32::try_from(i).map_err(|_| StoreError::Corrupt("index too large".into()))?;
+            batch.insert(&index_chunk_key(id, generation, n)[..], chunk);
+            chunks = n + 1;
+        }
+        self.index.apply_batch(batch)?;
+        let sha = hex::encode(sha2::Sha256::digest(&data));
+        Ok(Some((id, generation, chunks, data.len() as u64, sha)))
+    }
+
+    /// The current generation's bytes, checked against the stored length and
+    /// SHA-256; `None` when the collection has no index.
+    pub fn read_generation(&self, rec: &CollectionRecord) -> Result<Option<Vec<u8>>, StoreError> {
+        let Some(p) = &rec.index else { return Ok(None) };
+        let mut data = Vec::with_capacity(usize::try_from(p.bytes).unwrap_or(0).min(1 << 30));
+        for n in 0..p.chunks {
+            let chunk = self
+                .index
+                .get(index_chunk_key(rec.id, p.generation, n))?
+                .ok_or_else(|| StoreError::Corrupt(format!("generation {} lacks chunk {n}", p.generation)))?;
+            data.extend_from_slice(&chunk);
+        }
+        if data.len() as u64 != p.bytes || hex::encode(sha2::Sha256::digest(&data)) != p.sha256 {
+            return Err(StoreError::Corrupt(format!("generation {} does not match its checksum", p.generation)));
+        }
+        Ok(Some(data))
+    }
+
+    /// Removes index chunks that no collection's pointer names: left by a
+    /// crash mid-build, or by a deleted collection. Run at start-up.
+    pub fn remove_orphan_generations(&self) -> Result<usize, StoreError> {
+        let records = self.collections()?;
+        let mut removed = 0;
+        let mut batch = sled::Batch::default();
+        for item in self.index.iter().keys() {
+            let k = item?;
+            let coll = decode_u64(k.get(..8).unwrap_or(&[])).unwrap_or(u64::MAX);
+            let generation = generation_of_chunk_key(&k);
+            let keep = records.iter().any(|r| r.id == coll && r.index.as_ref().map(|p| p.generation) == generation);
+            if !keep {
+                batch.remove(k);
+                removed += 1;
+            }
+        }
+        self.index.apply_batch(batch)?;
+        self.db.flush()?;
+        Ok(removed)
+    }
+
+    /// Removes the chunks of collection `id` except those of `rec`'s current
+    /// generation (all of them when the collection is gone).
+    fn remove_unused_generations_of(&self, id: u64, rec: Option<&CollectionRecord>) -> Result<(), StoreError> {
+        let current = rec.and_then(|r| r.index.as_ref()).map(|p| p.generation);
+        let mut batch = sled::Batch::default();
+        for item in self.index.scan_prefix(collection_prefix(id)).keys() {
+            let k = item?;
+            if generation_of_chunk_key(&k) != current {
+                batch.remove(k);
+            }
+        }
+        self.index.apply_batch(batch)?;
+        Ok(())
+    }
+}
+
 fn read_collection(colls: &TransactionalTree, name: &str) -> TxResult<Option<CollectionRecord>> {
     match colls.get(name.as_bytes())? {
         None => Ok(None),
@@ -460,6 +602,8 @@ fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRe
         clips: 0,
         frames: 0,
         revision: 0,
+        index: None,
+        last_generation: 0,
     })
 }
 

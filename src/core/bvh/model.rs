@@ -1,5 +1,5 @@
-//! The parsed form of a BVH clip. Built only by the parser (or by tests
-//! through `Clip::new`), so every value here has passed its checks: names
+//! The parsed form of a BVH clip. Built by the parser (tests also build
+//! small clips by hand), so every value here has passed its checks: names
 //! are unique, channel layouts add up, the motion holds exactly
 //! `frames * channel_count` finite values.
 

@@ -11,5 +11,6 @@
 
 pub mod config;
 pub mod core;
+pub mod evaluate;
 pub mod service;
 pub mod store;

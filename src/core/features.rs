@@ -1,1 +1,915 @@
-//! (placeholder: being written)
+//! Pose features: a `Clip` becomes a pose matrix `(n_frames, n_dims)`, one
+//! row per frame, in the layout described by [`FeatureLayout`].
+//!
+//! This module owns the choice of what a "pose" is (which channels, how
+//! angles are encoded, heading removal, optional positions and velocities)
+//! and the pose distance that goes with it. It never performs IO and knows
+//! nothing about the stages that consume the matrix.
+//!
+//! Decisions, measured on the Bandai Namco sample (`../shared/data`):
+//! - **Position channels are never angle features.** In those 350 files every
+//!   joint has 6 channels, but every non-root position channel is constant
+//!   and equal to the joint's OFFSET (checked over all 55,617 frames); the
+//!   translation lives in `Hips` (below a dummy `joint_Root` whose 6 channels
+//!   are all zero). A per-clip "does this channel move" test would give clips
+//!   of one skeleton different dimensions, so the rule is structural: all
+//!   position channels are left out, and where the body is enters only
+//!   through the optional `positions` block (root-relative, heading-free).
+//! - **Rotation channels are kept as they are in the file**, one dimension
+//!   (Degrees) or two (SinCos) per channel, in file order, including
+//!   channels that happen to be constant (they add nothing to a distance).
+//! - **Heading** (`drop_heading`): the *body root* is `fk::body_root`, the
+//!   first joint going down from the ROOT with two or more child joints
+//!   (Bandai: `Hips`, under the dummy `joint_Root`). Its world rotation is
+//!   the product of the rotations of the chain ROOT..body root, split by a
+//!   swing-twist decomposition about the world vertical (+Y):
+//!   `q = twist(Y, heading) * swing`. The swing is exactly invariant under a
+//!   left multiplication by any rotation about Y (proved in
+//!   [`split_heading`]), so a clip turned to face elsewhere gives the same
+//!   features. The chain's rotation channels are replaced by the swing as
+//!   three Euler angles in the body root's own channel order (ZXY for
+//!   Bandai; ZXY also when the body root lacks three distinct rotation
+//!   axes). Undefined only for a half turn about a horizontal axis (the body
+//!   upside down), where the heading is taken as 0.
+//! - **Positions** (`positions`): `fk::positions_in_root_frame` (every
+//!   joint relative to the body root, turned by minus its heading, so they
+//!   are heading-free whatever `drop_heading` says), divided by the
+//!   skeleton's reach (longest bone chain from the body root; 98.6 cm for
+//!   Bandai) and multiplied by 180/pi, so a joint moving by a small angle
+//!   `d` at the end of the reach moves by about `d` "degrees".
+//! - **Velocities**: central differences over time (one-sided at the ends),
+//!   per second, of every other block; Degrees differences wrap. They are
+//!   plain linear dimensions: only the angle block wraps in the distance.
+//!
+//! Row layout: `[angles | positions | velocities]`, see [`FeatureLayout`].
+
+use std::f64::consts::PI;
+
+use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::core::bvh::{Channel, Clip, Skeleton, fk};
+use crate::core::matrix::{Rows, ShapeError};
+
+/// Degrees per radian: the SinCos block is scaled by this so that a small
+/// angle difference of `d` degrees gives a squared distance of about `d^2`,
+/// as in the paper's wrapped distance.
+const SINCOS_SCALE: f64 = 180.0 / PI;
+
+/// How each rotation angle becomes feature values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AngleEncoding {
+    /// The paper: the raw angle in degrees; the pose distance wraps each
+    /// difference around the circle ([`FeatureLayout::sq_distance`]).
+    Degrees,
+    /// `(180/pi) * (sin a, cos a)`: plain squared Euclidean distance then
+    /// equals `4 (180/pi)^2 sin^2(d/2)`, which is `d^2` (degrees) for small
+    /// differences `d` and needs no wrapping.
+    SinCos,
+}
+
+/// Unchecked feature options, as recorded in a collection's settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FeatureParams {
+    pub encoding: AngleEncoding,
+    /// Remove the body root's rotation about the vertical axis.
+    pub drop_heading: bool,
+    /// Multiplies the angle block.
+    pub angle_weight: f64,
+    /// Add every joint's position (forward kinematics) in the body root's
+    /// heading-free frame, divided by the skeleton's reach and expressed in
+    /// "degrees" (times 180/pi): a limb of the skeleton's reach turned by a
+    /// small angle `d` moves its end by about `d` in these units.
+    pub positions: bool,
+    pub position_weight: f64,
+    /// Add the time derivative of every other block (per second, so clips
+    /// of different frame rates compare), times `velocity_weight`.
+    pub velocities: bool,
+    /// In seconds: 0.1 weighs a pose against its change over 100 ms.
+    pub velocity_weight: f64,
+}
+
+impl Default for FeatureParams {
+    /// SinCos angles with the heading dropped, plus heading-free joint
+    /// positions: facing elsewhere should not change what a motion is, and
+    /// the positions give back what the heading carried about turning. On
+    /// the Bandai sample (DTW, 5 folds) this is the best set measured: P@10
+    /// 0.74 / mAP 0.69, against 0.70 / 0.56 for angles with the heading
+    /// kept and 0.56 / 0.45 for angles with it dropped.
+    fn default() -> Self {
+        Self {
+            encoding: AngleEncoding::SinCos,
+            drop_heading: true,
+            angle_weight: 1.0,
+            positions: true,
+            position_weight: 1.0,
+            velocities: false,
+            velocity_weight: 0.1,
+        }
+    }
+}
+
+impl FeatureParams {
+    /// The paper's poses: raw rotation angles in degrees, nothing else.
+    pub fn paper() -> Self {
+        Self {
+            encoding: AngleEncoding::Degrees,
+            drop_heading: false,
+            positions: false,
+            velocities: false,
+            ..Self::default()
+        }
+    }
+
+    pub fn check(&self) -> Result<CheckedFeatureParams, FeatureError> {
+        let weights = [
+            ("angle_weight", self.angle_weight, true),
+            ("position_weight", self.position_weight, self.positions),
+            ("velocity_weight", self.velocity_weight, self.velocities),
+        ];
+        for (name, value, used) in weights {
+            if used && !(value.is_finite() && value > 0.0) {
+                return Err(FeatureError::InvalidWeight { name, value });
+            }
+        }
+        Ok(CheckedFeatureParams {
+            params: self.clone(),
+        })
+    }
+}
+
+/// Feature options that passed [`FeatureParams::check`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckedFeatureParams {
+    params: FeatureParams,
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FeatureError {
+    #[error("feature weight {name} must be positive and finite, got {value}")]
+    InvalidWeight { name: &'static str, value: f64 },
+    #[error("the skeleton has no rotation channels and no positions were asked for: no features")]
+    NoDimensions,
+    #[error("the skeleton has no joints")]
+    NoJoints,
+    #[error("the clip's motion does not hold frames x channel_count values")]
+    MotionShape,
+    #[error("a feature value is not finite (frame {frame})")]
+    NonFinite { frame: usize },
+    #[error(transparent)]
+    Shape(#[from] ShapeError),
+}
+
+/// Where a feature row's dimensions come from, computed from the skeleton
+/// alone, so every clip of one skeleton has the same layout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FeatureLayout {
+    sources: Vec<AngleSource>,
+    encoding: AngleEncoding,
+    angle_weight: f64,
+    /// Joints of the chain ROOT..body root, top first (empty if the skeleton
+    /// has no rotation to split).
+    chain: Vec<usize>,
+    swing_order: [usize; 3],
+    angle_dims: usize,
+    position_dims: usize,
+    velocity_dims: usize,
+}
+
+/// One angle of the angle block.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum AngleSource {
+    /// A rotation channel, by its index within a frame.
+    Channel(usize),
+    /// Component `k` of the swing's Euler angles (`drop_heading`).
+    Swing(usize),
+}
+
+impl FeatureLayout {
+    pub fn n_dims(&self) -> usize {
+        self.angle_dims + self.position_dims + self.velocity_dims
+    }
+
+    /// The leading dimensions that hold angles (one per angle for Degrees,
+    /// two for SinCos).
+    pub fn angle_dims(&self) -> usize {
+        self.angle_dims
+    }
+
+    pub fn position_dims(&self) -> usize {
+        self.position_dims
+    }
+
+    pub fn velocity_dims(&self) -> usize {
+        self.velocity_dims
+    }
+
+    /// The period of the angle dimensions when they wrap (Degrees: 360 times
+    /// the angle weight), `None` when the encoding needs no wrapping.
+    pub fn period(&self) -> Option<f64> {
+        match self.encoding {
+            AngleEncoding::Degrees => Some(360.0 * self.angle_weight),
+            AngleEncoding::SinCos => None,
+        }
+    }
+
+    /// The pose distance: for Degrees the paper's
+    /// `sum_k min(|d_k|, P - |d_k|)^2` over the angle dimensions, plain
+    /// squared differences everywhere else.
+    pub fn sq_distance(&self, a: &[f64], b: &[f64]) -> f64 {
+        debug_assert_eq!(a.len(), b.len());
+        let split = self.angle_dims.min(a.len()).min(b.len());
+        let (wrapped, rest): (f64, f64) = match self.period() {
+            Some(p) => (
+                a[..split]
+                    .iter()
+                    .zip(&b[..split])
+                    .map(|(x, y)| sq(wrap_diff(x - y, p)))
+                    .sum(),
+                a[split..]
+                    .iter()
+                    .zip(&b[split..])
+                    .map(|(x, y)| sq(x - y))
+                    .sum(),
+            ),
+            None => (0.0, a.iter().zip(b).map(|(x, y)| sq(x - y)).sum()),
+        };
+        wrapped + rest
+    }
+}
+
+impl CheckedFeatureParams {
+    pub fn params(&self) -> &FeatureParams {
+        &self.params
+    }
+
+    /// The layout every clip of `skeleton` gets.
+    pub fn layout(&self, skeleton: &Skeleton) -> Result<FeatureLayout, FeatureError> {
+        let p = &self.params;
+        if skeleton.joints.is_empty() {
+            return Err(FeatureError::NoJoints);
+        }
+        let chain = if p.drop_heading {
+            body_chain(skeleton)
+        } else {
+            Vec::new()
+        };
+        let body = chain.last().copied();
+        let swing_order = body
+            .and_then(|b| rotation_order(&skeleton.joints[b].channels))
+            .unwrap_or([2, 0, 1]);
+        let mut sources = Vec::new();
+        for (j, joint) in skeleton.joints.iter().enumerate() {
+            if chain.contains(&j) {
+                if Some(j) == body {
+                    sources.extend((0..3).map(AngleSource::Swing));
+                }
+                continue;
+            }
+            for (c, ch) in joint.channels.iter().enumerate() {
+                if ch.is_rotation() {
+                    sources.push(AngleSource::Channel(joint.channel_start + c));
+                }
+            }
+        }
+        let per_angle = match p.encoding {
+            AngleEncoding::Degrees => 1,
+            AngleEncoding::SinCos => 2,
+        };
+        let angle_dims = sources.len() * per_angle;
+        let position_dims = if p.positions {
+            3 * skeleton.joints.len()
+        } else {
+            0
+        };
+        let velocity_dims = if p.velocities {
+            angle_dims + position_dims
+        } else {
+            0
+        };
+        if angle_dims + position_dims == 0 {
+            return Err(FeatureError::NoDimensions);
+        }
+        Ok(FeatureLayout {
+            sources,
+            encoding: p.encoding,
+            angle_weight: p.angle_weight,
+            chain,
+            swing_order,
+            angle_dims,
+            position_dims,
+            velocity_dims,
+        })
+    }
+
+    /// The pose matrix `(n_frames, n_dims)` of `clip`.
+    pub fn extract(&self, clip: &Clip) -> Result<Rows, FeatureError> {
+        let layout = self.layout(&clip.skeleton)?;
+        self.extract_with(&layout, clip)
+    }
+
+    /// As [`Self::extract`] with a layout computed once for the skeleton.
+    pub fn extract_with(&self, layout: &FeatureLayout, clip: &Clip) -> Result<Rows, FeatureError> {
+        let p = &self.params;
+        let n_ch = clip.skeleton.channel_count;
+        if clip.motion.len()
+            != clip
+                .frames
+                .checked_mul(n_ch)
+                .ok_or(FeatureError::MotionShape)?
+        {
+            return Err(FeatureError::MotionShape);
+        }
+        let base_dims = layout.angle_dims + layout.position_dims;
+        // (n_frames, base_dims): angles then positions; velocities follow.
+        let mut base = Vec::with_capacity(clip.frames * base_dims);
+        let positions = if p.positions {
+            Some(self.positions(clip)?)
+        } else {
+            None
+        };
+        for f in 0..clip.frames {
+            let frame = clip.frame(f);
+            let swing = if layout.chain.is_empty() {
+                [0.0; 3]
+            } else {
+                let q = chain_rotation(&clip.skeleton, &layout.chain, frame);
+                let (_, swing) = split_heading(&q);
+                euler_from_matrix(swing.to_rotation_matrix().matrix(), layout.swing_order)
+                    .map(f64::to_degrees)
+            };
+            for src in &layout.sources {
+                let deg = match *src {
+                    AngleSource::Channel(c) => f64::from(frame[c]),
+                    AngleSource::Swing(k) => swing[k],
+                };
+                match p.encoding {
+                    AngleEncoding::Degrees => base.push(p.angle_weight * deg),
+                    AngleEncoding::SinCos => {
+                        let (s, c) = deg.to_radians().sin_cos();
+                        base.push(p.angle_weight * SINCOS_SCALE * s);
+                        base.push(p.angle_weight * SINCOS_SCALE * c);
+                    }
+                }
+            }
+            if let Some(pos) = &positions {
+                base.extend_from_slice(pos.row(f));
+            }
+        }
+        let n_dims = layout.n_dims();
+        let mut out = Vec::with_capacity(clip.frames * n_dims);
+        for f in 0..clip.frames {
+            out.extend_from_slice(&base[f * base_dims..(f + 1) * base_dims]);
+            if p.velocities {
+                push_velocity(
+                    &mut out,
+                    &base,
+                    base_dims,
+                    f,
+                    clip,
+                    layout,
+                    p.velocity_weight,
+                );
+            }
+        }
+        if let Some(bad) = out.iter().position(|v| !v.is_finite()) {
+            return Err(FeatureError::NonFinite {
+                frame: bad / n_dims,
+            });
+        }
+        Ok(Rows::new(out, n_dims)?)
+    }
+
+    /// `(n_frames, 3 * n_joints)`: joint positions relative to the body
+    /// root with its heading removed (`fk::positions_in_root_frame`), over
+    /// the skeleton's reach, in "degrees".
+    fn positions(&self, clip: &Clip) -> Result<Rows, FeatureError> {
+        let sk = &clip.skeleton;
+        let cols = 3 * sk.joints.len();
+        let scale = self.params.position_weight * SINCOS_SCALE / reach(sk, &body_chain(sk));
+        let mut pos = fk::positions_in_root_frame(clip);
+        if pos.len() != clip.frames * cols {
+            return Err(FeatureError::MotionShape);
+        }
+        pos.iter_mut().for_each(|v| *v *= scale);
+        Ok(Rows::new(pos, cols)?)
+    }
+}
+
+/// Appends frame `f`'s velocity block: central differences inside the clip,
+/// one-sided at its ends, zero for a single frame; angle differences wrap in
+/// Degrees so a step across +-180 is small.
+fn push_velocity(
+    out: &mut Vec<f64>,
+    base: &[f64],
+    dims: usize,
+    f: usize,
+    clip: &Clip,
+    layout: &FeatureLayout,
+    weight: f64,
+) {
+    let lo = f.saturating_sub(1);
+    let hi = (f + 1).min(clip.frames.saturating_sub(1));
+    if hi <= lo {
+        out.extend(std::iter::repeat_n(0.0, dims));
+        return;
+    }
+    let dt = (hi - lo) as f64 * clip.frame_time;
+    let a = &base[lo * dims..(lo + 1) * dims];
+    let b = &base[hi * dims..(hi + 1) * dims];
+    let period = layout.period();
+    for (k, (x, y)) in b.iter().zip(a).enumerate() {
+        let d = match period {
+            Some(p) if k < layout.angle_dims => wrap_diff(x - y, p),
+            _ => x - y,
+        };
+        out.push(weight * d / dt);
+    }
+}
+
+fn sq(x: f64) -> f64 {
+    x * x
+}
+
+/// `d` reduced to `[-p/2, p/2]`.
+fn wrap_diff(d: f64, p: f64) -> f64 {
+    d - p * (d / p).round()
+}
+
+/// The path from the ROOT down to the body root (`fk::body_root`: the
+/// first joint with two or more children), top first.
+fn body_chain(sk: &Skeleton) -> Vec<usize> {
+    let mut chain = vec![fk::body_root(sk)];
+    // Parents precede children, so each step goes to a smaller index.
+    while let Some(p) = chain
+        .last()
+        .and_then(|&j| sk.joints.get(j))
+        .and_then(|j| j.parent)
+    {
+        if chain.len() > sk.joints.len() || chain.last().is_some_and(|&j| p >= j) {
+            break;
+        }
+        chain.push(p);
+    }
+    chain.reverse();
+    chain
+}
+
+/// The axes of a joint's rotation channels in file order, when there are
+/// exactly three distinct ones.
+fn rotation_order(channels: &[Channel]) -> Option<[usize; 3]> {
+    let axes: Vec<usize> = channels
+        .iter()
+        .filter(|c| c.is_rotation())
+        .map(|c| c.axis())
+        .collect();
+    match axes[..] {
+        [a, b, c] if a != b && b != c && a != c => Some([a, b, c]),
+        _ => None,
+    }
+}
+
+fn axis_rotation(axis: usize, degrees: f64) -> UnitQuaternion<f64> {
+    let ax = match axis {
+        0 => Vector3::x_axis(),
+        1 => Vector3::y_axis(),
+        _ => Vector3::z_axis(),
+    };
+    UnitQuaternion::from_axis_angle(&ax, degrees.to_radians())
+}
+
+/// A joint's local rotation: BVH applies the channels in file order, the
+/// first outermost (`Zrotation Xrotation Yrotation` is `Rz * Rx * Ry`).
+fn joint_rotation(sk: &Skeleton, joint: usize, frame: &[f32]) -> UnitQuaternion<f64> {
+    let j = &sk.joints[joint];
+    let mut q = UnitQuaternion::identity();
+    for (c, ch) in j.channels.iter().enumerate() {
+        if ch.is_rotation() {
+            q *= axis_rotation(ch.axis(), f64::from(frame[j.channel_start + c]));
+        }
+    }
+    q
+}
+
+/// The world rotation of the last joint of `chain`, a parent-to-child path.
+fn chain_rotation(sk: &Skeleton, chain: &[usize], frame: &[f32]) -> UnitQuaternion<f64> {
+    chain.iter().fold(UnitQuaternion::identity(), |q, &j| {
+        q * joint_rotation(sk, j, frame)
+    })
+}
+
+/// The skeleton's reach: the longest sum of bone lengths from the body root
+/// to an end (joint or End Site). Offsets of the chain above and including
+/// the body root are not bones (Bandai's `Hips` OFFSET is a room position).
+fn reach(sk: &Skeleton, chain: &[usize]) -> f64 {
+    let mut depth = vec![0.0_f64; sk.joints.len()];
+    let mut best = 0.0_f64;
+    for (i, j) in sk.joints.iter().enumerate() {
+        let own = if chain.contains(&i) {
+            0.0
+        } else {
+            Vector3::from(j.offset).norm()
+        };
+        depth[i] = own + j.parent.filter(|&p| p < i).map_or(0.0, |p| depth[p]);
+        let tip = j
+            .end_sites
+            .iter()
+            .map(|e| Vector3::from(*e).norm())
+            .fold(0.0, f64::max);
+        best = best.max(depth[i] + tip);
+    }
+    if best > 1e-9 { best } else { 1.0 }
+}
+
+/// Splits a world rotation into `(twist, swing)` with `q = twist * swing`,
+/// the twist a rotation about the world +Y axis (the heading).
+///
+/// Why the swing is heading-free: for `r` a rotation about Y by `a`, the
+/// `(w, y)` components of `r * q` are those of `q` turned by `a/2` (the
+/// cross-product term of the product has no Y component), so the twist of
+/// `r * q` is `r * twist` and its swing is unchanged.
+pub fn split_heading(q: &UnitQuaternion<f64>) -> (UnitQuaternion<f64>, UnitQuaternion<f64>) {
+    let (w, y) = (q.w, q.j);
+    let n = (w * w + y * y).sqrt();
+    if n < 1e-9 {
+        return (UnitQuaternion::identity(), *q);
+    }
+    let twist = UnitQuaternion::new_unchecked(Quaternion::new(w / n, 0.0, y / n, 0.0));
+    (twist, twist.inverse() * q)
+}
+
+/// Tait-Bryan angles (radians) `(a, b, c)` with `m = R_i(a) R_j(b) R_k(c)`
+/// for the axis order `[i, j, k]` (a permutation of 0, 1, 2). At gimbal
+/// lock (`cos b = 0`) the last angle is set to 0.
+pub fn euler_from_matrix(m: &Matrix3<f64>, order: [usize; 3]) -> [f64; 3] {
+    let [i, j, k] = order;
+    // +1 for the cyclic orders XYZ, YZX, ZXY.
+    let s = if (j + 3 - i) % 3 == 1 { 1.0 } else { -1.0 };
+    let cb = (m[(i, i)] * m[(i, i)] + m[(i, j)] * m[(i, j)]).sqrt();
+    let b = (s * m[(i, k)]).atan2(cb);
+    if cb < 1e-12 {
+        let a = (s * m[(k, j)]).atan2(m[(j, j)]);
+        return [a, b, 0.0];
+    }
+    let a = (-s * m[(j, k)]).atan2(m[(k, k)]);
+    let c = (-s * m[(i, j)]).atan2(m[(i, i)]);
+    [a, b, c]
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::core::bvh::Joint;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    const ZXY: [Channel; 3] = [Channel::Zrotation, Channel::Xrotation, Channel::Yrotation];
+    const POS: [Channel; 3] = [Channel::Xposition, Channel::Yposition, Channel::Zposition];
+
+    fn joint(
+        name: &str,
+        parent: Option<usize>,
+        offset: [f64; 3],
+        six: bool,
+        start: usize,
+    ) -> Joint {
+        let channels = if six {
+            [POS, ZXY].concat()
+        } else {
+            ZXY.to_vec()
+        };
+        Joint {
+            name: name.into(),
+            parent,
+            offset,
+            channels,
+            channel_start: start,
+            end_sites: Vec::new(),
+        }
+    }
+
+    /// A Bandai-like skeleton: a dummy root, the hips under it, a spine and
+    /// two legs; 6 channels per joint.
+    pub(crate) fn bandai_like_skeleton() -> Skeleton {
+        let mut joints = vec![
+            joint("joint_Root", None, [0.0; 3], true, 0),
+            joint("Hips", Some(0), [4.0, 90.0, -400.0], true, 6),
+            joint("Spine", Some(1), [15.0, 0.0, 0.0], true, 12),
+            joint("Head", Some(2), [30.0, 0.0, 0.0], true, 18),
+            joint("Leg_L", Some(1), [-2.0, -6.0, 0.0], true, 24),
+            joint("Foot_L", Some(4), [40.0, 0.0, 0.0], true, 30),
+            joint("Leg_R", Some(1), [-2.0, 6.0, 0.0], true, 36),
+            joint("Foot_R", Some(6), [40.0, 0.0, 0.0], true, 42),
+        ];
+        joints[3].end_sites.push([5.0, 0.0, 0.0]);
+        Skeleton {
+            joints,
+            channel_count: 48,
+        }
+    }
+
+    /// A random clip of `frames` frames on `sk`: non-root position channels
+    /// equal the offsets (as in the Bandai files), angles random.
+    pub(crate) fn random_clip(sk: &Skeleton, frames: usize, seed: u64) -> Clip {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut motion = Vec::with_capacity(frames * sk.channel_count);
+        for _ in 0..frames {
+            for (ji, j) in sk.joints.iter().enumerate() {
+                for (c, ch) in j.channels.iter().enumerate() {
+                    let v = if ch.is_rotation() {
+                        if ji == 0 {
+                            0.0
+                        } else {
+                            rng.gen_range(-170.0..170.0)
+                        }
+                    } else if ji == 1 {
+                        rng.gen_range(-100.0..100.0)
+                    } else {
+                        j.offset[c % 3]
+                    };
+                    motion.push(v as f32);
+                }
+            }
+        }
+        Clip {
+            skeleton: sk.clone(),
+            frame_time: 1.0 / 30.0,
+            motion,
+            frames,
+        }
+    }
+
+    fn set_rotation(clip: &mut Clip, joint: usize, frame: usize, q: &UnitQuaternion<f64>) {
+        let sk = &clip.skeleton;
+        let j = &sk.joints[joint];
+        let order = rotation_order(&j.channels).unwrap();
+        let e = euler_from_matrix(q.to_rotation_matrix().matrix(), order);
+        let start = frame * sk.channel_count + j.channel_start;
+        let rot: Vec<usize> = (0..j.channels.len())
+            .filter(|&c| j.channels[c].is_rotation())
+            .collect();
+        for (k, c) in rot.into_iter().enumerate() {
+            clip.motion[start + c] = e[k].to_degrees() as f32;
+        }
+    }
+
+    /// Turns the whole clip about the world vertical by `degrees`.
+    fn turn_clip(clip: &Clip, degrees: f64) -> Clip {
+        let mut out = clip.clone();
+        let r = axis_rotation(1, degrees);
+        for f in 0..clip.frames {
+            let q = joint_rotation(&clip.skeleton, 1, clip.frame(f));
+            set_rotation(&mut out, 1, f, &(r * q));
+            let s = f * clip.skeleton.channel_count + 6;
+            let p = Vector3::new(
+                f64::from(clip.motion[s]),
+                f64::from(clip.motion[s + 1]),
+                f64::from(clip.motion[s + 2]),
+            );
+            let p = r * p;
+            for k in 0..3 {
+                out.motion[s + k] = p[k] as f32;
+            }
+        }
+        out
+    }
+
+    fn max_abs_diff(a: &Rows, b: &Rows) -> f64 {
+        a.as_slice()
+            .iter()
+            .zip(b.as_slice())
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn euler_decomposition_round_trips_for_all_six_orders() {
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let orders = [
+            [0, 1, 2],
+            [0, 2, 1],
+            [1, 0, 2],
+            [1, 2, 0],
+            [2, 0, 1],
+            [2, 1, 0],
+        ];
+        for order in orders {
+            for t in 0..200 {
+                let mut ang: [f64; 3] = [0.0; 3];
+                for a in &mut ang {
+                    *a = rng.gen_range(-179.0..179.0);
+                }
+                if t == 0 {
+                    ang[1] = 90.0; // gimbal lock
+                }
+                let q = axis_rotation(order[0], ang[0])
+                    * axis_rotation(order[1], ang[1])
+                    * axis_rotation(order[2], ang[2]);
+                let e = euler_from_matrix(q.to_rotation_matrix().matrix(), order);
+                let back = axis_rotation(order[0], e[0].to_degrees())
+                    * axis_rotation(order[1], e[1].to_degrees())
+                    * axis_rotation(order[2], e[2].to_degrees());
+                assert!(q.angle_to(&back) < 1e-6, "order {order:?} angles {ang:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_pose_matrix_has_one_row_per_frame_and_the_layouts_width() {
+        let sk = bandai_like_skeleton();
+        let clip = random_clip(&sk, 7, 3);
+        let n_rot = 8 * 3;
+        let cases = [
+            (
+                FeatureParams {
+                    drop_heading: false,
+                    ..FeatureParams::paper()
+                },
+                n_rot,
+            ),
+            (
+                FeatureParams {
+                    encoding: AngleEncoding::SinCos,
+                    ..FeatureParams::paper()
+                },
+                2 * n_rot,
+            ),
+            // The dummy root and the hips fold into one swing: 3 angles fewer.
+            (
+                FeatureParams {
+                    drop_heading: true,
+                    positions: false,
+                    ..FeatureParams::default()
+                },
+                2 * (n_rot - 3),
+            ),
+            (
+                FeatureParams {
+                    positions: true,
+                    velocities: true,
+                    ..FeatureParams::default()
+                },
+                2 * (2 * (n_rot - 3) + 3 * 8),
+            ),
+        ];
+        for (params, dims) in cases {
+            let rows = params.check().unwrap().extract(&clip).unwrap();
+            assert_eq!((rows.rows(), rows.cols()), (7, dims), "{params:?}");
+        }
+    }
+
+    #[test]
+    fn sincos_distance_matches_the_wrapped_degrees_distance_for_small_angles() {
+        let sk = bandai_like_skeleton();
+        let a = random_clip(&sk, 1, 5);
+        let mut b = a.clone();
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        for j in &sk.joints {
+            for (c, ch) in j.channels.iter().enumerate() {
+                if ch.is_rotation() {
+                    b.motion[j.channel_start + c] += rng.gen_range(-0.5..0.5);
+                }
+            }
+        }
+        // One angle across the +-180 seam: 179.8 against -179.9 is 0.3 apart.
+        let seam = sk.joints[2].channel_start + 3;
+        b.motion[seam] = 179.8;
+        let mut a = a;
+        a.motion[seam] = -179.9;
+        let deg = FeatureParams {
+            drop_heading: false,
+            ..FeatureParams::paper()
+        }
+        .check()
+        .unwrap();
+        let sc = FeatureParams {
+            encoding: AngleEncoding::SinCos,
+            ..deg.params().clone()
+        }
+        .check()
+        .unwrap();
+        let ld = deg.layout(&sk).unwrap();
+        let ls = sc.layout(&sk).unwrap();
+        let dd = ld.sq_distance(
+            deg.extract(&a).unwrap().row(0),
+            deg.extract(&b).unwrap().row(0),
+        );
+        let ds = ls.sq_distance(
+            sc.extract(&a).unwrap().row(0),
+            sc.extract(&b).unwrap().row(0),
+        );
+        assert!(dd > 0.5, "the perturbation is not tiny: {dd}");
+        assert!((dd - ds).abs() / dd < 1e-4, "wrapped {dd} vs sincos {ds}");
+    }
+
+    #[test]
+    fn turning_a_clip_about_the_vertical_leaves_heading_free_features_unchanged() {
+        let sk = bandai_like_skeleton();
+        let clip = random_clip(&sk, 12, 9);
+        for encoding in [AngleEncoding::Degrees, AngleEncoding::SinCos] {
+            let params = FeatureParams {
+                encoding,
+                drop_heading: true,
+                positions: true,
+                velocities: true,
+                ..FeatureParams::default()
+            }
+            .check()
+            .unwrap();
+            let base = params.extract(&clip).unwrap();
+            let layout = params.layout(&sk).unwrap();
+            for turn in [37.0, -120.0, 180.0] {
+                let turned = params.extract(&turn_clip(&clip, turn)).unwrap();
+                for f in 0..clip.frames {
+                    let d = layout.sq_distance(base.row(f), turned.row(f));
+                    assert!(d < 1e-4, "{encoding:?} turn {turn} frame {f}: {d}");
+                }
+            }
+            // Keeping the heading, the same turn does change the features.
+            let keep = FeatureParams {
+                drop_heading: false,
+                ..params.params().clone()
+            }
+            .check()
+            .unwrap();
+            let d = max_abs_diff(
+                &keep.extract(&clip).unwrap(),
+                &keep.extract(&turn_clip(&clip, 37.0)).unwrap(),
+            );
+            assert!(d > 1.0);
+        }
+    }
+
+    #[test]
+    fn velocities_of_a_static_clip_are_zero() {
+        let sk = bandai_like_skeleton();
+        let one = random_clip(&sk, 1, 11);
+        let mut clip = one.clone();
+        clip.frames = 5;
+        clip.motion = one.motion.repeat(5);
+        for encoding in [AngleEncoding::Degrees, AngleEncoding::SinCos] {
+            let params = FeatureParams {
+                encoding,
+                positions: true,
+                velocities: true,
+                ..FeatureParams::default()
+            };
+            let checked = params.check().unwrap();
+            let layout = checked.layout(&sk).unwrap();
+            let rows = checked.extract(&clip).unwrap();
+            let start = layout.angle_dims() + layout.position_dims();
+            for r in rows.iter() {
+                assert!(r[start..].iter().all(|v| v.abs() < 1e-9));
+            }
+            assert_eq!(checked.extract(&one).unwrap().rows(), 1);
+        }
+    }
+
+    #[test]
+    fn velocities_are_per_second_so_frame_rates_compare() {
+        let sk = bandai_like_skeleton();
+        let mut slow = random_clip(&sk, 3, 12);
+        let c = sk.joints[2].channel_start + 3;
+        for f in 0..3 {
+            slow.motion[f * sk.channel_count + c] = 10.0 * f as f32;
+        }
+        let mut fast = slow.clone();
+        fast.frame_time /= 2.0;
+        for f in 0..3 {
+            fast.motion[f * sk.channel_count + c] = 5.0 * f as f32;
+        }
+        let params = FeatureParams {
+            velocities: true,
+            drop_heading: false,
+            ..FeatureParams::paper()
+        };
+        let checked = params.check().unwrap();
+        let a = checked.extract(&slow).unwrap();
+        let b = checked.extract(&fast).unwrap();
+        let layout = checked.layout(&sk).unwrap();
+        // The velocity block starts after the angles; that channel is angle 6.
+        let k = layout.angle_dims() + 6;
+        assert!((a.row(1)[k] - 0.1 * 300.0).abs() < 1e-3);
+        assert!((a.row(1)[k] - b.row(1)[k]).abs() < 1e-3);
+    }
+
+    #[test]
+    fn a_nonpositive_weight_is_rejected_by_check() {
+        let p = FeatureParams {
+            angle_weight: 0.0,
+            ..FeatureParams::default()
+        };
+        assert!(matches!(p.check(), Err(FeatureError::InvalidWeight { .. })));
+        let p = FeatureParams {
+            velocities: true,
+            velocity_weight: f64::NAN,
+            ..FeatureParams::default()
+        };
+        assert!(p.check().is_err());
+        let json = serde_json::to_string(&FeatureParams::default()).unwrap();
+        let back: FeatureParams = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, FeatureParams::default());
+    }
+}

@@ -5,6 +5,7 @@
 pub mod bvh;
 pub mod cluster;
 pub mod embed;
+pub mod eval;
 pub mod features;
 pub mod hmm;
 pub mod matrix;

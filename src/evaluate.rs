@@ -180,7 +180,16 @@ impl MethodRegistry {
 /// e.g. `r.add_retriever(Box::new(pipeline::Method::new("default", ..)))`
 /// and `r.add_classifiers("le", (1..=6).map(..).collect())`.
 pub fn registry() -> MethodRegistry {
-    MethodRegistry::baselines()
+    use crate::core::index::methods::{HmmClassifier, PipelineRetriever};
+    use crate::core::index::settings::EmbeddingMethod;
+    let mut r = MethodRegistry::baselines();
+    for m in PipelineRetriever::standard() {
+        r.add_retriever(Box::new(m));
+    }
+    r.add_classifiers("le", HmmClassifier::family("le", EmbeddingMethod::Laplacian));
+    r.add_classifiers("pca", HmmClassifier::family("pca", EmbeddingMethod::Pca));
+    r.add_classifiers("mds", HmmClassifier::family("mds", EmbeddingMethod::Mds));
+    r
 }
 
 /// Runs `opts` with every method of [`registry`], printing to stdout.

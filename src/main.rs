@@ -17,6 +17,36 @@ struct Cli {
 enum Command {
     /// Run the HTTP service.
     Serve(ServeArgs),
+    /// Measure retrieval quality and recognition rate on a labelled folder of BVH files.
+    Eval(EvalArgs),
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Folder of .bvh files (read in file-name order).
+    dir: std::path::PathBuf,
+    /// 1-based `_`-separated field of the file name holding the label.
+    #[arg(long, required_unless_present = "label_regex")]
+    label_field: Option<usize>,
+    /// A regular expression whose one capture group is the label.
+    #[arg(long, conflicts_with = "label_field")]
+    label_regex: Option<String>,
+    /// 1-based field holding the fine label (e.g. the style), for p10_fine and cross-style figures.
+    #[arg(long)]
+    fine_label_field: Option<usize>,
+    /// Methods to run, comma separated (default: all): default, paper, pca, mds, dtw, descriptor, le, ...
+    #[arg(long, value_delimiter = ',')]
+    methods: Vec<String>,
+    #[arg(long, default_value_t = 5)]
+    folds: usize,
+    /// Evaluate a stratified subset of this many queries.
+    #[arg(long)]
+    max_queries: Option<usize>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Also write the figures as JSON to this file.
+    #[arg(long)]
+    json: Option<std::path::PathBuf>,
 }
 
 fn init_tracing() {
@@ -27,6 +57,26 @@ fn init_tracing() {
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Eval(a) => {
+            let opts = motiondb::evaluate::EvalOptions {
+                dir: a.dir,
+                label_field: a.label_field,
+                label_regex: a.label_regex,
+                fine_label_field: a.fine_label_field,
+                methods: a.methods,
+                folds: a.folds,
+                max_queries: a.max_queries,
+                seed: a.seed,
+                json: a.json,
+            };
+            match motiondb::evaluate::run(&opts) {
+                Ok(_) => std::process::ExitCode::SUCCESS,
+                Err(e) => {
+                    eprintln!("motiondb eval: {e}");
+                    std::process::ExitCode::FAILURE
+                }
+            }
+        }
         Command::Serve(args) => {
             init_tracing();
             let config = match args.check() {

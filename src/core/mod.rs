@@ -8,6 +8,8 @@ pub mod embed;
 pub mod eval;
 pub mod features;
 pub mod hmm;
+pub mod index;
 pub mod matrix;
+pub mod seqdist;
 pub mod sets;
 pub mod strings;

@@ -11,7 +11,6 @@
 //! data on disk. Multi-key writes are one sled transaction, so a crash
 //! leaves either all of a write or none of it.
 
-mod codec;
 mod keys;
 pub mod migrations;
 
@@ -23,6 +22,7 @@ use sled::Transactional;
 use crate::core::bvh::{Channel, Clip, Joint, Skeleton, SkeletonDifference};
 use keys::*;
 
+use crate::core::bvh::binary as codec;
 pub use codec::CodecError;
 
 #[derive(Debug, thiserror::Error)]

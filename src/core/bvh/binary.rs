@@ -1,8 +1,9 @@
-//! The binary form of a parsed clip, stored beside the original bytes so an
-//! index rebuild never re-parses BVH text. Versioned, little-endian, and
-//! decoded with bounds checks: a damaged value is an error, never a panic.
+//! The binary form of a parsed clip: the store keeps it beside the original
+//! bytes so an index rebuild never re-parses BVH text, and an index keeps
+//! its skeleton in it. Versioned, little-endian, and decoded with bounds
+//! checks: a damaged value is an error, never a panic.
 
-use crate::core::bvh::{Channel, Clip, Joint, Skeleton};
+use super::{Channel, Clip, Joint, Skeleton};
 
 const MAGIC: &[u8; 4] = b"MDBC";
 const VERSION: u8 = 1;

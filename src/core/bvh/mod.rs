@@ -1,6 +1,7 @@
 //! BVH: the data model, parser, writer, skeleton fingerprint and forward
 //! kinematics. Pure: bytes in, values out; nothing here performs IO.
 
+pub mod binary;
 mod error;
 pub mod fk;
 mod model;

@@ -1,0 +1,522 @@
+//! Distances from many frames to a fixed set of landmarks: the hot loop of
+//! the stage (kNN among landmarks is `m^2 d`, the Nystrom extension of every
+//! frame is `n m d`). Owns the metric arithmetic and nearest-landmark search;
+//! knows nothing of graphs or eigenvectors.
+//!
+//! SqEuclidean uses `||x||^2 + ||l||^2 - 2 x.l` with nalgebra's gemm (which
+//! calls matrixmultiply's blocked kernels) on blocks of `BLOCK` query rows,
+//! blocks in parallel with rayon. Both sides are centred on the landmark mean
+//! first: distances do not change, and the cancellation error of the trick
+//! shrinks with the norms. WrappedDegrees is a plain loop, run across
+//! landmarks so that it vectorises.
+//!
+//! Nearest-landmark search screens in single precision (twice the
+//! throughput): the `k + 8` best candidates by the f32 score are re-ranked by
+//! their exact f64 distance, which is also what is handed on (kernel weights,
+//! kernel width). A true neighbour could only be missed if f32 rounding
+//! (about `1e-7` of the squared norms) moved it past 8 others, i.e. among
+//! distances equal to that precision, where the choice does not matter. Full
+//! distance rows (`map_blocks`, for MDS) are f64. Each output row depends
+//! only on its own input row, and block sizes depend only on the input, so
+//! results do not depend on the number of threads.
+
+use std::ops::{AddAssign, Mul, Sub};
+
+use nalgebra::{DMatrixView, DMatrixViewMut};
+use rayon::prelude::*;
+
+use super::params::Metric;
+use crate::core::matrix::{Rows, sq_dist};
+
+/// Query rows per gemm call: large enough to amortise matrixmultiply's
+/// packing of the landmark matrix, small enough that the `(BLOCK, m)`
+/// distance block stays near L2.
+const BLOCK: usize = 128;
+
+/// Rows per block for `n` queries: `BLOCK`, except that a small batch (a
+/// query clip) is split in two so both cores work on it. A function of `n`
+/// only, never of the thread count; and each output row depends on its own
+/// query row alone, whatever the blocking.
+fn block_rows(n: usize) -> usize {
+    if n >= 2 * BLOCK {
+        BLOCK
+    } else {
+        n.div_ceil(2).max(1)
+    }
+}
+
+/// Landmarks per tile of the wrapped-degrees loop: the tile's `(TILE, d)`
+/// slice stays in L2 while a whole query block streams over it.
+const TILE: usize = 256;
+
+/// The landmarks, prepared for distance queries.
+#[derive(Clone)]
+pub(super) struct LandmarkIndex {
+    metric: Metric,
+    /// (m, n_dims) as given.
+    points: Rows,
+    /// Column-major `(m, n_dims)`: the rows centred on `mean` (SqEuclidean)
+    /// or reduced to [0, 360) (WrappedDegrees). Column-major so that one
+    /// feature of consecutive landmarks is contiguous: the wrapped loop then
+    /// vectorises across landmarks instead of reducing across features.
+    prepared: Vec<f64>,
+    /// (m): squared norms of the centred rows (SqEuclidean only).
+    norms: Vec<f64>,
+    /// (n_dims): the landmark mean (SqEuclidean only).
+    mean: Vec<f64>,
+    /// `prepared` and `norms` in f32, for the screening pass of `nearest`.
+    prepared32: Vec<f32>,
+    norms32: Vec<f32>,
+}
+
+/// The `k` nearest landmarks of each query row, nearest first, ties broken
+/// by the lower landmark index. Row-major `(n_queries, k)`.
+pub(super) struct Neighbours {
+    pub k: usize,
+    pub idx: Vec<usize>,
+    pub dist: Vec<f64>,
+}
+
+impl Neighbours {
+    pub fn row(&self, i: usize) -> (&[usize], &[f64]) {
+        (
+            &self.idx[i * self.k..(i + 1) * self.k],
+            &self.dist[i * self.k..(i + 1) * self.k],
+        )
+    }
+}
+
+/// An angle reduced to `[0, 360)`, so the wrapped difference needs no modulo.
+pub(super) fn reduce_degrees(a: f64) -> f64 {
+    let r = a.rem_euclid(360.0);
+    // rem_euclid of a tiny negative angle rounds to exactly 360.
+    if r >= 360.0 { 0.0 } else { r }
+}
+
+/// The metric between two raw rows.
+pub(super) fn distance(metric: Metric, a: &[f64], b: &[f64]) -> f64 {
+    match metric {
+        Metric::SqEuclidean => sq_dist(a, b),
+        Metric::WrappedDegrees => a
+            .iter()
+            .zip(b)
+            .map(|(&x, &y)| {
+                let t = (reduce_degrees(x) - reduce_degrees(y)).abs();
+                let t = t.min(360.0 - t);
+                t * t
+            })
+            .sum(),
+    }
+}
+
+impl LandmarkIndex {
+    /// `points`: (m, n_dims), m > 0, all finite (checked by the caller).
+    pub fn new(points: Rows, metric: Metric) -> Self {
+        let (m, d) = (points.rows(), points.cols());
+        let mut mean = vec![0.0; d];
+        let mut norms = Vec::new();
+        let prepared = match metric {
+            Metric::SqEuclidean => {
+                for row in points.iter() {
+                    for (s, &v) in mean.iter_mut().zip(row) {
+                        *s += v;
+                    }
+                }
+                let inv = 1.0 / m.max(1) as f64;
+                mean.iter_mut().for_each(|s| *s *= inv);
+                let mut prep = vec![0.0; m * d];
+                for (i, row) in points.iter().enumerate() {
+                    let mut nrm = 0.0;
+                    for (k, (v, mu)) in row.iter().zip(&mean).enumerate() {
+                        let c = v - mu;
+                        prep[i + k * m] = c;
+                        nrm += c * c;
+                    }
+                    norms.push(nrm);
+                }
+                prep
+            }
+            Metric::WrappedDegrees => {
+                let mut prep = vec![0.0; m * d];
+                for (i, row) in points.iter().enumerate() {
+                    for (k, &v) in row.iter().enumerate() {
+                        prep[i + k * m] = reduce_degrees(v);
+                    }
+                }
+                prep
+            }
+        };
+        let prepared32 = prepared.iter().map(|&v| v as f32).collect();
+        let norms32 = norms.iter().map(|&v| v as f32).collect();
+        Self {
+            metric,
+            points,
+            prepared,
+            norms,
+            mean,
+            prepared32,
+            norms32,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.points.rows()
+    }
+
+    pub fn n_dims(&self) -> usize {
+        self.points.cols()
+    }
+
+    pub fn metric(&self) -> Metric {
+        self.metric
+    }
+
+    pub fn points(&self) -> &Rows {
+        &self.points
+    }
+
+    /// Calls `f(first_row, block, out)` for consecutive blocks of `queries`
+    /// in parallel: `block` holds the block's raw rows `(n_rows, n_dims)`
+    /// and `out` its `(n_rows, out_cols)` slice of the returned buffer.
+    fn par_blocks<T, F>(&self, queries: &Rows, out_cols: usize, fill: T, f: F) -> Vec<T>
+    where
+        T: Clone + Send + Sync,
+        F: Fn(usize, &[f64], &mut [T]) + Sync,
+    {
+        let n = queries.rows();
+        let d = queries.cols();
+        let mut out = vec![fill; n * out_cols];
+        if n == 0 || out_cols == 0 {
+            return out;
+        }
+        let block_rows = block_rows(n);
+        out.par_chunks_mut(block_rows * out_cols)
+            .enumerate()
+            .for_each(|(b, out_block)| {
+                let start = b * block_rows;
+                let rows = out_block.len() / out_cols;
+                f(
+                    start,
+                    &queries.as_slice()[start * d..(start + rows) * d],
+                    out_block,
+                );
+            });
+        out
+    }
+
+    /// Calls `f(first_row, dists, out)` for consecutive blocks of `queries`,
+    /// in parallel: `dists` is the `(n_rows, m)` row-major block of
+    /// (approximate, clamped >= 0) distances to every landmark and `out` the
+    /// block's `(n_rows, out_cols)` slice of the returned buffer.
+    pub fn map_blocks<T, F>(&self, queries: &Rows, out_cols: usize, fill: T, f: F) -> Vec<T>
+    where
+        T: Clone + Send + Sync,
+        F: Fn(usize, &[f64], &mut [T]) + Sync,
+    {
+        self.par_blocks(queries, out_cols, fill, |start, block, out| {
+            let dists = self.distance_block(block, out.len() / out_cols);
+            f(start, &dists, out);
+        })
+    }
+
+    /// `(rows, m)` row-major single-precision scores `||l_j||^2 - 2 q.l_j`
+    /// (the squared distance less `||q||^2`, which does not change the
+    /// ranking within a row) for a block of raw query rows (SqEuclidean).
+    fn screen_block(&self, block: &[f64], rows: usize) -> Vec<f32> {
+        let (m, d) = (self.len(), self.n_dims());
+        let mut q = Vec::with_capacity(rows * d);
+        for row in block.chunks_exact(d) {
+            q.extend(row.iter().zip(&self.mean).map(|(v, mu)| (v - mu) as f32));
+        }
+        let mut out = vec![0.0f32; rows * m];
+        let l = DMatrixView::from_slice(&self.prepared32, m, d);
+        let qt = DMatrixView::from_slice(&q, d, rows);
+        DMatrixViewMut::from_slice(&mut out, m, rows).gemm(-2.0, &l, &qt, 0.0);
+        for row in out.chunks_exact_mut(m) {
+            row.iter_mut()
+                .zip(&self.norms32)
+                .for_each(|(v, &b)| *v += b);
+        }
+        out
+    }
+
+    /// `(rows, m)` row-major distances from `block` (`(rows, n_dims)` raw
+    /// query rows) to every landmark.
+    fn distance_block(&self, block: &[f64], rows: usize) -> Vec<f64> {
+        let (m, d) = (self.len(), self.n_dims());
+        let mut out = vec![0.0; rows * m];
+        match self.metric {
+            Metric::SqEuclidean => {
+                let mut q = block.to_vec();
+                let mut qn = Vec::with_capacity(rows);
+                for row in q.chunks_exact_mut(d) {
+                    for (v, mu) in row.iter_mut().zip(&self.mean) {
+                        *v -= mu;
+                    }
+                    qn.push(row.iter().map(|v| v * v).sum::<f64>());
+                }
+                // Row-major (rows, m) output is column-major G^T = L Q^T
+                // (m, rows): `prepared` holds L column-major (m, d) and the
+                // row-major query block is Q^T column-major (d, rows). All
+                // three are contiguous, which matrixmultiply wants (and which
+                // avoids nalgebra's strided small-matrix path).
+                let l = DMatrixView::from_slice(&self.prepared, m, d);
+                let qt = DMatrixView::from_slice(&q, d, rows);
+                let mut g = DMatrixViewMut::from_slice(&mut out, m, rows);
+                g.gemm(-2.0, &l, &qt, 0.0);
+                for (row, &a) in out.chunks_exact_mut(m).zip(&qn) {
+                    for (v, &b) in row.iter_mut().zip(&self.norms) {
+                        *v = (*v + a + b).max(0.0);
+                    }
+                }
+            }
+            Metric::WrappedDegrees => {
+                let q: Vec<f64> = block.iter().map(|&v| reduce_degrees(v)).collect();
+                wrapped_block(&self.prepared, m, &q, &mut out);
+            }
+        }
+        out
+    }
+
+    /// The `k` nearest landmarks of every query row (`k <= m`, or `m - 1`
+    /// when `exclude_self`), with exact distances. With `exclude_self`, query
+    /// row `i` is landmark `i` itself and is left out of its own list.
+    pub fn nearest(&self, queries: &Rows, k: usize, exclude_self: bool) -> Neighbours {
+        let m = self.len();
+        let others = if exclude_self { m.saturating_sub(1) } else { m };
+        let k = k.min(others);
+        if k == 0 {
+            return Neighbours {
+                k,
+                idx: vec![],
+                dist: vec![],
+            };
+        }
+        // Candidates re-ranked exactly: a margin for the f32 screen.
+        let cand = (k + 8).min(others);
+        let d = self.n_dims();
+        let pairs = self.par_blocks(queries, k, (0usize, 0.0f64), |start, block, out| {
+            let rows = out.len() / k;
+            let mut idx = vec![0usize; cand];
+            let mut exact: Vec<(usize, f64)> = Vec::with_capacity(cand);
+            let mut finish = |r: usize, found: usize, idx: &[usize], orow: &mut [(usize, f64)]| {
+                let qrow = &block[r * d..(r + 1) * d];
+                exact.clear();
+                exact.extend(
+                    idx[..found]
+                        .iter()
+                        .map(|&j| (j, distance(self.metric, qrow, self.points.row(j)))),
+                );
+                exact.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+                for (o, e) in orow.iter_mut().zip(&exact) {
+                    *o = *e;
+                }
+            };
+            match self.metric {
+                Metric::SqEuclidean => {
+                    let scores = self.screen_block(block, rows);
+                    let mut val = vec![0.0f32; cand];
+                    for (r, (srow, orow)) in scores
+                        .chunks_exact(m)
+                        .zip(out.chunks_exact_mut(k))
+                        .enumerate()
+                    {
+                        let skip = if exclude_self { start + r } else { usize::MAX };
+                        let found = smallest_k(srow, cand, skip, &mut idx, &mut val);
+                        finish(r, found, &idx, orow);
+                    }
+                }
+                Metric::WrappedDegrees => {
+                    let q: Vec<f32> = block.iter().map(|&v| reduce_degrees(v) as f32).collect();
+                    let mut scores = vec![0.0f32; rows * m];
+                    wrapped_block(&self.prepared32, m, &q, &mut scores);
+                    let mut val = vec![0.0f32; cand];
+                    for (r, (srow, orow)) in scores
+                        .chunks_exact(m)
+                        .zip(out.chunks_exact_mut(k))
+                        .enumerate()
+                    {
+                        let skip = if exclude_self { start + r } else { usize::MAX };
+                        let found = smallest_k(srow, cand, skip, &mut idx, &mut val);
+                        finish(r, found, &idx, orow);
+                    }
+                }
+            }
+        });
+        let (idx, dist) = pairs.into_iter().unzip();
+        Neighbours { k, idx, dist }
+    }
+}
+
+/// Wrapped-degree distances `(rows, m)` row-major from reduced query rows
+/// `q` `(rows, d)` to reduced landmarks `prepared` (column-major `(m, d)`).
+/// Terms are added feature by feature, `k = 0..d`, the order `distance`
+/// uses, so in f64 both give identical values. The loop runs across
+/// landmarks, which vectorises; tiles keep a landmark slice in L2.
+fn wrapped_block<T>(prepared: &[T], m: usize, q: &[T], out: &mut [T])
+where
+    T: Copy + PartialOrd + Sub<Output = T> + Mul<Output = T> + AddAssign + From<f32>,
+{
+    let Some(d) = prepared.len().checked_div(m) else {
+        return;
+    };
+    let full = T::from(360.0);
+    for t0 in (0..m).step_by(TILE) {
+        let t1 = (t0 + TILE).min(m);
+        for (qrow, orow) in q.chunks_exact(d).zip(out.chunks_exact_mut(m)) {
+            let o = &mut orow[t0..t1];
+            for (k, &x) in qrow.iter().enumerate() {
+                let col = &prepared[k * m + t0..k * m + t1];
+                for (acc, &y) in o.iter_mut().zip(col) {
+                    let t = if x > y { x - y } else { y - x };
+                    let u = full - t;
+                    let w = if t < u { t } else { u };
+                    *acc += w * w;
+                }
+            }
+        }
+    }
+}
+
+/// Writes the indices and values of the `k` smallest entries of `row`
+/// (skipping index `skip`) into `idx`/`dist`, ascending, earlier index first
+/// on ties; returns how many were found (`k` unless the row is too short).
+/// Runs of 8 whose minimum cannot enter the list are skipped after one
+/// branch-free minimum: once the list has filled, that is most of them.
+fn smallest_k<T: PartialOrd + Copy>(
+    row: &[T],
+    k: usize,
+    skip: usize,
+    idx: &mut [usize],
+    dist: &mut [T],
+) -> usize {
+    let mut len = 0usize;
+    let chunks = row.chunks_exact(8);
+    let tail = chunks.remainder();
+    for (c, chunk) in chunks.enumerate() {
+        if len == k {
+            let low = chunk
+                .iter()
+                .copied()
+                .fold(chunk[0], |a, b| if b < a { b } else { a });
+            if low >= dist[k - 1] {
+                continue;
+            }
+        }
+        for (t, &d) in chunk.iter().enumerate() {
+            insert(c * 8 + t, d, skip, k, &mut len, idx, dist);
+        }
+    }
+    let base = row.len() - tail.len();
+    for (t, &d) in tail.iter().enumerate() {
+        insert(base + t, d, skip, k, &mut len, idx, dist);
+    }
+    len
+}
+
+/// One step of `smallest_k`: inserts `(j, d)` into the sorted list of `len`
+/// (at most `k`) entries if it belongs there.
+fn insert<T: PartialOrd + Copy>(
+    j: usize,
+    d: T,
+    skip: usize,
+    k: usize,
+    len: &mut usize,
+    idx: &mut [usize],
+    dist: &mut [T],
+) {
+    if j == skip || (*len == k && d >= dist[k - 1]) {
+        return;
+    }
+    // Strict `<` keeps the earlier index first among equals.
+    let mut pos = if *len < k { *len } else { k - 1 };
+    while pos > 0 && d < dist[pos - 1] {
+        dist[pos] = dist[pos - 1];
+        idx[pos] = idx[pos - 1];
+        pos -= 1;
+    }
+    dist[pos] = d;
+    idx[pos] = j;
+    if *len < k {
+        *len += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn random_rows(n: usize, d: usize, seed: u64, scale: f64, offset: f64) -> Rows {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        Rows::new(
+            (0..n * d)
+                .map(|_| offset + scale * rng.r#gen::<f64>())
+                .collect(),
+            d,
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn gemm_distances_agree_with_the_direct_formula_even_far_from_the_origin() {
+        let lm = random_rows(300, 17, 1, 2.0, 1000.0);
+        let q = random_rows(257, 17, 2, 2.0, 1000.0);
+        let index = LandmarkIndex::new(lm.clone(), Metric::SqEuclidean);
+        let m = lm.rows();
+        let all = index.map_blocks(&q, m, 0.0, |_, d, out| out.copy_from_slice(d));
+        for i in 0..q.rows() {
+            for j in 0..m {
+                let exact = sq_dist(q.row(i), lm.row(j));
+                assert!((all[i * m + j] - exact).abs() <= 1e-9 * (1.0 + exact));
+            }
+        }
+    }
+
+    #[test]
+    fn nearest_landmarks_match_a_brute_force_search() {
+        for metric in [Metric::SqEuclidean, Metric::WrappedDegrees] {
+            let lm = random_rows(200, 5, 3, 400.0, -20.0);
+            let q = random_rows(150, 5, 4, 400.0, -20.0);
+            let index = LandmarkIndex::new(lm.clone(), metric);
+            let nb = index.nearest(&q, 7, false);
+            for i in 0..q.rows() {
+                let mut all: Vec<(f64, usize)> = (0..lm.rows())
+                    .map(|j| (distance(metric, q.row(i), lm.row(j)), j))
+                    .collect();
+                all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                let (idx, dist) = nb.row(i);
+                for t in 0..7 {
+                    assert_eq!(idx[t], all[t].1);
+                    assert_eq!(dist[t], all[t].0);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_landmark_is_left_out_of_its_own_neighbour_list() {
+        let lm = random_rows(50, 3, 5, 1.0, 0.0);
+        let index = LandmarkIndex::new(lm.clone(), Metric::SqEuclidean);
+        let nb = index.nearest(&lm, 60, true);
+        assert_eq!(nb.k, 49);
+        for i in 0..50 {
+            assert!(!nb.row(i).0.contains(&i));
+        }
+    }
+
+    #[test]
+    fn wrapped_degrees_treat_359_and_minus_1_and_1_as_neighbours() {
+        let d = distance(
+            Metric::WrappedDegrees,
+            &[359.0, -1.0, 720.0],
+            &[1.0, 1.0, 0.0],
+        );
+        assert!((d - 8.0).abs() < 1e-9);
+        assert_eq!(
+            distance(Metric::WrappedDegrees, &[10.0], &[190.0]),
+            180.0 * 180.0
+        );
+    }
+}

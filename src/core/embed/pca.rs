@@ -1,0 +1,113 @@
+//! PCA behind the embedding interface (the paper's linear baseline): mean
+//! and covariance of the landmarks, the top `dims` eigenvectors by nalgebra's
+//! dense `SymmetricEigen` (the covariance is only `n_dims` square), and the
+//! linear projection `(x - mean) E` as the extension, exact for landmarks
+//! and every other frame alike. Coordinates keep their natural units
+//! (variance along axis `k` = eigenvalue `k`), so Euclidean distances in the
+//! embedding approximate those of the features. Signs: the largest-magnitude
+//! entry of each axis is positive.
+
+use nalgebra::{DMatrix, DMatrixView};
+use rayon::prelude::*;
+
+use super::{EmbedError, EmbedStats};
+use crate::core::matrix::Rows;
+
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct Pca {
+    /// (n_dims)
+    pub mean: Vec<f64>,
+    /// (dims, n_dims): one unit axis per row.
+    pub components: Rows,
+}
+
+/// `landmarks`: (m, n_dims), m >= 2, dims <= n_dims (checked by the caller).
+pub(super) fn fit(landmarks: &Rows, dims: usize) -> Result<(Pca, EmbedStats), EmbedError> {
+    let (m, d) = (landmarks.rows(), landmarks.cols());
+    let mut mean = vec![0.0; d];
+    for row in landmarks.iter() {
+        mean.iter_mut().zip(row).for_each(|(s, v)| *s += v);
+    }
+    mean.iter_mut().for_each(|s| *s /= m as f64);
+    let mut centred = landmarks.as_slice().to_vec();
+    for row in centred.chunks_exact_mut(d) {
+        row.iter_mut().zip(&mean).for_each(|(v, mu)| *v -= mu);
+    }
+    // The row-major (m, d) buffer read column-major is X^T (d, m).
+    let xt = DMatrixView::from_slice(&centred, d, m);
+    let mut cov = DMatrix::<f64>::zeros(d, d);
+    cov.gemm(1.0 / (m - 1) as f64, &xt, &xt.transpose(), 0.0);
+    let cov = (&cov + cov.transpose()) * 0.5;
+    let eig = cov.clone().symmetric_eigen();
+    let mut order: Vec<usize> = (0..d).collect();
+    order.sort_by(|&a, &b| {
+        eig.eigenvalues[b]
+            .total_cmp(&eig.eigenvalues[a])
+            .then(a.cmp(&b))
+    });
+
+    let mut components = Vec::with_capacity(dims * d);
+    let mut eigenvalues = Vec::with_capacity(dims);
+    let mut residuals = Vec::with_capacity(dims);
+    for &i in order.iter().take(dims) {
+        let mut e: Vec<f64> = eig.eigenvectors.column(i).iter().copied().collect();
+        let peak = e
+            .iter()
+            .fold(0.0f64, |a, &b| if b.abs() > a.abs() { b } else { a });
+        if peak < 0.0 {
+            e.iter_mut().for_each(|v| *v = -*v);
+        }
+        let lambda = eig.eigenvalues[i];
+        let ce = &cov * DMatrixView::from_slice(&e, d, 1);
+        residuals.push(
+            ce.iter()
+                .zip(&e)
+                .map(|(a, b)| (a - lambda * b).powi(2))
+                .sum::<f64>()
+                .sqrt(),
+        );
+        eigenvalues.push(lambda);
+        components.extend(e);
+    }
+    let components = Rows::new(components, d)?;
+    let mut orthogonality = 0.0f64;
+    for a in 0..dims {
+        for b in 0..dims {
+            let dot: f64 = components
+                .row(a)
+                .iter()
+                .zip(components.row(b))
+                .map(|(x, y)| x * y)
+                .sum();
+            orthogonality = orthogonality.max((dot - if a == b { 1.0 } else { 0.0 }).abs());
+        }
+    }
+    let stats = EmbedStats {
+        landmarks: m,
+        components: 1,
+        eigenvalues,
+        residuals,
+        orthogonality,
+        ..EmbedStats::default()
+    };
+    Ok((Pca { mean, components }, stats))
+}
+
+/// `queries` (n, n_dims) -> (n, dims) row-major.
+pub(super) fn project(pca: &Pca, queries: &Rows) -> Vec<f64> {
+    let dims = pca.components.rows();
+    let mut out = vec![0.0; queries.rows() * dims];
+    out.par_chunks_mut(dims)
+        .zip(queries.as_slice().par_chunks(queries.cols()))
+        .for_each(|(y, x)| {
+            for (yk, axis) in y.iter_mut().zip(pca.components.iter()) {
+                *yk = x
+                    .iter()
+                    .zip(&pca.mean)
+                    .zip(axis)
+                    .map(|((v, mu), e)| (v - mu) * e)
+                    .sum();
+            }
+        });
+    out
+}

@@ -1,0 +1,223 @@
+//! The stored form of an index: versioned little-endian sections, decoded
+//! with bounds checks so damaged bytes are an error, never a panic.
+
+use super::{BuildStats, Index, IndexError, IndexSettings, mix};
+use crate::core::bvh::binary::{decode_clip, encode_clip};
+use crate::core::bvh::{Clip, Skeleton};
+use crate::core::embed::Embedding;
+use crate::core::hmm::GaussianHmm;
+use crate::core::matrix::Rows;
+use crate::core::sets::MotionSet;
+use crate::core::strings::{CostModel, MotionString};
+
+const MAGIC: &[u8; 4] = b"MDBI";
+const VERSION: u8 = 1;
+
+struct Writer(Vec<u8>);
+
+impl Writer {
+    fn u32(&mut self, v: u32) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn u64(&mut self, v: u64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn usize(&mut self, v: usize) {
+        self.u64(v as u64);
+    }
+    fn f64(&mut self, v: f64) {
+        self.0.extend_from_slice(&v.to_le_bytes());
+    }
+    fn bytes(&mut self, b: &[u8]) {
+        self.usize(b.len());
+        self.0.extend_from_slice(b);
+    }
+    fn rows(&mut self, r: &Rows) {
+        self.usize(r.rows());
+        self.usize(r.cols());
+        for v in r.as_slice() {
+            self.f64(*v);
+        }
+    }
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    pos: usize,
+}
+
+fn corrupt(what: &str) -> IndexError {
+    IndexError::Corrupt(what.to_owned())
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], IndexError> {
+        if n > self.b.len() - self.pos {
+            return Err(corrupt("truncated"));
+        }
+        let s = &self.b[self.pos..self.pos + n];
+        self.pos += n;
+        Ok(s)
+    }
+    fn u32(&mut self) -> Result<u32, IndexError> {
+        let mut a = [0u8; 4];
+        a.copy_from_slice(self.take(4)?);
+        Ok(u32::from_le_bytes(a))
+    }
+    fn u64(&mut self) -> Result<u64, IndexError> {
+        let mut a = [0u8; 8];
+        a.copy_from_slice(self.take(8)?);
+        Ok(u64::from_le_bytes(a))
+    }
+    /// A count, refused when `unit`-byte items of that count cannot fit in
+    /// what is left (so a damaged count never drives an allocation).
+    fn count(&mut self, unit: usize) -> Result<usize, IndexError> {
+        let n = usize::try_from(self.u64()?).map_err(|_| corrupt("count"))?;
+        if n.checked_mul(unit.max(1)).is_none_or(|b| b > self.b.len() - self.pos) {
+            return Err(corrupt("count larger than the data"));
+        }
+        Ok(n)
+    }
+    fn f64(&mut self) -> Result<f64, IndexError> {
+        Ok(f64::from_bits(self.u64()?))
+    }
+    fn bytes(&mut self) -> Result<&'a [u8], IndexError> {
+        let n = self.count(1)?;
+        self.take(n)
+    }
+    fn rows(&mut self) -> Result<Rows, IndexError> {
+        let rows = self.count(0)?;
+        let cols = self.count(0)?;
+        let n = rows.checked_mul(cols).ok_or_else(|| corrupt("matrix size"))?;
+        if n.checked_mul(8).is_none_or(|b| b > self.b.len() - self.pos) {
+            return Err(corrupt("matrix larger than the data"));
+        }
+        let data = (0..n).map(|_| self.f64()).collect::<Result<Vec<_>, _>>()?;
+        Rows::new(data, cols).map_err(|e| IndexError::Corrupt(e.to_string()))
+    }
+}
+
+pub fn encode(ix: &Index) -> Vec<u8> {
+    let mut w = Writer(Vec::with_capacity(ix.coords.as_slice().len() * 8 + (1 << 16)));
+    w.0.extend_from_slice(MAGIC);
+    w.0.push(VERSION);
+    w.bytes(&serde_json::to_vec(&ix.settings).unwrap_or_default());
+    let skeleton_only = Clip { skeleton: ix.skeleton.clone(), frame_time: 1.0, motion: Vec::new(), frames: 0 };
+    w.bytes(&encode_clip(&skeleton_only));
+    w.bytes(&ix.embedding.to_bytes());
+    w.rows(&ix.centres);
+    w.rows(&ix.coords);
+    w.usize(ix.clip_start.len());
+    for &s in &ix.clip_start {
+        w.usize(s);
+    }
+    w.usize(ix.strings.len());
+    for s in &ix.strings {
+        w.usize(s.symbols().len());
+        for &c in s.symbols() {
+            w.u32(c);
+        }
+    }
+    w.usize(ix.sets.len());
+    for s in &ix.sets {
+        w.usize(s.medoid);
+        w.usize(s.members.len());
+        for &m in &s.members {
+            w.usize(m);
+        }
+    }
+    w.usize(ix.hmms.len());
+    for h in &ix.hmms {
+        w.bytes(&h.to_bytes());
+    }
+    let st = &ix.stats;
+    for v in [st.clips, st.frames, st.landmarks, st.clusters, st.sets] {
+        w.usize(v);
+    }
+    w.usize(st.seconds.len());
+    for (name, s) in &st.seconds {
+        w.bytes(name.as_bytes());
+        w.f64(*s);
+    }
+    w.0
+}
+
+pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
+    let mut r = Reader { b: bytes, pos: 0 };
+    if r.take(4)? != MAGIC {
+        return Err(corrupt("not an index"));
+    }
+    if r.take(1)?[0] != VERSION {
+        return Err(corrupt("unknown index version"));
+    }
+    let settings: IndexSettings = serde_json::from_slice(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    let checked = settings.check().map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    let skeleton: Skeleton = decode_clip(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))?.skeleton;
+    let layout = checked.features.layout(&skeleton).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    let embedding = Embedding::from_bytes(r.bytes()?)?;
+    let centres = r.rows()?;
+    let coords = r.rows()?;
+    let n_start = r.count(8)?;
+    let clip_start = (0..n_start).map(|_| r.count(0)).collect::<Result<Vec<_>, _>>()?;
+    let n_clips = r.count(8)?;
+    let mut strings = Vec::with_capacity(n_clips);
+    for _ in 0..n_clips {
+        let n = r.count(4)?;
+        let symbols = (0..n).map(|_| r.u32()).collect::<Result<Vec<_>, _>>()?;
+        strings.push(MotionString::from_symbols(&symbols));
+    }
+    let n_sets = r.count(16)?;
+    let mut sets = Vec::with_capacity(n_sets);
+    for _ in 0..n_sets {
+        let medoid = r.count(0)?;
+        let n = r.count(8)?;
+        let members = (0..n).map(|_| r.count(0)).collect::<Result<Vec<_>, _>>()?;
+        sets.push(MotionSet { members, medoid });
+    }
+    let n_hmms = r.count(8)?;
+    let hmms = (0..n_hmms).map(|_| GaussianHmm::from_bytes(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))).collect::<Result<Vec<_>, _>>()?;
+    let mut v = [0usize; 5];
+    for slot in &mut v {
+        *slot = r.count(0)?;
+    }
+    let n_sec = r.count(16)?;
+    let mut seconds = Vec::with_capacity(n_sec);
+    for _ in 0..n_sec {
+        let name = std::str::from_utf8(r.bytes()?).map_err(|_| corrupt("stage name"))?;
+        let s = r.f64()?;
+        let known = ["features", "embedding", "clustering", "strings", "sets", "hmms"].into_iter().find(|k| *k == name).ok_or_else(|| corrupt("stage name"))?;
+        seconds.push((known, s));
+    }
+    // Cross-checks, so a query never indexes out of bounds.
+    let consistent = clip_start.len() == n_clips + 1
+        && clip_start.windows(2).all(|w| w[0] <= w[1])
+        && clip_start.last() == Some(&coords.rows())
+        && hmms.len() == sets.len()
+        && sets.iter().all(|s| !s.members.is_empty() && s.members.iter().all(|&m| m < n_clips))
+        && strings.iter().all(|s| s.symbols().iter().all(|&c| (c as usize) < centres.rows()))
+        && centres.cols() == coords.cols()
+        && embedding.dims() == coords.cols()
+        && hmms.iter().all(|h| h.dims() == coords.cols());
+    if !consistent {
+        return Err(corrupt("sections disagree"));
+    }
+    let costs = CostModel::new(&centres).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    let priority = (0..n_clips as u64).map(|i| mix(settings.seed, i)).collect();
+    let stats = BuildStats { clips: v[0], frames: v[1], landmarks: v[2], clusters: v[3], sets: v[4], seconds };
+    Ok(Index {
+        features: checked.features,
+        settings,
+        skeleton,
+        layout,
+        embedding,
+        centres,
+        costs,
+        coords,
+        clip_start,
+        strings,
+        sets,
+        hmms,
+        priority,
+        stats,
+    })
+}

@@ -1,0 +1,424 @@
+//! The index of a collection: every pipeline stage run over all of its
+//! clips, and the query that ranks motion sets and clips for a new clip.
+//!
+//! build: clips -> pose features `(n_frames, n_dims)` -> embedding fitted on
+//! landmarks, every frame extended `(n_frames, dims)` -> CLARA pose clusters
+//! -> one motion string per clip -> weighted-Levenshtein matrix `(n_clips,
+//! n_clips)` -> motion sets -> one Gaussian HMM per set.
+//!
+//! query: clip -> features -> embedded frames -> motion string -> every
+//! set's HMM score (log-likelihood per frame) -> sets ranked by score, each
+//! set's members ranked by weighted Levenshtein distance -> the flat list of
+//! clips in that order without repeats, whose head is re-ranked by DTW over
+//! the embedded sequences when the settings ask for it.
+//!
+//! Pure: no IO. Deterministic for a given seed and clip order. Ties are
+//! broken by a seeded priority per clip, never by clip order (clips are
+//! often stored in label order, and order-based ties inflate precision).
+
+mod codec;
+pub mod methods;
+pub mod settings;
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use crate::core::bvh::{Clip, Skeleton};
+use crate::core::cluster::{self, ClusterError};
+use crate::core::embed::{self, EmbedError, Embedding};
+use crate::core::features::{CheckedFeatureParams, FeatureError, FeatureLayout};
+use crate::core::hmm::{self, GaussianHmm, HmmError, HmmParams};
+use crate::core::matrix::Rows;
+use crate::core::sets::{self, MotionSet, SetError};
+use crate::core::strings::{self, CostModel, MotionString, StringError};
+
+pub use settings::{CheckedSettings, IndexSettings, Preset, SettingsError};
+
+#[derive(Debug, thiserror::Error)]
+pub enum IndexError {
+    #[error("an index needs at least {min} clips, got {got}")]
+    TooFewClips { min: usize, got: usize },
+    #[error("clip {clip}: {source}")]
+    Features { clip: usize, source: FeatureError },
+    #[error("embedding: {0}")]
+    Embed(#[from] EmbedError),
+    #[error("pose clusters: {0}")]
+    Cluster(#[from] ClusterError),
+    #[error("motion strings: {0}")]
+    Strings(#[from] StringError),
+    #[error("motion sets: {0}")]
+    Sets(#[from] SetError),
+    #[error("HMM of set {set}: {source}")]
+    Hmm { set: usize, source: HmmError },
+    #[error("the query's skeleton differs from the index's: {0}")]
+    Skeleton(String),
+    #[error("query: {0}")]
+    Query(String),
+    #[error("stored index is damaged: {0}")]
+    Corrupt(String),
+}
+
+/// The stages of a build, for progress reports.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Stage {
+    Features,
+    Embedding,
+    Clustering,
+    Strings,
+    Sets,
+    Hmms,
+}
+
+impl Stage {
+    pub fn name(self) -> &'static str {
+        match self {
+            Stage::Features => "features",
+            Stage::Embedding => "embedding",
+            Stage::Clustering => "clustering",
+            Stage::Strings => "strings",
+            Stage::Sets => "sets",
+            Stage::Hmms => "hmms",
+        }
+    }
+
+    /// Where the stage starts on a 0..1 progress bar (by typical cost).
+    fn start(self) -> f64 {
+        match self {
+            Stage::Features => 0.0,
+            Stage::Embedding => 0.15,
+            Stage::Clustering => 0.55,
+            Stage::Strings => 0.7,
+            Stage::Sets => 0.75,
+            Stage::Hmms => 0.8,
+        }
+    }
+}
+
+/// Seconds spent in each stage of a build, and what it produced.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BuildStats {
+    pub clips: usize,
+    pub frames: usize,
+    pub landmarks: usize,
+    pub clusters: usize,
+    pub sets: usize,
+    pub seconds: Vec<(&'static str, f64)>,
+}
+
+/// A built index. Clip `i` is the `i`-th clip given to `build`.
+pub struct Index {
+    settings: IndexSettings,
+    features: CheckedFeatureParams,
+    /// The skeleton of the clips (the first clip's offsets).
+    skeleton: Skeleton,
+    layout: FeatureLayout,
+    embedding: Embedding,
+    /// `(k, dims)` pose cluster centres (the CLARA medoids).
+    centres: Rows,
+    costs: CostModel,
+    /// `(n_frames, dims)` every clip's embedded frames, clip after clip.
+    coords: Rows,
+    /// `clip_start[i]..clip_start[i + 1]` are clip i's rows of `coords`.
+    clip_start: Vec<usize>,
+    strings: Vec<MotionString>,
+    sets: Vec<MotionSet>,
+    hmms: Vec<GaussianHmm>,
+    /// Tie-breaking priority per clip (seeded, distinct).
+    priority: Vec<u64>,
+    stats: BuildStats,
+}
+
+/// One ranked motion set of an answer.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SetHit {
+    pub set: usize,
+    /// The set HMM's log-likelihood per frame of the query.
+    pub score: f64,
+    /// Members (clip index, weighted Levenshtein distance), nearest first.
+    pub members: Vec<(usize, f64)>,
+}
+
+/// One clip of the flat ranking.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClipHit {
+    pub clip: usize,
+    /// The best-ranked set that brought the clip in.
+    pub set: usize,
+    /// Weighted Levenshtein distance of the motion strings.
+    pub distance: f64,
+    /// DTW distance of the embedded sequences, for re-ranked clips.
+    pub dtw: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Answer {
+    pub frames: usize,
+    pub string: Vec<u32>,
+    /// `(frames, dims)` the query's embedded frames.
+    pub coords: Rows,
+    /// Every set, best score first.
+    pub sets: Vec<SetHit>,
+    /// Every clip once, best first.
+    pub clips: Vec<ClipHit>,
+}
+
+/// The fewest clips an index can be built from.
+pub const MIN_CLIPS: usize = 2;
+
+/// A splitmix64 step: spreads a seed and an index into a tie priority.
+fn mix(seed: u64, i: u64) -> u64 {
+    let mut z = seed ^ i.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Builds the index of `clips` (one skeleton). `progress(stage, fraction)`
+/// is called as stages start and finish.
+pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Stage, f64) + Sync)) -> Result<Index, IndexError> {
+    if clips.len() < MIN_CLIPS {
+        return Err(IndexError::TooFewClips { min: MIN_CLIPS, got: clips.len() });
+    }
+    let mut seconds = Vec::new();
+    let mut timer = Instant::now();
+    let mut lap = |name: &'static str, timer: &mut Instant| {
+        seconds.push((name, timer.elapsed().as_secs_f64()));
+        *timer = Instant::now();
+    };
+
+    progress(Stage::Features, Stage::Features.start());
+    let layout = settings.features.layout(&clips[0].skeleton).map_err(|source| IndexError::Features { clip: 0, source })?;
+    let per_clip: Vec<Rows> = clips
+        .par_iter()
+        .enumerate()
+        .map(|(i, c)| settings.features.extract_with(&layout, c).map_err(|source| IndexError::Features { clip: i, source }))
+        .collect::<Result<_, _>>()?;
+    let mut clip_start = Vec::with_capacity(clips.len() + 1);
+    let mut total = 0;
+    for f in &per_clip {
+        clip_start.push(total);
+        total += f.rows();
+    }
+    clip_start.push(total);
+    let mut all = Vec::with_capacity(total * layout.n_dims());
+    for f in &per_clip {
+        all.extend_from_slice(f.as_slice());
+    }
+    drop(per_clip);
+    let features = Rows::new(all, layout.n_dims()).map_err(|e| IndexError::Query(e.to_string()))?;
+    lap("features", &mut timer);
+
+    progress(Stage::Embedding, Stage::Embedding.start());
+    let fitted = embed::fit(&features, &settings.embed)?;
+    drop(features);
+    let embedding = fitted.embedding;
+    let coords = fitted.coords;
+    lap("embedding", &mut timer);
+
+    progress(Stage::Clustering, Stage::Clustering.start());
+    let clustering = cluster::clara(&coords, &settings.clara)?;
+    lap("clustering", &mut timer);
+
+    progress(Stage::Strings, Stage::Strings.start());
+    let strings: Vec<MotionString> = (0..clips.len())
+        .map(|i| MotionString::from_labels(&clustering.labels[clip_start[i]..clip_start[i + 1]], &settings.strings))
+        .collect::<Result<_, _>>()?;
+    let costs = CostModel::new(&clustering.centres)?;
+    let dist = strings::distance_matrix(&strings, &costs)?;
+    lap("strings", &mut timer);
+
+    progress(Stage::Sets, Stage::Sets.start());
+    let sets = sets::build_sets(&dist, clips.len(), &settings.sets)?;
+    lap("sets", &mut timer);
+
+    progress(Stage::Hmms, Stage::Hmms.start());
+    // One floor for every set: the variance of the whole embedding, so a set
+    // of near-identical clips cannot win every query with a needle-thin
+    // Gaussian.
+    let scale = global_variance(&coords);
+    let hmm_params = HmmParams { variance_scale: Some(scale), ..settings.hmm_params.clone() }
+        .check()
+        .map_err(|source| IndexError::Hmm { set: 0, source })?;
+    let hmms: Vec<GaussianHmm> = sets
+        .par_iter()
+        .enumerate()
+        .map(|(s, set)| {
+            let seqs: Vec<Rows> = set.members.iter().map(|&c| coords.slice_rows(clip_start[c], clip_start[c + 1])).collect();
+            let refs: Vec<&Rows> = seqs.iter().collect();
+            hmm::train(&refs, &hmm_params).map(|(m, _)| m).map_err(|source| IndexError::Hmm { set: s, source })
+        })
+        .collect::<Result<_, _>>()?;
+    lap("hmms", &mut timer);
+    progress(Stage::Hmms, 1.0);
+
+    let seed = settings.settings.seed;
+    let priority = (0..clips.len() as u64).map(|i| mix(seed, i)).collect();
+    let stats = BuildStats {
+        clips: clips.len(),
+        frames: total,
+        landmarks: embedding.landmark_indices().len(),
+        clusters: clustering.centres.rows(),
+        sets: sets.len(),
+        seconds,
+    };
+    Ok(Index {
+        settings: settings.settings.clone(),
+        features: settings.features.clone(),
+        skeleton: clips[0].skeleton.clone(),
+        layout,
+        embedding,
+        centres: clustering.centres,
+        costs,
+        coords,
+        clip_start,
+        strings,
+        sets,
+        hmms,
+        priority,
+        stats,
+    })
+}
+
+fn global_variance(x: &Rows) -> f64 {
+    let n = x.rows().max(1) as f64;
+    let d = x.cols();
+    let mut mean = vec![0.0; d];
+    for r in x.iter() {
+        for (m, v) in mean.iter_mut().zip(r) {
+            *m += v / n;
+        }
+    }
+    let mut var = 0.0;
+    for r in x.iter() {
+        for (m, v) in mean.iter().zip(r) {
+            var += (v - m) * (v - m) / n;
+        }
+    }
+    (var / d as f64).max(1e-12)
+}
+
+impl Index {
+    pub fn settings(&self) -> &IndexSettings {
+        &self.settings
+    }
+    pub fn stats(&self) -> &BuildStats {
+        &self.stats
+    }
+    pub fn clips(&self) -> usize {
+        self.strings.len()
+    }
+    pub fn sets(&self) -> &[MotionSet] {
+        &self.sets
+    }
+    pub fn dims(&self) -> usize {
+        self.coords.cols()
+    }
+    pub fn embedding(&self) -> &Embedding {
+        &self.embedding
+    }
+    pub fn string(&self, clip: usize) -> &MotionString {
+        &self.strings[clip]
+    }
+    /// `(frames, dims)` clip `i`'s embedded frames.
+    pub fn clip_coords(&self, clip: usize) -> Rows {
+        self.coords.slice_rows(self.clip_start[clip], self.clip_start[clip + 1])
+    }
+    /// The pose cluster of every embedded frame, clip after clip.
+    pub fn frame_cluster(&self, row: usize) -> usize {
+        cluster::nearest_centre(&self.centres, self.coords.row(row))
+    }
+    /// Which clip frame row `row` of the embedding belongs to.
+    pub fn clip_of_row(&self, row: usize) -> usize {
+        self.clip_start.partition_point(|&s| s <= row).saturating_sub(1)
+    }
+
+    /// Ranks every set and clip for `query`; `exclude` leaves one clip out
+    /// of the answer (a stored clip asking for its neighbours).
+    pub fn query(&self, query: &Clip, exclude: Option<usize>) -> Result<Answer, IndexError> {
+        let features = self.layout_features(query)?;
+        let coords = self.embedding.embed(&features)?;
+        let labels: Vec<usize> = coords.iter().map(|r| cluster::nearest_centre(&self.centres, r)).collect();
+        let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
+
+        // Score every set's HMM; a set is ranked by its log-likelihood per frame.
+        let scores: Vec<f64> = self.hmms.par_iter().map(|m| m.score(&coords)).collect::<Result<_, _>>().map_err(|e| IndexError::Query(e.to_string()))?;
+        if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
+            return Err(IndexError::Query(format!("set {i} scored a non-finite likelihood")));
+        }
+        let mut order: Vec<usize> = (0..self.sets.len()).collect();
+        order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+
+        // Levenshtein distance of the query to every clip, computed once.
+        let dist: Vec<f64> = self.strings.iter().map(|s| strings::weighted_levenshtein(&string, s, &self.costs)).collect::<Result<_, _>>()?;
+        let mut sets = Vec::with_capacity(order.len());
+        let mut clips = Vec::with_capacity(self.strings.len());
+        let mut seen = vec![false; self.strings.len()];
+        if let Some(e) = exclude {
+            if let Some(s) = seen.get_mut(e) {
+                *s = true;
+            }
+        }
+        for &s in &order {
+            let mut members: Vec<(usize, f64)> = self.sets[s].members.iter().filter(|&&c| Some(c) != exclude).map(|&c| (c, dist[c])).collect();
+            members.sort_by(|a, b| a.1.total_cmp(&b.1).then(self.priority[a.0].cmp(&self.priority[b.0])));
+            for &(c, d) in &members {
+                if !seen[c] {
+                    seen[c] = true;
+                    clips.push(ClipHit { clip: c, set: s, distance: d, dtw: None });
+                }
+            }
+            if !members.is_empty() {
+                sets.push(SetHit { set: s, score: scores[s], members });
+            }
+        }
+        if let Some(r) = &self.settings.rerank {
+            self.rerank(&coords, &mut clips, r);
+        }
+        Ok(Answer { frames: query.frames, string: string.symbols().to_vec(), coords, sets, clips })
+    }
+
+    /// Re-orders the first `candidates` clips by DTW between the query's
+    /// embedded frames and theirs; the rest keep their set order behind them.
+    fn rerank(&self, query: &Rows, clips: &mut [ClipHit], r: &settings::RerankSettings) {
+        let n = r.candidates.min(clips.len());
+        let q = stride_rows(query, r.stride);
+        let head = &mut clips[..n];
+        let d: Vec<f64> = head.par_iter().map(|h| crate::core::eval::dtw_distance(&q, &stride_rows(&self.clip_coords(h.clip), r.stride), r.band)).collect();
+        for (h, d) in head.iter_mut().zip(d) {
+            h.dtw = Some(d);
+        }
+        head.sort_by(|a, b| {
+            let (da, db) = (a.dtw.unwrap_or(f64::INFINITY), b.dtw.unwrap_or(f64::INFINITY));
+            da.total_cmp(&db).then(self.priority[a.clip].cmp(&self.priority[b.clip]))
+        });
+    }
+
+    fn layout_features(&self, clip: &Clip) -> Result<Rows, IndexError> {
+        if let Some(d) = self.skeleton.first_difference(&clip.skeleton) {
+            return Err(IndexError::Skeleton(format!("joint {}: {}", d.joint, d.reason)));
+        }
+        self.features.extract_with(&self.layout, clip).map_err(|source| IndexError::Features { clip: 0, source })
+    }
+
+    pub fn to_bytes(&self) -> Vec<u8> {
+        codec::encode(self)
+    }
+
+    pub fn from_bytes(bytes: &[u8]) -> Result<Index, IndexError> {
+        codec::decode(bytes)
+    }
+
+    fn checked_strings(&self) -> Result<strings::CheckedStringParams, IndexError> {
+        Ok(strings::StringParams { min_run: self.settings.strings.min_run }.check()?)
+    }
+}
+
+/// Every `stride`-th row (the first always included).
+fn stride_rows(x: &Rows, stride: usize) -> Rows {
+    if stride <= 1 {
+        return x.clone();
+    }
+    let idx: Vec<usize> = (0..x.rows()).step_by(stride).collect();
+    x.select(&idx)
+}

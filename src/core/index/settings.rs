@@ -1,0 +1,311 @@
+//! A collection's index settings: the JSON a client sends with
+//! `PUT /collections/{collection}`, checked once into every stage's valid
+//! parameters. Two presets: `default` (chosen by the evaluation, see the
+//! README) and `paper` (Sato, Aoki and Nagahashi as published).
+
+use serde::{Deserialize, Serialize};
+
+use crate::core::cluster::ClaraParams;
+use crate::core::embed::{EmbedParams, KernelWidth, Method, Metric};
+use crate::core::features::{AngleEncoding, FeatureParams};
+use crate::core::hmm::HmmParams;
+use crate::core::sets::{SetParams, Threshold};
+use crate::core::strings::StringParams;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    #[default]
+    Default,
+    Paper,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EmbeddingMethod {
+    Laplacian,
+    Pca,
+    Mds,
+}
+
+/// The kernel width `c` of `exp(-d / (2c))`: the paper's fixed value, or
+/// derived from the data (the median k-NN distance times `scale`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Kernel {
+    Fixed(f64),
+    MedianKnn(f64),
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EmbeddingSettings {
+    pub method: EmbeddingMethod,
+    pub dims: usize,
+    pub landmarks: usize,
+    pub knn: usize,
+    pub kernel: Kernel,
+    pub nystrom_k: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ClusterSettings {
+    pub k: usize,
+    pub samples: usize,
+    pub sample_size: Option<usize>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StringSettings {
+    pub min_run: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SetSettings {
+    pub max_size: usize,
+    /// Each clip's set takes the clips nearer than this quantile of all
+    /// clips' nearest-neighbour distances.
+    pub quantile: f64,
+    pub merge_jaccard: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct HmmSettings {
+    pub states: usize,
+    pub max_iters: usize,
+}
+
+/// The second stage of a query: the members of the best-scoring sets are
+/// re-ranked by DTW over their embedded frame sequences. `None` in the
+/// paper preset, whose answer is the sets in HMM order.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RerankSettings {
+    /// Clips taken from the best sets, in set order, to re-rank.
+    pub candidates: usize,
+    /// Sakoe-Chiba band as a fraction of the longer sequence.
+    pub band: f64,
+    /// Every `stride`-th frame enters the DTW.
+    pub stride: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IndexSettings {
+    pub preset: Preset,
+    pub features: FeatureParams,
+    pub embedding: EmbeddingSettings,
+    pub clusters: ClusterSettings,
+    pub strings: StringSettings,
+    pub sets: SetSettings,
+    pub hmm: HmmSettings,
+    pub rerank: Option<RerankSettings>,
+    pub seed: u64,
+}
+
+impl Default for EmbeddingSettings {
+    fn default() -> Self {
+        IndexSettings::preset(Preset::Default).embedding
+    }
+}
+impl Default for ClusterSettings {
+    fn default() -> Self {
+        IndexSettings::preset(Preset::Default).clusters
+    }
+}
+impl Default for StringSettings {
+    fn default() -> Self {
+        IndexSettings::preset(Preset::Default).strings
+    }
+}
+impl Default for SetSettings {
+    fn default() -> Self {
+        IndexSettings::preset(Preset::Default).sets
+    }
+}
+impl Default for HmmSettings {
+    fn default() -> Self {
+        IndexSettings::preset(Preset::Default).hmm
+    }
+}
+impl Default for RerankSettings {
+    fn default() -> Self {
+        RerankSettings { candidates: 120, band: 0.2, stride: 2 }
+    }
+}
+impl Default for IndexSettings {
+    fn default() -> Self {
+        IndexSettings::preset(Preset::Default)
+    }
+}
+
+impl IndexSettings {
+    /// The complete settings of a preset.
+    pub fn preset(preset: Preset) -> IndexSettings {
+        match preset {
+            Preset::Default => IndexSettings {
+                preset,
+                features: FeatureParams::default(),
+                embedding: EmbeddingSettings {
+                    method: EmbeddingMethod::Laplacian,
+                    dims: 8,
+                    landmarks: 2000,
+                    knn: 10,
+                    kernel: Kernel::MedianKnn(1.0),
+                    nystrom_k: 8,
+                },
+                clusters: ClusterSettings { k: 40, samples: 50, sample_size: None },
+                strings: StringSettings { min_run: 2 },
+                sets: SetSettings { max_size: 16, quantile: 0.9, merge_jaccard: Some(0.8) },
+                hmm: HmmSettings { states: 3, max_iters: 30 },
+                rerank: Some(RerankSettings::default()),
+                seed: 0,
+            },
+            // The paper: raw angles in degrees with the wrapped distance,
+            // LE to 5-D with c = 50000, CLARA k = 10 (5 in the paper, for one
+            // action type), 3-state HMMs, answers ranked by HMM only.
+            Preset::Paper => IndexSettings {
+                preset,
+                features: FeatureParams::paper(),
+                embedding: EmbeddingSettings {
+                    method: EmbeddingMethod::Laplacian,
+                    dims: 5,
+                    landmarks: 2000,
+                    knn: 10,
+                    kernel: Kernel::Fixed(50_000.0),
+                    nystrom_k: 8,
+                },
+                clusters: ClusterSettings { k: 10, samples: 50, sample_size: None },
+                strings: StringSettings { min_run: 1 },
+                sets: SetSettings { max_size: 16, quantile: 0.9, merge_jaccard: Some(0.8) },
+                hmm: HmmSettings { states: 3, max_iters: 30 },
+                rerank: None,
+                seed: 0,
+            },
+        }
+    }
+
+    /// Reads settings JSON: the named preset (default `default`) with the
+    /// given fields overriding it, so `{"clusters": {"k": 60}}` changes only k.
+    pub fn from_json(value: &serde_json::Value) -> Result<IndexSettings, SettingsError> {
+        let obj = value.as_object().ok_or_else(|| SettingsError::new("", "settings must be a JSON object"))?;
+        let preset = match obj.get("preset") {
+            None => Preset::Default,
+            Some(p) => serde_json::from_value(p.clone()).map_err(|_| SettingsError::new("preset", "preset must be \"default\" or \"paper\""))?,
+        };
+        let mut base = serde_json::to_value(IndexSettings::preset(preset)).map_err(|e| SettingsError::new("", e.to_string()))?;
+        merge(&mut base, value);
+        let settings: IndexSettings = serde_json::from_value(base).map_err(|e| SettingsError::from_serde(&e))?;
+        settings.check()?;
+        Ok(settings)
+    }
+
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+    }
+
+    /// Checks every stage's parameters; the error names the field at fault.
+    pub fn check(&self) -> Result<CheckedSettings, SettingsError> {
+        let features = self.features.check().map_err(|e| SettingsError::new("features", e.to_string()))?;
+        let e = &self.embedding;
+        let embed = EmbedParams {
+            method: match e.method {
+                EmbeddingMethod::Laplacian => Method::Laplacian,
+                EmbeddingMethod::Pca => Method::Pca,
+                EmbeddingMethod::Mds => Method::Mds,
+            },
+            dims: e.dims,
+            landmarks: e.landmarks,
+            knn: e.knn,
+            kernel: match e.kernel {
+                Kernel::Fixed(c) => KernelWidth::Fixed(c),
+                Kernel::MedianKnn(scale) => KernelWidth::MedianKnn { scale },
+            },
+            nystrom_k: e.nystrom_k,
+            metric: match self.features.encoding {
+                AngleEncoding::Degrees => Metric::WrappedDegrees,
+                AngleEncoding::SinCos => Metric::SqEuclidean,
+            },
+            seed: self.seed,
+        }
+        .check()
+        .map_err(|err| SettingsError::new("embedding", err.to_string()))?;
+        let clara = ClaraParams { k: self.clusters.k, samples: self.clusters.samples, sample_size: self.clusters.sample_size, ..ClaraParams::new(self.clusters.k) };
+        let clara = ClaraParams { seed: self.seed, ..clara }.check().map_err(|err| SettingsError::new("clusters", err.to_string()))?;
+        let strings = StringParams { min_run: self.strings.min_run }.check().map_err(|err| SettingsError::new("strings.min_run", err.to_string()))?;
+        if !(self.sets.quantile > 0.0 && self.sets.quantile <= 1.0) {
+            return Err(SettingsError::new("sets.quantile", "must be in (0, 1]"));
+        }
+        let sets = SetParams { max_size: self.sets.max_size, threshold: Threshold::Quantile(self.sets.quantile), merge_jaccard: self.sets.merge_jaccard, ..SetParams::default() }
+            .check()
+            .map_err(|err| SettingsError::new("sets", err.to_string()))?;
+        let hmm_params = HmmParams { states: self.hmm.states, max_iters: self.hmm.max_iters, seed: self.seed, ..HmmParams::default() };
+        hmm_params.check().map_err(|err| SettingsError::new("hmm", err.to_string()))?;
+        if let Some(r) = &self.rerank {
+            if r.candidates == 0 {
+                return Err(SettingsError::new("rerank.candidates", "must be at least 1"));
+            }
+            if !(r.band > 0.0 && r.band <= 1.0) {
+                return Err(SettingsError::new("rerank.band", "must be in (0, 1]"));
+            }
+            if r.stride == 0 {
+                return Err(SettingsError::new("rerank.stride", "must be at least 1"));
+            }
+        }
+        Ok(CheckedSettings { settings: self.clone(), features, embed, clara, strings, sets, hmm_params })
+    }
+}
+
+/// Overlays `patch` on `base`, object by object.
+fn merge(base: &mut serde_json::Value, patch: &serde_json::Value) {
+    match (base, patch) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(p)) => {
+            for (k, v) in p {
+                match b.get_mut(k) {
+                    Some(slot) if slot.is_object() && v.is_object() => merge(slot, v),
+                    _ => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (b, p) => *b = p.clone(),
+    }
+}
+
+/// Settings that passed every stage's check.
+#[derive(Debug, Clone)]
+pub struct CheckedSettings {
+    pub settings: IndexSettings,
+    pub features: crate::core::features::CheckedFeatureParams,
+    pub embed: crate::core::embed::CheckedEmbedParams,
+    pub clara: crate::core::cluster::CheckedClaraParams,
+    pub strings: crate::core::strings::CheckedStringParams,
+    pub sets: crate::core::sets::CheckedSetParams,
+    /// Checked once here; the build sets the variance scale from the data
+    /// and checks again.
+    pub hmm_params: HmmParams,
+}
+
+/// A setting that is not valid, with the field at fault (`clusters.k`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("settings field {field:?}: {message}")]
+pub struct SettingsError {
+    pub field: String,
+    pub message: String,
+}
+
+impl SettingsError {
+    fn new(field: &str, message: impl Into<String>) -> SettingsError {
+        SettingsError { field: field.to_owned(), message: message.into() }
+    }
+
+    fn from_serde(e: &serde_json::Error) -> SettingsError {
+        // serde names the unknown or mistyped field in its message.
+        SettingsError { field: String::new(), message: e.to_string() }
+    }
+}

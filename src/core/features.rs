@@ -40,8 +40,16 @@
 //! - **Velocities**: central differences over time (one-sided at the ends),
 //!   per second, of every other block; Degrees differences wrap. They are
 //!   plain linear dimensions: only the angle block wraps in the distance.
+//! - **Root motion** (`root_motion`): how the body travels and turns, the
+//!   part of a motion that root-relative poses cannot see (walk against
+//!   run, turn left against right): the body root's velocity in its own
+//!   heading frame (lateral, vertical, forward; over the reach, times
+//!   180/pi, per second, as the position velocities) and its heading rate
+//!   (degrees per second, wrapped), central differences as above. Heading-
+//!   and place-free whatever `drop_heading` says.
 //!
-//! Row layout: `[angles | positions | velocities]`, see [`FeatureLayout`].
+//! Row layout: `[angles | positions | velocities | root motion]`, see
+//! [`FeatureLayout`].
 
 use std::f64::consts::PI;
 
@@ -73,6 +81,10 @@ pub enum AngleEncoding {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FeatureParams {
+    /// The angle block; `false` leaves it out (then `encoding`,
+    /// `drop_heading` and `angle_weight` have no effect), for pose
+    /// features made of positions alone.
+    pub angles: bool,
     pub encoding: AngleEncoding,
     /// Remove the body root's rotation about the vertical axis.
     pub drop_heading: bool,
@@ -89,6 +101,11 @@ pub struct FeatureParams {
     pub velocities: bool,
     /// In seconds: 0.1 weighs a pose against its change over 100 ms.
     pub velocity_weight: f64,
+    /// Add the body root's heading-frame velocity and heading rate (4
+    /// dimensions), times `root_motion_weight`.
+    pub root_motion: bool,
+    /// In seconds, as `velocity_weight`.
+    pub root_motion_weight: f64,
 }
 
 impl Default for FeatureParams {
@@ -100,6 +117,7 @@ impl Default for FeatureParams {
     /// kept and 0.56 / 0.45 for angles with it dropped.
     fn default() -> Self {
         Self {
+            angles: true,
             encoding: AngleEncoding::SinCos,
             drop_heading: true,
             angle_weight: 1.0,
@@ -107,6 +125,8 @@ impl Default for FeatureParams {
             position_weight: 1.0,
             velocities: false,
             velocity_weight: 0.1,
+            root_motion: false,
+            root_motion_weight: 0.1,
         }
     }
 }
@@ -125,9 +145,14 @@ impl FeatureParams {
 
     pub fn check(&self) -> Result<CheckedFeatureParams, FeatureError> {
         let weights = [
-            ("angle_weight", self.angle_weight, true),
+            ("angle_weight", self.angle_weight, self.angles),
             ("position_weight", self.position_weight, self.positions),
             ("velocity_weight", self.velocity_weight, self.velocities),
+            (
+                "root_motion_weight",
+                self.root_motion_weight,
+                self.root_motion,
+            ),
         ];
         for (name, value, used) in weights {
             if used && !(value.is_finite() && value > 0.0) {
@@ -150,7 +175,7 @@ pub struct CheckedFeatureParams {
 pub enum FeatureError {
     #[error("feature weight {name} must be positive and finite, got {value}")]
     InvalidWeight { name: &'static str, value: f64 },
-    #[error("the skeleton has no rotation channels and no positions were asked for: no features")]
+    #[error("no angles (or no rotation channels) and no positions: no features")]
     NoDimensions,
     #[error("the skeleton has no joints")]
     NoJoints,
@@ -176,7 +201,12 @@ pub struct FeatureLayout {
     angle_dims: usize,
     position_dims: usize,
     velocity_dims: usize,
+    root_motion_dims: usize,
 }
+
+/// Dimensions of the root-motion block: lateral, vertical and forward
+/// velocity, heading rate.
+const ROOT_MOTION_DIMS: usize = 4;
 
 /// One angle of the angle block.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -189,7 +219,7 @@ enum AngleSource {
 
 impl FeatureLayout {
     pub fn n_dims(&self) -> usize {
-        self.angle_dims + self.position_dims + self.velocity_dims
+        self.angle_dims + self.position_dims + self.velocity_dims + self.root_motion_dims
     }
 
     /// The leading dimensions that hold angles (one per angle for Degrees,
@@ -204,6 +234,11 @@ impl FeatureLayout {
 
     pub fn velocity_dims(&self) -> usize {
         self.velocity_dims
+    }
+
+    /// The trailing root-motion dimensions (4, or 0 when not asked for).
+    pub fn root_motion_dims(&self) -> usize {
+        self.root_motion_dims
     }
 
     /// The period of the angle dimensions when they wrap (Degrees: 360 times
@@ -251,7 +286,8 @@ impl CheckedFeatureParams {
         if skeleton.joints.is_empty() {
             return Err(FeatureError::NoJoints);
         }
-        let chain = if p.drop_heading {
+        // Without angles there is no chain rotation to split.
+        let chain = if p.drop_heading && p.angles {
             body_chain(skeleton)
         } else {
             Vec::new()
@@ -261,7 +297,8 @@ impl CheckedFeatureParams {
             .and_then(|b| rotation_order(&skeleton.joints[b].channels))
             .unwrap_or([2, 0, 1]);
         let mut sources = Vec::new();
-        for (j, joint) in skeleton.joints.iter().enumerate() {
+        let joints = if p.angles { &skeleton.joints[..] } else { &[] };
+        for (j, joint) in joints.iter().enumerate() {
             if chain.contains(&j) {
                 if Some(j) == body {
                     sources.extend((0..3).map(AngleSource::Swing));
@@ -301,6 +338,7 @@ impl CheckedFeatureParams {
             angle_dims,
             position_dims,
             velocity_dims,
+            root_motion_dims: if p.root_motion { ROOT_MOTION_DIMS } else { 0 },
         })
     }
 
@@ -359,6 +397,11 @@ impl CheckedFeatureParams {
             }
         }
         let n_dims = layout.n_dims();
+        let root = if p.root_motion {
+            Some(root_track(clip)?)
+        } else {
+            None
+        };
         let mut out = Vec::with_capacity(clip.frames * n_dims);
         for f in 0..clip.frames {
             out.extend_from_slice(&base[f * base_dims..(f + 1) * base_dims]);
@@ -372,6 +415,9 @@ impl CheckedFeatureParams {
                     layout,
                     p.velocity_weight,
                 );
+            }
+            if let Some(track) = &root {
+                push_root_motion(&mut out, track, f, clip, p.root_motion_weight);
             }
         }
         if let Some(bad) = out.iter().position(|v| !v.is_finite()) {
@@ -396,6 +442,62 @@ impl CheckedFeatureParams {
         pos.iter_mut().for_each(|v| *v *= scale);
         Ok(Rows::new(pos, cols)?)
     }
+}
+
+/// The body root's path: per frame its world position over the reach, in
+/// "degrees" (as the positions block), and its heading in radians.
+struct RootTrack {
+    /// `(n_frames, 3)`.
+    position: Vec<[f64; 3]>,
+    heading: Vec<f64>,
+}
+
+fn root_track(clip: &Clip) -> Result<RootTrack, FeatureError> {
+    let sk = &clip.skeleton;
+    let r = fk::body_root(sk);
+    let n = sk.joints.len();
+    let scale = SINCOS_SCALE / reach(sk, &body_chain(sk));
+    let all = fk::all_positions(clip);
+    let heading = fk::headings(clip);
+    if all.len() != clip.frames * 3 * n || heading.len() != clip.frames {
+        return Err(FeatureError::MotionShape);
+    }
+    let position = all
+        .chunks_exact(3 * n)
+        .map(|row| [row[3 * r], row[3 * r + 1], row[3 * r + 2]].map(|v| v * scale))
+        .collect();
+    Ok(RootTrack { position, heading })
+}
+
+/// Appends frame `f`'s root-motion block: the central-difference velocity
+/// of the body root turned by minus the frame's heading (so it reads
+/// lateral, vertical, forward whatever way the actor faces), then the
+/// heading rate in degrees per second; zeros for a single frame.
+fn push_root_motion(out: &mut Vec<f64>, track: &RootTrack, f: usize, clip: &Clip, weight: f64) {
+    let lo = f.saturating_sub(1);
+    let hi = (f + 1).min(clip.frames.saturating_sub(1));
+    let (Some(a), Some(b), Some(&ha), Some(&hb), Some(&h)) = (
+        track.position.get(lo),
+        track.position.get(hi),
+        track.heading.get(lo),
+        track.heading.get(hi),
+        track.heading.get(f),
+    ) else {
+        return out.extend([0.0; ROOT_MOTION_DIMS]);
+    };
+    if hi <= lo {
+        return out.extend([0.0; ROOT_MOTION_DIMS]);
+    }
+    let k = weight / ((hi - lo) as f64 * clip.frame_time);
+    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    // Ry(-heading) * d, as in fk::positions_in_root_frame.
+    let (s, c) = h.sin_cos();
+    out.extend([
+        k * (c * d[0] - s * d[2]),
+        k * d[1],
+        k * (s * d[0] + c * d[2]),
+        k * wrap_diff(hb - ha, 2.0 * PI).to_degrees(),
+    ]);
 }
 
 /// Appends frame `f`'s velocity block: central differences inside the clip,
@@ -814,6 +916,7 @@ pub(crate) mod tests {
                 drop_heading: true,
                 positions: true,
                 velocities: true,
+                root_motion: true,
                 ..FeatureParams::default()
             }
             .check()
@@ -893,6 +996,93 @@ pub(crate) mod tests {
         let k = layout.angle_dims() + 6;
         assert!((a.row(1)[k] - 0.1 * 300.0).abs() < 1e-3);
         assert!((a.row(1)[k] - b.row(1)[k]).abs() < 1e-3);
+    }
+
+    #[test]
+    fn root_motion_reads_forward_speed_and_turning_rate_in_the_body_frame() {
+        let sk = bandai_like_skeleton();
+        let frames = 6;
+        let mut clip = random_clip(&sk, frames, 13);
+        let params = FeatureParams {
+            root_motion: true,
+            root_motion_weight: 0.5,
+            ..FeatureParams::default()
+        }
+        .check()
+        .unwrap();
+        let layout = params.layout(&sk).unwrap();
+        let start = layout.n_dims() - 4;
+        assert_eq!((layout.root_motion_dims(), start), (4, layout.angle_dims() + layout.position_dims()));
+        // Facing 30 degrees and turning 2 degrees a frame (60 / s), moving
+        // 150 cm/s along the facing direction (sin h, 0, cos h).
+        // Each step goes along the heading halfway between its frames, so
+        // the central difference at frame f is speed * cos(1 degree) along
+        // frame f's heading, with no lateral part.
+        let speed = 150.0;
+        let mut p = [0.0, 90.0, -400.0];
+        for f in 0..frames {
+            let h = (30.0 + 2.0 * f as f64).to_radians();
+            set_rotation(&mut clip, 1, f, &axis_rotation(1, h.to_degrees()));
+            let s = f * sk.channel_count + 6;
+            for k in 0..3 {
+                clip.motion[s + k] = p[k] as f32;
+            }
+            let mid = h + 1.0_f64.to_radians();
+            p[0] += speed * clip.frame_time * mid.sin();
+            p[2] += speed * clip.frame_time * mid.cos();
+        }
+        let rows = params.extract(&clip).unwrap();
+        let scale = 0.5 * SINCOS_SCALE / reach(&sk, &body_chain(&sk));
+        for f in 1..frames - 1 {
+            let r = &rows.row(f)[start..];
+            let forward = scale * speed * 1.0_f64.to_radians().cos();
+            // f32 positions in the file: relative error about 1e-5.
+            assert!((r[2] - forward).abs() < 1e-3 * forward, "{f}: {r:?}");
+            assert!(r[0].abs() < 1e-3 * forward && r[1].abs() < 1e-6, "{f}: {r:?}");
+            assert!((r[3] - 0.5 * 60.0).abs() < 1e-3, "{f}: {r:?}");
+        }
+    }
+
+    #[test]
+    fn positions_alone_give_three_dimensions_per_joint_and_their_velocities() {
+        let sk = bandai_like_skeleton();
+        let clip = random_clip(&sk, 5, 14);
+        let params = FeatureParams {
+            angles: false,
+            angle_weight: 0.0,
+            velocities: true,
+            ..FeatureParams::default()
+        }
+        .check()
+        .unwrap();
+        let layout = params.layout(&sk).unwrap();
+        assert_eq!(
+            (layout.angle_dims(), layout.position_dims(), layout.velocity_dims()),
+            (0, 3 * 8, 3 * 8)
+        );
+        let rows = params.extract(&clip).unwrap();
+        let with_angles = FeatureParams {
+            velocities: true,
+            ..FeatureParams::default()
+        }
+        .check()
+        .unwrap()
+        .extract(&clip)
+        .unwrap();
+        // The same positions as the default features' position block.
+        let a = with_angles.cols() / 2 - 24;
+        for f in 0..5 {
+            assert_eq!(&rows.row(f)[..24], &with_angles.row(f)[a..a + 24]);
+        }
+        let none = FeatureParams {
+            angles: false,
+            positions: false,
+            ..FeatureParams::default()
+        };
+        assert_eq!(
+            none.check().unwrap().layout(&sk),
+            Err(FeatureError::NoDimensions)
+        );
     }
 
     #[test]

@@ -12,6 +12,7 @@ use super::AppState;
 use super::error::{AppError, AppResult};
 use super::extract::{ClipId, ClipPath, CollectionName, Query};
 use super::upload::{self, UploadKind};
+use crate::core::index::IndexSettings;
 use crate::store::{ClipMeta, CollectionRecord, Inserted, NewClip};
 
 // ---- response types -------------------------------------------------
@@ -83,7 +84,7 @@ impl From<&CollectionRecord> for CollectionView {
                 names: s.joints.iter().map(|j| j.name.clone()).collect(),
                 fingerprint: s.fingerprint.clone(),
             }),
-            settings: r.settings.clone(),
+            settings: IndexSettings::from_json(&r.settings).map(|s| s.to_json()).unwrap_or_else(|_| r.settings.clone()),
         }
     }
 }
@@ -118,6 +119,14 @@ pub async fn put_collection(State(state): State<AppState>, name: CollectionName,
         if !v.is_object() {
             return Err(AppError::bad_request("invalid_settings", "settings must be a JSON object"));
         }
+        // Validate now (400 naming the field), store what the client sent:
+        // the overrides of a preset, so a later default still reaches the
+        // fields it left out.
+        IndexSettings::from_json(&v).map_err(|e| {
+            let mut err = AppError::bad_request("invalid_settings", e.to_string());
+            err.body.field = Some(e.field.clone());
+            err
+        })?;
         Some(v)
     };
     let (rec, created) = state.store.put_collection(name.as_str(), settings).await?;

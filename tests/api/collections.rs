@@ -5,11 +5,12 @@ async fn put_creates_a_collection_then_replaces_its_settings() {
     let app = spawn_app().await;
     let r = app.client.put(app.url("/collections/lab")).send().await.unwrap();
     assert_eq!(r.status().as_u16(), 201);
-    let r = app.client.put(app.url("/collections/lab")).header("content-type", "application/json").body(r#"{"clusters": 40}"#).send().await.unwrap();
+    let r = app.client.put(app.url("/collections/lab")).header("content-type", "application/json").body(r#"{"clusters": {"k": 40}}"#).send().await.unwrap();
     assert_eq!(r.status().as_u16(), 200);
     let (status, c) = app.get_json("/collections/lab").await;
     assert_eq!(status, 200);
-    assert_eq!(c["settings"]["clusters"], 40);
+    assert_eq!(c["settings"]["clusters"]["k"], 40);
+    assert_eq!(c["settings"]["preset"], "default", "the fields not given come from the preset");
     assert_eq!(c["clips"], 0);
     assert!(c["skeleton"].is_null());
     let (_, list) = app.get_json("/collections").await;
@@ -53,4 +54,14 @@ async fn settings_that_are_not_a_json_object_are_refused() {
     assert_eq!(err["line"], 1);
     let r = app.client.put(app.url("/collections/lab")).body("[1, 2]").send().await.unwrap();
     expect_error(r, 400, "invalid_settings").await;
+    for (body, field) in [
+        (r#"{"clusters": {"k": 0}}"#, "clusters"),
+        (r#"{"hmm": {"states": "three"}}"#, "hmm.states"),
+        (r#"{"embedding": {"dimz": 5}}"#, "embedding"),
+        (r#"{"preset": "fastest"}"#, "preset"),
+    ] {
+        let r = app.client.put(app.url("/collections/lab")).body(body).send().await.unwrap();
+        let err = expect_error(r, 400, "invalid_settings").await;
+        assert!(err["field"].as_str().is_some_and(|f| f.starts_with(field)), "{body}: {err}");
+    }
 }

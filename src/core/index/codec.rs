@@ -78,6 +78,10 @@ impl<'a> Reader<'a> {
         }
         Ok(n)
     }
+    /// A plain number (an index or a statistic, not a count of items).
+    fn value(&mut self) -> Result<usize, IndexError> {
+        usize::try_from(self.u64()?).map_err(|_| corrupt("value"))
+    }
     fn f64(&mut self) -> Result<f64, IndexError> {
         Ok(f64::from_bits(self.u64()?))
     }
@@ -86,8 +90,8 @@ impl<'a> Reader<'a> {
         self.take(n)
     }
     fn rows(&mut self) -> Result<Rows, IndexError> {
-        let rows = self.count(0)?;
-        let cols = self.count(0)?;
+        let rows = self.value()?;
+        let cols = self.value()?;
         let n = rows.checked_mul(cols).ok_or_else(|| corrupt("matrix size"))?;
         if n.checked_mul(8).is_none_or(|b| b > self.b.len() - self.pos) {
             return Err(corrupt("matrix larger than the data"));
@@ -158,7 +162,7 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     let centres = r.rows()?;
     let coords = r.rows()?;
     let n_start = r.count(8)?;
-    let clip_start = (0..n_start).map(|_| r.count(0)).collect::<Result<Vec<_>, _>>()?;
+    let clip_start = (0..n_start).map(|_| r.value()).collect::<Result<Vec<_>, _>>()?;
     let n_clips = r.count(8)?;
     let mut strings = Vec::with_capacity(n_clips);
     for _ in 0..n_clips {
@@ -169,16 +173,16 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     let n_sets = r.count(16)?;
     let mut sets = Vec::with_capacity(n_sets);
     for _ in 0..n_sets {
-        let medoid = r.count(0)?;
+        let medoid = r.value()?;
         let n = r.count(8)?;
-        let members = (0..n).map(|_| r.count(0)).collect::<Result<Vec<_>, _>>()?;
+        let members = (0..n).map(|_| r.value()).collect::<Result<Vec<_>, _>>()?;
         sets.push(MotionSet { members, medoid });
     }
     let n_hmms = r.count(8)?;
     let hmms = (0..n_hmms).map(|_| GaussianHmm::from_bytes(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))).collect::<Result<Vec<_>, _>>()?;
     let mut v = [0usize; 5];
     for slot in &mut v {
-        *slot = r.count(0)?;
+        *slot = r.value()?;
     }
     let n_sec = r.count(16)?;
     let mut seconds = Vec::with_capacity(n_sec);

@@ -199,7 +199,7 @@ impl IndexSettings {
         };
         let mut base = serde_json::to_value(IndexSettings::preset(preset)).map_err(|e| SettingsError::new("", e.to_string()))?;
         merge(&mut base, value);
-        let settings: IndexSettings = serde_json::from_value(base).map_err(|e| SettingsError::from_serde(&e))?;
+        let settings: IndexSettings = serde_path_to_error::deserialize(base).map_err(|e| SettingsError::new(&e.path().to_string(), e.inner().to_string()))?;
         settings.check()?;
         Ok(settings)
     }
@@ -302,10 +302,5 @@ pub struct SettingsError {
 impl SettingsError {
     fn new(field: &str, message: impl Into<String>) -> SettingsError {
         SettingsError { field: field.to_owned(), message: message.into() }
-    }
-
-    fn from_serde(e: &serde_json::Error) -> SettingsError {
-        // serde names the unknown or mistyped field in its message.
-        SettingsError { field: String::new(), message: e.to_string() }
     }
 }

@@ -1,0 +1,323 @@
+//! Sequence distance for re-ranking: a banded, tempo-aware dynamic time
+//! warping between two feature sequences `(n_frames, n_dims)` sampled at
+//! the same rate.
+//!
+//! This module owns the distance only: it never extracts features,
+//! resamples, or knows which columns are angles, positions or velocities
+//! (`core::features` does). It is pure and allocation-light (two rows of
+//! the accumulated cost), so a query can re-rank ~120 candidates in a few
+//! milliseconds.
+//!
+//! Plain DTW answers "are these the same poses in the same order, at any
+//! pace"; for motions that differ mainly in pace and repetition (raise a
+//! hand vs wave it, walk vs run) that is the wrong question. Two principled
+//! tempo cues are added, both zero for a sequence against itself:
+//! - `step_penalty`: a cost added to every horizontal or vertical step of
+//!   the warping path (the additive form of weighted DTW), so stretching
+//!   one sequence against the other is no longer free.
+//! - `tempo_weight`: the squared log ratio of the two sequences' mean
+//!   speeds in feature space (path length per frame), multiplying the DTW
+//!   cost: `dtw * (1 + tempo_weight * ln(s_a / s_b)^2)`. Scale-free in the
+//!   features, so it means the same for any feature weighting.
+//!
+//! Local cost: squared Euclidean distance between two rows. Step pattern
+//! "symmetric2" (diagonal twice the local cost, horizontal or vertical
+//! once), divided by `n + m` so sequences of different lengths compare.
+//! Sakoe-Chiba band of half-width `ceil(band * max(n, m))` about the
+//! straight line joining the corner cells, widened where that line is steep
+//! so the band stays connected (as in the `eval::dtw` baseline; with both
+//! tempo cues at zero the distance equals `eval::dtw_distance`).
+
+use serde::{Deserialize, Serialize};
+
+use crate::core::matrix::Rows;
+
+/// Unchecked sequence-distance options.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SeqDistParams {
+    /// Band half-width as a fraction of the longer sequence, in `[0, 1]`.
+    pub band: f64,
+    /// Added to the accumulated cost for each non-diagonal step, in the
+    /// units of the local cost (squared feature units); `>= 0`.
+    pub step_penalty: f64,
+    /// Weight of the squared log speed ratio (dimensionless); `>= 0`.
+    pub tempo_weight: f64,
+}
+
+impl Default for SeqDistParams {
+    fn default() -> Self {
+        Self {
+            band: 0.1,
+            step_penalty: 0.0,
+            tempo_weight: 0.0,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SeqDistError {
+    #[error("band must be a fraction in [0, 1], got {0}")]
+    Band(f64),
+    #[error("{name} must be finite and >= 0, got {value}")]
+    Negative { name: &'static str, value: f64 },
+}
+
+impl SeqDistParams {
+    pub fn check(&self) -> Result<CheckedSeqDistParams, SeqDistError> {
+        if !(0.0..=1.0).contains(&self.band) {
+            return Err(SeqDistError::Band(self.band));
+        }
+        for (name, value) in [
+            ("step_penalty", self.step_penalty),
+            ("tempo_weight", self.tempo_weight),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(SeqDistError::Negative { name, value });
+            }
+        }
+        Ok(CheckedSeqDistParams {
+            params: self.clone(),
+        })
+    }
+}
+
+/// Options that passed [`SeqDistParams::check`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckedSeqDistParams {
+    params: SeqDistParams,
+}
+
+impl CheckedSeqDistParams {
+    pub fn params(&self) -> &SeqDistParams {
+        &self.params
+    }
+}
+
+/// The distance between `a` `(n, d)` and `b` `(m, d)`. Symmetric, zero for
+/// identical inputs, finite for non-empty inputs of one width; `+inf` when
+/// either is empty or the widths differ (no alignment exists).
+pub fn distance(a: &Rows, b: &Rows, params: &CheckedSeqDistParams) -> f64 {
+    let p = &params.params;
+    let warp = dtw(a, b, p.band, p.step_penalty);
+    if p.tempo_weight == 0.0 || !warp.is_finite() {
+        return warp;
+    }
+    let r = (mean_speed(a) + SPEED_FLOOR).ln() - (mean_speed(b) + SPEED_FLOOR).ln();
+    warp * (1.0 + p.tempo_weight * r * r)
+}
+
+/// Keeps the log ratio finite for a static sequence; far below any real
+/// motion's per-frame change in degree-like units.
+const SPEED_FLOOR: f64 = 1e-9;
+
+/// Mean Euclidean length of the steps between consecutive rows (0 for one
+/// row): the sequence's speed in feature units per frame.
+pub fn mean_speed(x: &Rows) -> f64 {
+    let n = x.rows();
+    if n < 2 {
+        return 0.0;
+    }
+    let total: f64 = (1..n).map(|t| sq_dist(x.row(t), x.row(t - 1)).sqrt()).sum();
+    total / (n - 1) as f64
+}
+
+fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+}
+
+/// Banded symmetric2 DTW with an additive cost per non-diagonal step,
+/// divided by `n + m`.
+fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64) -> f64 {
+    // The band is measured along the longer sequence, so `b` is the longer
+    // one (or either when equal): d(a, b) = d(b, a) exactly.
+    let (a, b) = if a.rows() > b.rows() { (b, a) } else { (a, b) };
+    let (n, m) = (a.rows(), b.rows());
+    if n == 0 || a.cols() != b.cols() {
+        return f64::INFINITY;
+    }
+    let window = band_windows(n, m, band);
+    // Two rows of the accumulated cost `(m,)`, `+inf` outside the band.
+    let mut prev = vec![f64::INFINITY; m];
+    let mut cur = vec![f64::INFINITY; m];
+    for (i, &(lo, hi)) in window.iter().enumerate() {
+        cur.fill(f64::INFINITY);
+        let ai = a.row(i);
+        for j in lo..=hi {
+            let c = sq_dist(ai, b.row(j));
+            cur[j] = if i == 0 && j == 0 {
+                2.0 * c
+            } else {
+                let diag = if i > 0 && j > 0 {
+                    prev[j - 1] + 2.0 * c
+                } else {
+                    f64::INFINITY
+                };
+                let up = if i > 0 {
+                    prev[j] + c + penalty
+                } else {
+                    f64::INFINITY
+                };
+                let left = if j > 0 {
+                    cur[j - 1] + c + penalty
+                } else {
+                    f64::INFINITY
+                };
+                diag.min(up).min(left)
+            };
+        }
+        std::mem::swap(&mut prev, &mut cur);
+    }
+    prev[m - 1] / (n + m) as f64
+}
+
+/// The band of each row `i < n` over columns `0..m` (`1 <= n <= m`): the
+/// columns within `ceil(band * m)` of the line joining the corner cells,
+/// widened so consecutive rows' windows touch, row 0 starting at column 0
+/// and the last row ending at `m - 1`.
+fn band_windows(n: usize, m: usize, band: f64) -> Vec<(usize, usize)> {
+    let w = (band * m as f64).ceil();
+    let slope = if n > 1 {
+        (m - 1) as f64 / (n - 1) as f64
+    } else {
+        0.0
+    };
+    let last = (m - 1) as f64;
+    (0..n)
+        .map(|i| {
+            let c = i as f64 * slope;
+            let lo = (c - w).min(c - slope / 2.0).floor().max(0.0);
+            let hi = (c + w).max(c + slope / 2.0).ceil().min(last);
+            let lo = if i == 0 { 0.0 } else { lo };
+            let hi = if i + 1 == n { last } else { hi };
+            // Whole numbers clamped into 0..=m-1.
+            (lo as usize, (hi as usize).max(lo as usize))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::core::eval::dtw_distance;
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    fn seq(v: &[f64]) -> Rows {
+        Rows::new(v.to_vec(), 1).unwrap()
+    }
+
+    fn params(band: f64, step_penalty: f64, tempo_weight: f64) -> CheckedSeqDistParams {
+        SeqDistParams {
+            band,
+            step_penalty,
+            tempo_weight,
+        }
+        .check()
+        .unwrap()
+    }
+
+    fn random_seq(rng: &mut ChaCha8Rng, n: usize, d: usize) -> Rows {
+        Rows::new((0..n * d).map(|_| rng.gen_range(-5.0..5.0)).collect(), d).unwrap()
+    }
+
+    #[test]
+    fn the_plain_setting_matches_a_hand_computed_alignment() {
+        // a = [0, 1], b = [0, 2, 1]: path (0,0) (1,1) (1,2) costs
+        // 2*0 + 2*1 + 0 = 2, over n + m = 5.
+        let d = distance(&seq(&[0.0, 1.0]), &seq(&[0.0, 2.0, 1.0]), &params(1.0, 0.0, 0.0));
+        assert!((d - 2.0 / 5.0).abs() < 1e-12, "{d}");
+    }
+
+    #[test]
+    fn a_step_penalty_is_paid_once_per_non_diagonal_step() {
+        // Same pair with penalty 3: the path (0,0) (1,1) (1,2) has one
+        // horizontal step, 2 + 3 = 5; (0,0) (0,1) (1,2) costs 4 + 3 = 7;
+        // (0,0) (1,0) (1,1) (1,2) costs 1 + 1 + 0 + 9 = 11. Best 5 / 5.
+        let d = distance(&seq(&[0.0, 1.0]), &seq(&[0.0, 2.0, 1.0]), &params(1.0, 3.0, 0.0));
+        assert!((d - 1.0).abs() < 1e-12, "{d}");
+        // A time-stretched copy is free without the penalty, not with it:
+        // doubling 3 frames needs 3 extra steps, 3 * 0.5 / 9.
+        let a = seq(&[0.0, 1.0, 2.0]);
+        let s = seq(&[0.0, 0.0, 1.0, 1.0, 2.0, 2.0]);
+        assert_eq!(distance(&a, &s, &params(0.0, 0.0, 0.0)), 0.0);
+        let d = distance(&a, &s, &params(0.0, 0.5, 0.0));
+        assert!((d - 1.5 / 9.0).abs() < 1e-12, "{d}");
+    }
+
+    #[test]
+    fn the_tempo_term_multiplies_by_one_plus_the_squared_log_speed_ratio() {
+        // a moves 1 per frame, b 2 per frame: ratio 2. Plain DTW of [0,1,2]
+        // and [0,2,4]: the end cell costs 4 and row 1 at least 1, reached by
+        // (0,0) (1,0) (2,1) (2,2) = 0 + 1 + 2*0 + 4, over 6.
+        let a = seq(&[0.0, 1.0, 2.0]);
+        let b = seq(&[0.0, 2.0, 4.0]);
+        let plain = distance(&a, &b, &params(1.0, 0.0, 0.0));
+        assert!((plain - 5.0 / 6.0).abs() < 1e-12, "{plain}");
+        let l = 2.0_f64.ln();
+        let d = distance(&a, &b, &params(1.0, 0.0, 0.5));
+        assert!((d - plain * (1.0 + 0.5 * l * l)).abs() < 1e-9, "{d}");
+        assert!((mean_speed(&b) - 2.0).abs() < 1e-12);
+        assert_eq!(mean_speed(&seq(&[3.0])), 0.0);
+    }
+
+    #[test]
+    fn the_distance_is_symmetric_zero_on_identical_inputs_and_finite() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for t in 0..40 {
+            let n = 1 + t % 9;
+            let m = 1 + (t * 7) % 31;
+            let a = random_seq(&mut rng, n, 3);
+            let b = random_seq(&mut rng, m, 3);
+            for p in [params(0.0, 0.0, 0.0), params(0.1, 2.0, 1.0), params(1.0, 0.3, 5.0)] {
+                let ab = distance(&a, &b, &p);
+                assert!(ab.is_finite() && ab >= 0.0, "{n}x{m}: {ab}");
+                assert_eq!(ab, distance(&b, &a, &p));
+                assert_eq!(distance(&a, &a, &p), 0.0);
+            }
+        }
+    }
+
+    #[test]
+    fn without_tempo_cues_the_distance_equals_the_dtw_baseline() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        for t in 0..20 {
+            let a = random_seq(&mut rng, 3 + t, 4);
+            let b = random_seq(&mut rng, 5 + 3 * t, 4);
+            for band in [0.0, 0.05, 0.1, 0.5] {
+                let p = params(band, 0.0, 0.0);
+                assert_eq!(distance(&a, &b, &p), dtw_distance(&a, &b, band));
+            }
+        }
+    }
+
+    #[test]
+    fn empty_or_mismatched_inputs_have_no_alignment() {
+        let p = params(0.1, 1.0, 1.0);
+        assert_eq!(distance(&seq(&[1.0]), &seq(&[]), &p), f64::INFINITY);
+        let wide = Rows::new(vec![0.0, 0.0], 2).unwrap();
+        assert_eq!(distance(&seq(&[1.0]), &wide, &p), f64::INFINITY);
+    }
+
+    #[test]
+    fn invalid_parameters_are_rejected_and_the_defaults_round_trip() {
+        let bad = |band, step_penalty, tempo_weight| {
+            SeqDistParams {
+                band,
+                step_penalty,
+                tempo_weight,
+            }
+            .check()
+            .is_err()
+        };
+        assert!(bad(1.5, 0.0, 0.0));
+        assert!(bad(0.1, -1.0, 0.0));
+        assert!(bad(0.1, 0.0, f64::NAN));
+        assert!(!bad(0.1, 0.0, 0.0));
+        let json = serde_json::to_string(&SeqDistParams::default()).unwrap();
+        let back: SeqDistParams = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, SeqDistParams::default());
+        let partial: SeqDistParams = serde_json::from_str("{\"band\": 0.2}").unwrap();
+        assert_eq!(partial.step_penalty, SeqDistParams::default().step_penalty);
+    }
+}

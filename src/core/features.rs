@@ -48,8 +48,14 @@
 //!   (degrees per second, wrapped), central differences as above. Heading-
 //!   and place-free whatever `drop_heading` says.
 //!
+//! - **Angles are optional** (`angles`): for DTW re-ranking, positions and
+//!   their velocities without any angle beat every angle-based set
+//!   measured ([`FeatureParams::reranking`]); Euler-angle derivatives are
+//!   noisy (their block's variance is 20 times the angles').
+//!
 //! Row layout: `[angles | positions | velocities | root motion]`, see
-//! [`FeatureLayout`].
+//! [`FeatureLayout`]. Root motion measured no gain on the Bandai sample at
+//! weights 0.1-0.5 s on top of positions and velocities.
 
 use std::f64::consts::PI;
 
@@ -139,6 +145,26 @@ impl FeatureParams {
             drop_heading: false,
             positions: false,
             velocities: false,
+            ..Self::default()
+        }
+    }
+
+    /// The measured best features for DTW re-ranking (`core::seqdist`):
+    /// heading-free joint positions and their velocities, no angles, the
+    /// velocities weighed over 0.5 s. On the Bandai sample (DTW band 0.1 at
+    /// 15 Hz, 5 folds, seeds 0-2): P@10 0.848, mAP 0.737, cross-style P@10
+    /// 0.813, against 0.731 / 0.682 / 0.740 for the default features and
+    /// 0.697 / 0.555 / 0.700 for sin/cos angles with the heading kept.
+    /// Every velocity weight from 0.25 to 1 s gives P@10 0.81-0.86, mAP
+    /// 0.69-0.75, cross 0.81-0.82. Angles hurt: positions alone give 0.771
+    /// / 0.743, and adding angle velocities (noisy Euler derivatives) costs
+    /// mAP.
+    pub fn reranking() -> Self {
+        Self {
+            angles: false,
+            positions: true,
+            velocities: true,
+            velocity_weight: 0.5,
             ..Self::default()
         }
     }
@@ -1012,7 +1038,10 @@ pub(crate) mod tests {
         .unwrap();
         let layout = params.layout(&sk).unwrap();
         let start = layout.n_dims() - 4;
-        assert_eq!((layout.root_motion_dims(), start), (4, layout.angle_dims() + layout.position_dims()));
+        assert_eq!(
+            (layout.root_motion_dims(), start),
+            (4, layout.angle_dims() + layout.position_dims())
+        );
         // Facing 30 degrees and turning 2 degrees a frame (60 / s), moving
         // 150 cm/s along the facing direction (sin h, 0, cos h).
         // Each step goes along the heading halfway between its frames, so
@@ -1038,7 +1067,10 @@ pub(crate) mod tests {
             let forward = scale * speed * 1.0_f64.to_radians().cos();
             // f32 positions in the file: relative error about 1e-5.
             assert!((r[2] - forward).abs() < 1e-3 * forward, "{f}: {r:?}");
-            assert!(r[0].abs() < 1e-3 * forward && r[1].abs() < 1e-6, "{f}: {r:?}");
+            assert!(
+                r[0].abs() < 1e-3 * forward && r[1].abs() < 1e-6,
+                "{f}: {r:?}"
+            );
             assert!((r[3] - 0.5 * 60.0).abs() < 1e-3, "{f}: {r:?}");
         }
     }
@@ -1057,7 +1089,11 @@ pub(crate) mod tests {
         .unwrap();
         let layout = params.layout(&sk).unwrap();
         assert_eq!(
-            (layout.angle_dims(), layout.position_dims(), layout.velocity_dims()),
+            (
+                layout.angle_dims(),
+                layout.position_dims(),
+                layout.velocity_dims()
+            ),
             (0, 3 * 8, 3 * 8)
         );
         let rows = params.extract(&clip).unwrap();
@@ -1074,6 +1110,18 @@ pub(crate) mod tests {
         for f in 0..5 {
             assert_eq!(&rows.row(f)[..24], &with_angles.row(f)[a..a + 24]);
         }
+        let rerank = FeatureParams::reranking()
+            .check()
+            .unwrap()
+            .layout(&sk)
+            .unwrap();
+        assert_eq!((rerank.angle_dims(), rerank.n_dims()), (0, layout.n_dims()));
+        let json = serde_json::to_string(&FeatureParams::reranking()).unwrap();
+        let back: FeatureParams = serde_json::from_str(&json).unwrap();
+        assert_eq!(back, FeatureParams::reranking());
+        // Settings recorded before the option existed read as angles on.
+        let old: FeatureParams = serde_json::from_str("{\"positions\": false}").unwrap();
+        assert!(old.angles && !old.root_motion);
         let none = FeatureParams {
             angles: false,
             positions: false,

@@ -20,6 +20,20 @@
 //!   cost: `dtw * (1 + tempo_weight * ln(s_a / s_b)^2)`. Scale-free in the
 //!   features, so it means the same for any feature weighting.
 //!
+//! Measured on the Bandai sample (5 folds, seeds 0-2, features
+//! `FeatureParams::reranking()` at 15 Hz; `examples/seqdist_sweep.rs`):
+//! the default (band 0.1, no tempo cue) gives P@10 0.848, mAP 0.737,
+//! cross-style P@10 0.813. Neither cue is on by default:
+//! - a penalty on excess steps only lowers every metric (P@10 0.838, 0.830,
+//!   0.823, 0.815 for 300, 1000, 2000, 4000);
+//! - charging the forced `|n - m|` steps as well raises them (1000: 0.870 /
+//!   0.753 / 0.847; 4000: 0.905 / 0.786 / 0.887), but all of that gain is
+//!   the clip-length difference, which on this sample follows the content
+//!   (the takes were cut per action) and on real clips follows how they
+//!   were cut: not recommended;
+//! - the speed-ratio term lowers them (0.5: 0.832 / 0.679 / 0.789).
+//! Band 0.05 and 0.2 give 0.856 / 0.730 and 0.822 / 0.717.
+//!
 //! Local cost: squared Euclidean distance between two rows. Step pattern
 //! "symmetric2" (diagonal twice the local cost, horizontal or vertical
 //! once), divided by `n + m` so sequences of different lengths compare.
@@ -38,9 +52,15 @@ use crate::core::matrix::Rows;
 pub struct SeqDistParams {
     /// Band half-width as a fraction of the longer sequence, in `[0, 1]`.
     pub band: f64,
-    /// Added to the accumulated cost for each non-diagonal step, in the
-    /// units of the local cost (squared feature units); `>= 0`.
+    /// Added to the accumulated cost for each non-diagonal step beyond the
+    /// `|n - m|` that any alignment of the two lengths needs, in the units
+    /// of the local cost (squared feature units); `>= 0`. It charges tempo
+    /// changes within the alignment, not a difference of clip lengths.
     pub step_penalty: f64,
+    /// Also charge the `|n - m|` steps every alignment needs (plain
+    /// additive weighted DTW): the distance then grows with the length
+    /// difference itself, a cue that depends on how clips were cut.
+    pub charge_length: bool,
     /// Weight of the squared log speed ratio (dimensionless); `>= 0`.
     pub tempo_weight: f64,
 }
@@ -50,6 +70,7 @@ impl Default for SeqDistParams {
         Self {
             band: 0.1,
             step_penalty: 0.0,
+            charge_length: false,
             tempo_weight: 0.0,
         }
     }
@@ -99,7 +120,7 @@ impl CheckedSeqDistParams {
 /// either is empty or the widths differ (no alignment exists).
 pub fn distance(a: &Rows, b: &Rows, params: &CheckedSeqDistParams) -> f64 {
     let p = &params.params;
-    let warp = dtw(a, b, p.band, p.step_penalty);
+    let warp = dtw(a, b, p.band, p.step_penalty, p.charge_length);
     if p.tempo_weight == 0.0 || !warp.is_finite() {
         return warp;
     }
@@ -128,7 +149,7 @@ fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
 
 /// Banded symmetric2 DTW with an additive cost per non-diagonal step,
 /// divided by `n + m`.
-fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64) -> f64 {
+fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 {
     // The band is measured along the longer sequence, so `b` is the longer
     // one (or either when equal): d(a, b) = d(b, a) exactly.
     let (a, b) = if a.rows() > b.rows() { (b, a) } else { (a, b) };
@@ -168,7 +189,15 @@ fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64) -> f64 {
         }
         std::mem::swap(&mut prev, &mut cur);
     }
-    prev[m - 1] / (n + m) as f64
+    // Every path has at least m - n non-diagonal steps; their penalty is
+    // paid back unless the length difference is to count. Clamped at 0
+    // against rounding.
+    let forced = if charge_length {
+        0.0
+    } else {
+        penalty * (m - n) as f64
+    };
+    (prev[m - 1] - forced).max(0.0) / (n + m) as f64
 }
 
 /// The band of each row `i < n` over columns `0..m` (`1 <= n <= m`): the
@@ -212,6 +241,7 @@ mod tests {
             band,
             step_penalty,
             tempo_weight,
+            ..SeqDistParams::default()
         }
         .check()
         .unwrap()
@@ -225,24 +255,60 @@ mod tests {
     fn the_plain_setting_matches_a_hand_computed_alignment() {
         // a = [0, 1], b = [0, 2, 1]: path (0,0) (1,1) (1,2) costs
         // 2*0 + 2*1 + 0 = 2, over n + m = 5.
-        let d = distance(&seq(&[0.0, 1.0]), &seq(&[0.0, 2.0, 1.0]), &params(1.0, 0.0, 0.0));
+        let d = distance(
+            &seq(&[0.0, 1.0]),
+            &seq(&[0.0, 2.0, 1.0]),
+            &params(1.0, 0.0, 0.0),
+        );
         assert!((d - 2.0 / 5.0).abs() < 1e-12, "{d}");
     }
 
     #[test]
-    fn a_step_penalty_is_paid_once_per_non_diagonal_step() {
-        // Same pair with penalty 3: the path (0,0) (1,1) (1,2) has one
-        // horizontal step, 2 + 3 = 5; (0,0) (0,1) (1,2) costs 4 + 3 = 7;
-        // (0,0) (1,0) (1,1) (1,2) costs 1 + 1 + 0 + 9 = 11. Best 5 / 5.
-        let d = distance(&seq(&[0.0, 1.0]), &seq(&[0.0, 2.0, 1.0]), &params(1.0, 3.0, 0.0));
+    fn a_charged_step_penalty_is_paid_once_per_non_diagonal_step() {
+        let charged = |step_penalty| {
+            SeqDistParams {
+                band: 1.0,
+                step_penalty,
+                charge_length: true,
+                tempo_weight: 0.0,
+            }
+            .check()
+            .unwrap()
+        };
+        // a = [0, 1], b = [0, 2, 1] with penalty 3: (0,0) (1,1) (1,2) has
+        // one horizontal step, 2 + 3 = 5; (0,0) (0,1) (1,2) costs 4 + 3 =
+        // 7; (0,0) (1,0) (1,1) (1,2) costs 1 + 1 + 0 + 9 = 11. Best 5 / 5.
+        let d = distance(&seq(&[0.0, 1.0]), &seq(&[0.0, 2.0, 1.0]), &charged(3.0));
         assert!((d - 1.0).abs() < 1e-12, "{d}");
-        // A time-stretched copy is free without the penalty, not with it:
-        // doubling 3 frames needs 3 extra steps, 3 * 0.5 / 9.
+        // A copy stretched to twice the length needs 3 extra steps: 3 * 0.5
+        // over 9 when charged, nothing when only excess steps pay.
         let a = seq(&[0.0, 1.0, 2.0]);
         let s = seq(&[0.0, 0.0, 1.0, 1.0, 2.0, 2.0]);
-        assert_eq!(distance(&a, &s, &params(0.0, 0.0, 0.0)), 0.0);
-        let d = distance(&a, &s, &params(0.0, 0.5, 0.0));
+        let d = distance(&a, &s, &charged(0.5));
         assert!((d - 1.5 / 9.0).abs() < 1e-12, "{d}");
+        assert_eq!(distance(&a, &s, &params(0.0, 0.5, 0.0)), 0.0);
+    }
+
+    #[test]
+    fn the_default_step_penalty_charges_only_steps_beyond_the_length_difference() {
+        // [0,0,1] against [0,1,1]: the warped path (0,0) (1,0) (2,1) (2,2)
+        // costs 0 with 2 excess steps, the diagonal 2 * 1 = 2. Penalty 0.5:
+        // min(2 * 0.5, 2) / 6; penalty 2: the diagonal, 2 / 6.
+        let a = seq(&[0.0, 0.0, 1.0]);
+        let b = seq(&[0.0, 1.0, 1.0]);
+        assert_eq!(distance(&a, &b, &params(1.0, 0.0, 0.0)), 0.0);
+        let d = distance(&a, &b, &params(1.0, 0.5, 0.0));
+        assert!((d - 1.0 / 6.0).abs() < 1e-12, "{d}");
+        let d = distance(&a, &b, &params(1.0, 2.0, 0.0));
+        assert!((d - 2.0 / 6.0).abs() < 1e-12, "{d}");
+        // Against a = [0, 1] and b = [0, 2, 1] the one forced step is free:
+        // the plain 2 / 5 whatever the penalty.
+        let d = distance(
+            &seq(&[0.0, 1.0]),
+            &seq(&[0.0, 2.0, 1.0]),
+            &params(1.0, 3.0, 0.0),
+        );
+        assert!((d - 2.0 / 5.0).abs() < 1e-12, "{d}");
     }
 
     #[test]
@@ -269,7 +335,11 @@ mod tests {
             let m = 1 + (t * 7) % 31;
             let a = random_seq(&mut rng, n, 3);
             let b = random_seq(&mut rng, m, 3);
-            for p in [params(0.0, 0.0, 0.0), params(0.1, 2.0, 1.0), params(1.0, 0.3, 5.0)] {
+            for p in [
+                params(0.0, 0.0, 0.0),
+                params(0.1, 2.0, 1.0),
+                params(1.0, 0.3, 5.0),
+            ] {
                 let ab = distance(&a, &b, &p);
                 assert!(ab.is_finite() && ab >= 0.0, "{n}x{m}: {ab}");
                 assert_eq!(ab, distance(&b, &a, &p));
@@ -306,6 +376,7 @@ mod tests {
                 band,
                 step_penalty,
                 tempo_weight,
+                ..SeqDistParams::default()
             }
             .check()
             .is_err()

@@ -3,7 +3,7 @@ FROM rust:1.95-slim-bookworm AS build
 WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
 RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && touch src/lib.rs \
-    && echo 'fn main() {}' > benches/parse.rs \
+    && echo 'fn main() {}' > benches/parse.rs && echo 'fn main() {}' > benches/index.rs \
     && cargo build --release --locked && rm -rf src benches
 COPY src ./src
 COPY benches ./benches

@@ -15,6 +15,7 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::core::bvh::{Clip, ParseError, ParseLimits, parse};
+use crate::core::index::IndexSettings;
 use crate::core::eval::{
     Classifier, Dataset, Descriptor, DescriptorParams, Dtw, DtwParams, EvalError, EvalParams,
     LabelError, LabelRule, Labelled, Plan, RecognitionOutcome, Report, RetrievalOutcome, Retriever,
@@ -40,6 +41,9 @@ pub struct EvalOptions {
     pub seed: u64,
     /// Where to write the JSON report.
     pub json: Option<PathBuf>,
+    /// Overrides of the default settings (as for `PUT /collections/{c}`)
+    /// for the `default`, `pca`, `mds` and recognition methods.
+    pub settings: Option<serde_json::Value>,
 }
 
 impl Default for EvalOptions {
@@ -54,12 +58,15 @@ impl Default for EvalOptions {
             max_queries: None,
             seed: 0,
             json: None,
+            settings: None,
         }
     }
 }
 
 #[derive(Debug, thiserror::Error)]
 pub enum EvaluateError {
+    #[error("--settings: {0}")]
+    Settings(String),
     #[error("{0}: no such folder")]
     MissingDir(PathBuf),
     #[error("{path}: {source}")]
@@ -179,16 +186,16 @@ impl MethodRegistry {
 /// (`le`, `pca`, `mds`, one variant per state count) are registered here,
 /// e.g. `r.add_retriever(Box::new(pipeline::Method::new("default", ..)))`
 /// and `r.add_classifiers("le", (1..=6).map(..).collect())`.
-pub fn registry() -> MethodRegistry {
+pub fn registry(default_settings: &IndexSettings) -> MethodRegistry {
     use crate::core::index::methods::{HmmClassifier, PipelineRetriever};
     use crate::core::index::settings::EmbeddingMethod;
     let mut r = MethodRegistry::baselines();
-    for m in PipelineRetriever::standard() {
+    for m in PipelineRetriever::standard(default_settings) {
         r.add_retriever(Box::new(m));
     }
-    r.add_classifiers("le", HmmClassifier::family("le", EmbeddingMethod::Laplacian));
-    r.add_classifiers("pca", HmmClassifier::family("pca", EmbeddingMethod::Pca));
-    r.add_classifiers("mds", HmmClassifier::family("mds", EmbeddingMethod::Mds));
+    r.add_classifiers("le", HmmClassifier::family("le", default_settings, EmbeddingMethod::Laplacian));
+    r.add_classifiers("pca", HmmClassifier::family("pca", default_settings, EmbeddingMethod::Pca));
+    r.add_classifiers("mds", HmmClassifier::family("mds", default_settings, EmbeddingMethod::Mds));
     r
 }
 
@@ -196,7 +203,11 @@ pub fn registry() -> MethodRegistry {
 pub fn run(opts: &EvalOptions) -> Result<Report, EvaluateError> {
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    run_with(opts, &registry(), &mut out)
+    let settings = match &opts.settings {
+        None => IndexSettings::default(),
+        Some(v) => IndexSettings::from_json(v).map_err(|e| EvaluateError::Settings(e.to_string()))?,
+    };
+    run_with(opts, &registry(&settings), &mut out)
 }
 
 /// Loads the clips, runs the selected methods of `registry`, writes the

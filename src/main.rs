@@ -47,6 +47,9 @@ struct EvalArgs {
     /// Also write the figures as JSON to this file.
     #[arg(long)]
     json: Option<std::path::PathBuf>,
+    /// Overrides of the default index settings as JSON, e.g. '{"clusters": {"k": 60}}'.
+    #[arg(long)]
+    settings: Option<String>,
 }
 
 fn init_tracing() {
@@ -58,6 +61,13 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     match cli.command {
         Command::Eval(a) => {
+            let settings = match a.settings.as_deref().map(serde_json::from_str::<serde_json::Value>).transpose() {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("motiondb eval: --settings is not JSON: {e}");
+                    return std::process::ExitCode::from(2);
+                }
+            };
             let opts = motiondb::evaluate::EvalOptions {
                 dir: a.dir,
                 label_field: a.label_field,
@@ -68,6 +78,7 @@ fn main() -> std::process::ExitCode {
                 max_queries: a.max_queries,
                 seed: a.seed,
                 json: a.json,
+                settings,
             };
             match motiondb::evaluate::run(&opts) {
                 Ok(_) => std::process::ExitCode::SUCCESS,

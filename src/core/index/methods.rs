@@ -26,8 +26,10 @@ impl PipelineRetriever {
 
     /// The methods the evaluation reports: the default settings, the
     /// paper's, and the default with PCA or MDS in place of LE.
-    pub fn standard() -> Vec<PipelineRetriever> {
-        let default = IndexSettings::preset(Preset::Default);
+    /// `default` is `default_settings` (normally the default preset; the
+    /// evaluation command can override fields to measure a change).
+    pub fn standard(default_settings: &IndexSettings) -> Vec<PipelineRetriever> {
+        let default = default_settings.clone();
         let with = |m: EmbeddingMethod| {
             let mut s = default.clone();
             s.embedding.method = m;
@@ -74,10 +76,10 @@ pub struct HmmClassifier {
 
 impl HmmClassifier {
     /// States 1 to 6 for the family's embedding method (`le`, `pca`, `mds`).
-    pub fn family(family: &str, method: EmbeddingMethod) -> Vec<Box<dyn Classifier>> {
+    pub fn family(family: &str, base: &IndexSettings, method: EmbeddingMethod) -> Vec<Box<dyn Classifier>> {
         (1..=6)
             .map(|states| {
-                let mut settings = IndexSettings::preset(Preset::Default);
+                let mut settings = base.clone();
                 settings.embedding.method = method;
                 Box::new(HmmClassifier { family: family.to_owned(), variant: states.to_string(), settings, states }) as Box<dyn Classifier>
             })

@@ -1,0 +1,124 @@
+//! Index build and query speed on the Bandai sample (not a test).
+//!
+//! ```text
+//! cargo bench --bench index                  # build (per stage) and query
+//! cargo bench --bench index -- --scaling     # also 1x, 2x, 4x, 8x the frames
+//! ```
+//!
+//! Scaling copies the sample with small random angle noise (so no two
+//! frames are equal) and builds each size in a child process, so each
+//! size's peak memory (VmHWM) is its own.
+
+use std::path::Path;
+use std::time::Instant;
+
+use motiondb::core::bvh::{Clip, ParseLimits, parse};
+use motiondb::core::index::{IndexSettings, Preset, build};
+use rand::{Rng, SeedableRng};
+
+fn load() -> Vec<Clip> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
+    assert!(dir.is_dir(), "{} is missing", dir.display());
+    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    files.sort();
+    files.iter().map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap()).collect()
+}
+
+/// `times` copies of every clip; copies after the first get uniform noise
+/// of +-0.5 degrees on every rotation channel.
+fn scaled(clips: &[Clip], times: usize) -> Vec<Clip> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut out = Vec::with_capacity(clips.len() * times);
+    for t in 0..times {
+        for c in clips {
+            let mut c = c.clone();
+            if t > 0 {
+                let rot: Vec<bool> = c.skeleton.joints.iter().flat_map(|j| j.channels.iter().map(|ch| ch.is_rotation())).collect();
+                for (i, v) in c.motion.iter_mut().enumerate() {
+                    if rot[i % rot.len()] {
+                        *v += rng.gen_range(-0.5f32..0.5);
+                    }
+                }
+            }
+            out.push(c);
+        }
+    }
+    out
+}
+
+fn peak_rss_mib() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|kb| kb.parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn build_once(clips: &[Clip]) -> (motiondb::core::index::Index, f64) {
+    let refs: Vec<&Clip> = clips.iter().collect();
+    let settings = IndexSettings::preset(Preset::Default).check().unwrap();
+    let t = Instant::now();
+    let index = build(&refs, &settings, &|_, _| {}).unwrap();
+    (index, t.elapsed().as_secs_f64())
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if let Some(i) = args.iter().position(|a| a == "--child-scale") {
+        let times: usize = args[i + 1].parse().unwrap();
+        let clips = scaled(&load(), times);
+        let frames: usize = clips.iter().map(|c| c.frames).sum();
+        let (_, secs) = build_once(&clips);
+        println!("{times}x\t{frames}\t{secs:.2}\t{:.0}", peak_rss_mib());
+        return;
+    }
+    let clips = load();
+    let frames: usize = clips.iter().map(|c| c.frames).sum();
+    println!("index build, default settings, {} clips, {frames} frames, {} threads", clips.len(), rayon::current_num_threads());
+    let mut totals = Vec::new();
+    let mut last = None;
+    for run in 0..3 {
+        let (index, secs) = build_once(&clips);
+        let stages: Vec<String> = index.stats().seconds.iter().map(|(n, s)| format!("{n} {s:.2}")).collect();
+        println!("  run {run}: {secs:.2} s  ({})", stages.join(", "));
+        totals.push(secs);
+        last = Some(index);
+    }
+    println!("build: median {:.2} s", median(&mut totals));
+
+    let index = last.unwrap();
+    // The 117-frame query of the issue: the clip whose length is nearest.
+    let q = clips.iter().min_by_key(|c| c.frames.abs_diff(117)).unwrap();
+    let mut times = Vec::new();
+    for _ in 0..200 {
+        let t = Instant::now();
+        let a = index.query(q, None).unwrap();
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        assert!(!a.clips.is_empty());
+    }
+    let p90 = {
+        let mut t = times.clone();
+        t.sort_by(f64::total_cmp);
+        t[t.len() * 9 / 10]
+    };
+    println!("query ({} frames, {} sets): median {:.2} ms, p90 {p90:.2} ms", q.frames, index.sets().len(), median(&mut times));
+
+    if args.iter().any(|a| a == "--scaling") {
+        println!("scaling (child process per size): size\tframes\tbuild_s\tpeak_MiB");
+        let exe = std::env::current_exe().unwrap();
+        for times in [1, 2, 4, 8] {
+            let out = std::process::Command::new(&exe).args(["--child-scale", &times.to_string()]).output().unwrap();
+            print!("{}", String::from_utf8_lossy(&out.stdout));
+            if !out.status.success() {
+                eprintln!("{}", String::from_utf8_lossy(&out.stderr));
+            }
+        }
+    }
+}

@@ -1,6 +1,7 @@
 //! The stored form of an index: versioned little-endian sections, decoded
 //! with bounds checks so damaged bytes are an error, never a panic.
 
+use super::rerank::Rerank;
 use super::{BuildStats, Index, IndexError, IndexSettings, mix};
 use crate::core::bvh::binary::{decode_clip, encode_clip};
 use crate::core::bvh::{Clip, Skeleton};
@@ -134,6 +135,18 @@ pub fn encode(ix: &Index) -> Vec<u8> {
     for h in &ix.hmms {
         w.bytes(&h.to_bytes());
     }
+    match &ix.rerank {
+        None => w.0.push(0),
+        Some(r) => {
+            w.0.push(1);
+            w.bytes(&r.pca.to_bytes());
+            w.rows(&r.coords);
+            w.usize(r.starts.len());
+            for &s in &r.starts {
+                w.usize(s);
+            }
+        }
+    }
     let st = &ix.stats;
     for v in [st.clips, st.frames, st.landmarks, st.clusters, st.sets] {
         w.usize(v);
@@ -180,6 +193,20 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     }
     let n_hmms = r.count(8)?;
     let hmms = (0..n_hmms).map(|_| GaussianHmm::from_bytes(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))).collect::<Result<Vec<_>, _>>()?;
+    let rerank = match (r.take(1)?[0], &settings.rerank, &checked.rerank) {
+        (0, None, None) => None,
+        (1, Some(rs), Some(rc)) => {
+            let pca = Embedding::from_bytes(r.bytes()?)?;
+            let coords = r.rows()?;
+            let n = r.count(8)?;
+            let starts = (0..n).map(|_| r.value()).collect::<Result<Vec<_>, _>>()?;
+            if starts.len() != n_clips + 1 {
+                return Err(corrupt("re-ranking clip count"));
+            }
+            Some(Rerank::from_parts(&skeleton, rs, rc, pca, coords, starts)?)
+        }
+        _ => return Err(corrupt("re-ranking section does not match the settings")),
+    };
     let mut v = [0usize; 5];
     for slot in &mut v {
         *slot = r.value()?;
@@ -189,7 +216,7 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     for _ in 0..n_sec {
         let name = std::str::from_utf8(r.bytes()?).map_err(|_| corrupt("stage name"))?;
         let s = r.f64()?;
-        let known = ["features", "embedding", "clustering", "strings", "sets", "hmms"].into_iter().find(|k| *k == name).ok_or_else(|| corrupt("stage name"))?;
+        let known = ["features", "embedding", "clustering", "strings", "sets", "hmms", "rerank"].into_iter().find(|k| *k == name).ok_or_else(|| corrupt("stage name"))?;
         seconds.push((known, s));
     }
     // Cross-checks, so a query never indexes out of bounds.
@@ -222,6 +249,7 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         sets,
         hmms,
         priority,
+        rerank,
         stats,
     })
 }

@@ -18,6 +18,7 @@
 
 mod codec;
 pub mod methods;
+mod rerank;
 pub mod settings;
 
 use std::time::Instant;
@@ -126,6 +127,8 @@ pub struct Index {
     hmms: Vec<GaussianHmm>,
     /// Tie-breaking priority per clip (seeded, distinct).
     priority: Vec<u64>,
+    /// The DTW re-ranking of the flat list's head (absent in `paper`).
+    rerank: Option<rerank::Rerank>,
     stats: BuildStats,
 }
 
@@ -250,6 +253,11 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
         })
         .collect::<Result<_, _>>()?;
     lap("hmms", &mut timer);
+    let rerank = match (&settings.settings.rerank, &settings.rerank) {
+        (Some(r), Some(c)) => Some(rerank::Rerank::build(clips, r, c)?),
+        _ => None,
+    };
+    lap("rerank", &mut timer);
     progress(Stage::Hmms, 1.0);
 
     let seed = settings.settings.seed;
@@ -276,6 +284,7 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
         sets,
         hmms,
         priority,
+        rerank,
         stats,
     })
 }
@@ -372,26 +381,20 @@ impl Index {
                 sets.push(SetHit { set: s, score: scores[s], members });
             }
         }
-        if let Some(r) = &self.settings.rerank {
-            self.rerank(&coords, &mut clips, r);
+        if let Some(r) = &self.rerank {
+            let q = r.embed_query(query)?;
+            let n = r.candidates.min(clips.len());
+            let head = &mut clips[..n];
+            let ids: Vec<usize> = head.iter().map(|h| h.clip).collect();
+            for (h, d) in head.iter_mut().zip(r.distances(&q, &ids)) {
+                h.dtw = Some(d);
+            }
+            head.sort_by(|a, b| {
+                let (da, db) = (a.dtw.unwrap_or(f64::INFINITY), b.dtw.unwrap_or(f64::INFINITY));
+                da.total_cmp(&db).then(self.priority[a.clip].cmp(&self.priority[b.clip]))
+            });
         }
         Ok(Answer { frames: query.frames, string: string.symbols().to_vec(), coords, sets, clips })
-    }
-
-    /// Re-orders the first `candidates` clips by DTW between the query's
-    /// embedded frames and theirs; the rest keep their set order behind them.
-    fn rerank(&self, query: &Rows, clips: &mut [ClipHit], r: &settings::RerankSettings) {
-        let n = r.candidates.min(clips.len());
-        let q = stride_rows(query, r.stride);
-        let head = &mut clips[..n];
-        let d: Vec<f64> = head.par_iter().map(|h| crate::core::eval::dtw_distance(&q, &stride_rows(&self.clip_coords(h.clip), r.stride), r.band)).collect();
-        for (h, d) in head.iter_mut().zip(d) {
-            h.dtw = Some(d);
-        }
-        head.sort_by(|a, b| {
-            let (da, db) = (a.dtw.unwrap_or(f64::INFINITY), b.dtw.unwrap_or(f64::INFINITY));
-            da.total_cmp(&db).then(self.priority[a.clip].cmp(&self.priority[b.clip]))
-        });
     }
 
     fn layout_features(&self, clip: &Clip) -> Result<Rows, IndexError> {
@@ -412,13 +415,4 @@ impl Index {
     fn checked_strings(&self) -> Result<strings::CheckedStringParams, IndexError> {
         Ok(strings::StringParams { min_run: self.settings.strings.min_run }.check()?)
     }
-}
-
-/// Every `stride`-th row (the first always included).
-fn stride_rows(x: &Rows, stride: usize) -> Rows {
-    if stride <= 1 {
-        return x.clone();
-    }
-    let idx: Vec<usize> = (0..x.rows()).step_by(stride).collect();
-    x.select(&idx)
 }

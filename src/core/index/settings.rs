@@ -10,6 +10,7 @@ use crate::core::embed::{EmbedParams, KernelWidth, Method, Metric};
 use crate::core::features::{AngleEncoding, FeatureParams};
 use crate::core::hmm::HmmParams;
 use crate::core::sets::{SetParams, Threshold};
+use crate::core::seqdist::{CheckedSeqDistParams, SeqDistParams};
 use crate::core::strings::StringParams;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -80,17 +81,21 @@ pub struct HmmSettings {
 }
 
 /// The second stage of a query: the members of the best-scoring sets are
-/// re-ranked by DTW over their embedded frame sequences. `None` in the
-/// paper preset, whose answer is the sets in HMM order.
+/// re-ranked by DTW over a second, linear embedding (PCA) of pose features
+/// chosen for comparing whole sequences: heading-free joint positions and
+/// their velocities, resampled to `hz`. `None` in the paper preset, whose
+/// answer is the sets in HMM order.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RerankSettings {
     /// Clips taken from the best sets, in set order, to re-rank.
     pub candidates: usize,
-    /// Sakoe-Chiba band as a fraction of the longer sequence.
-    pub band: f64,
-    /// Every `stride`-th frame enters the DTW.
-    pub stride: usize,
+    pub features: FeatureParams,
+    /// PCA dimensions of the re-ranking sequences.
+    pub dims: usize,
+    /// Frames per second the sequences are resampled to.
+    pub hz: f64,
+    pub distance: SeqDistParams,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -134,7 +139,7 @@ impl Default for HmmSettings {
 }
 impl Default for RerankSettings {
     fn default() -> Self {
-        RerankSettings { candidates: 120, band: 0.2, stride: 2 }
+        RerankSettings { candidates: 200, features: FeatureParams::reranking(), dims: 16, hz: 15.0, distance: SeqDistParams::default() }
     }
 }
 impl Default for IndexSettings {
@@ -245,18 +250,24 @@ impl IndexSettings {
             .map_err(|err| SettingsError::new("sets", err.to_string()))?;
         let hmm_params = HmmParams { states: self.hmm.states, max_iters: self.hmm.max_iters, seed: self.seed, ..HmmParams::default() };
         hmm_params.check().map_err(|err| SettingsError::new("hmm", err.to_string()))?;
-        if let Some(r) = &self.rerank {
-            if r.candidates == 0 {
-                return Err(SettingsError::new("rerank.candidates", "must be at least 1"));
+        let rerank = match &self.rerank {
+            None => None,
+            Some(r) => {
+                if r.candidates == 0 {
+                    return Err(SettingsError::new("rerank.candidates", "must be at least 1"));
+                }
+                if !(r.hz.is_finite() && r.hz > 0.0) {
+                    return Err(SettingsError::new("rerank.hz", "must be a positive number"));
+                }
+                let features = r.features.check().map_err(|err| SettingsError::new("rerank.features", err.to_string()))?;
+                let pca = EmbedParams { method: Method::Pca, dims: r.dims, landmarks: 4000, seed: self.seed, ..EmbedParams::default() }
+                    .check()
+                    .map_err(|err| SettingsError::new("rerank.dims", err.to_string()))?;
+                let distance = r.distance.check().map_err(|err| SettingsError::new("rerank.distance", err.to_string()))?;
+                Some(CheckedRerank { features, pca, distance })
             }
-            if !(r.band > 0.0 && r.band <= 1.0) {
-                return Err(SettingsError::new("rerank.band", "must be in (0, 1]"));
-            }
-            if r.stride == 0 {
-                return Err(SettingsError::new("rerank.stride", "must be at least 1"));
-            }
-        }
-        Ok(CheckedSettings { settings: self.clone(), features, embed, clara, strings, sets, hmm_params })
+        };
+        Ok(CheckedSettings { settings: self.clone(), features, embed, clara, strings, sets, hmm_params, rerank })
     }
 }
 
@@ -289,6 +300,14 @@ pub struct CheckedSettings {
     /// Checked once here; the build sets the variance scale from the data
     /// and checks again.
     pub hmm_params: HmmParams,
+    pub rerank: Option<CheckedRerank>,
+}
+
+#[derive(Debug, Clone)]
+pub struct CheckedRerank {
+    pub features: crate::core::features::CheckedFeatureParams,
+    pub pca: crate::core::embed::CheckedEmbedParams,
+    pub distance: CheckedSeqDistParams,
 }
 
 /// A setting that is not valid, with the field at fault (`clusters.k`).

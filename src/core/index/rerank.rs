@@ -1,0 +1,84 @@
+//! The re-ranking stage: every clip as a short sequence in a PCA space of
+//! sequence features (positions and velocities, resampled), and DTW between
+//! the query's sequence and a candidate's. Measured on the Bandai sample,
+//! these features under DTW separate motions that differ in pace (walk and
+//! run, raising and waving a hand) far better than joint angles do.
+
+use rayon::prelude::*;
+
+use super::IndexError;
+use super::settings::{CheckedRerank, RerankSettings};
+use crate::core::bvh::{Clip, Skeleton};
+use crate::core::embed::{self, Embedding};
+use crate::core::features::FeatureLayout;
+use crate::core::matrix::Rows;
+use crate::core::seqdist;
+
+pub struct Rerank {
+    pub checked: CheckedRerank,
+    pub layout: FeatureLayout,
+    pub pca: Embedding,
+    /// `(n_rows, dims)` every clip's resampled sequence, clip after clip.
+    pub coords: Rows,
+    pub starts: Vec<usize>,
+    pub hz: f64,
+    pub candidates: usize,
+}
+
+/// Keeps about `hz` frames per second of a clip.
+fn resample(x: &Rows, frame_time: f64, hz: f64) -> Rows {
+    let fps = 1.0 / frame_time;
+    let stride = (fps / hz).round().max(1.0) as usize;
+    if stride == 1 {
+        return x.clone();
+    }
+    let idx: Vec<usize> = (0..x.rows()).step_by(stride).collect();
+    x.select(&idx)
+}
+
+impl Rerank {
+    fn sequence_features(checked: &CheckedRerank, layout: &FeatureLayout, clip: &Clip, hz: f64) -> Result<Rows, IndexError> {
+        let f = checked.features.extract_with(layout, clip).map_err(|source| IndexError::Features { clip: 0, source })?;
+        Ok(resample(&f, clip.frame_time, hz))
+    }
+
+    pub fn build(clips: &[&Clip], settings: &RerankSettings, checked: &CheckedRerank) -> Result<Rerank, IndexError> {
+        let layout = checked.features.layout(&clips[0].skeleton).map_err(|source| IndexError::Features { clip: 0, source })?;
+        let seqs: Vec<Rows> = clips.par_iter().map(|c| Self::sequence_features(checked, &layout, c, settings.hz)).collect::<Result<_, _>>()?;
+        let mut starts = Vec::with_capacity(seqs.len() + 1);
+        let mut all = Vec::new();
+        let mut n = 0;
+        for s in &seqs {
+            starts.push(n);
+            n += s.rows();
+            all.extend_from_slice(s.as_slice());
+        }
+        starts.push(n);
+        let features = Rows::new(all, layout.n_dims()).map_err(|e| IndexError::Query(e.to_string()))?;
+        let fitted = embed::fit(&features, &checked.pca)?;
+        Ok(Rerank { checked: checked.clone(), layout, pca: fitted.embedding, coords: fitted.coords, starts, hz: settings.hz, candidates: settings.candidates })
+    }
+
+    pub fn from_parts(skeleton: &Skeleton, settings: &RerankSettings, checked: &CheckedRerank, pca: Embedding, coords: Rows, starts: Vec<usize>) -> Result<Rerank, IndexError> {
+        let layout = checked.features.layout(skeleton).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+        if starts.windows(2).any(|w| w[0] > w[1]) || starts.last() != Some(&coords.rows()) || pca.dims() != coords.cols() {
+            return Err(IndexError::Corrupt("re-ranking sections disagree".into()));
+        }
+        Ok(Rerank { checked: checked.clone(), layout, pca, coords, starts, hz: settings.hz, candidates: settings.candidates })
+    }
+
+    /// The query's sequence in the re-ranking space.
+    pub fn embed_query(&self, clip: &Clip) -> Result<Rows, IndexError> {
+        let f = Self::sequence_features(&self.checked, &self.layout, clip, self.hz)?;
+        Ok(self.pca.embed(&f)?)
+    }
+
+    pub fn distance(&self, query: &Rows, clip: usize) -> f64 {
+        let c = self.coords.slice_rows(self.starts[clip], self.starts[clip + 1]);
+        seqdist::distance(query, &c, &self.checked.distance)
+    }
+
+    pub fn distances(&self, query: &Rows, clips: &[usize]) -> Vec<f64> {
+        clips.par_iter().map(|&c| self.distance(query, c)).collect()
+    }
+}

@@ -56,9 +56,18 @@ fn peak_rss_mib() -> f64 {
         .map_or(f64::NAN, |kb| kb / 1024.0)
 }
 
+/// The default settings, with the JSON overrides of `MOTIONDB_BENCH_SETTINGS`
+/// when set (to measure a change before making it the default).
+fn settings() -> IndexSettings {
+    match std::env::var("MOTIONDB_BENCH_SETTINGS") {
+        Ok(json) => IndexSettings::from_json(&serde_json::from_str(&json).expect("settings JSON")).expect("valid settings"),
+        Err(_) => IndexSettings::preset(Preset::Default),
+    }
+}
+
 fn build_once(clips: &[Clip]) -> (motiondb::core::index::Index, f64) {
     let refs: Vec<&Clip> = clips.iter().collect();
-    let settings = IndexSettings::preset(Preset::Default).check().unwrap();
+    let settings = settings().check().unwrap();
     let t = Instant::now();
     let index = build(&refs, &settings, &|_, _| {}).unwrap();
     (index, t.elapsed().as_secs_f64())

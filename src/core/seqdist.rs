@@ -147,6 +147,12 @@ fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
 }
 
+/// Plain banded DTW (no penalty, no tempo term): the practitioner's
+/// baseline of `core::eval`, and this module's default.
+pub fn plain_dtw(a: &Rows, b: &Rows, band: f64) -> f64 {
+    dtw(a, b, band, 0.0, false)
+}
+
 /// Banded symmetric2 DTW with an additive cost per non-diagonal step,
 /// divided by `n + m`.
 fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 {
@@ -204,7 +210,7 @@ fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 
 /// columns within `ceil(band * m)` of the line joining the corner cells,
 /// widened so consecutive rows' windows touch, row 0 starting at column 0
 /// and the last row ending at `m - 1`.
-fn band_windows(n: usize, m: usize, band: f64) -> Vec<(usize, usize)> {
+pub(crate) fn band_windows(n: usize, m: usize, band: f64) -> Vec<(usize, usize)> {
     let w = (band * m as f64).ceil();
     let slope = if n > 1 {
         (m - 1) as f64 / (n - 1) as f64

@@ -177,73 +177,9 @@ impl RetrievalIndex for DtwIndex {
 /// costs, divided by `n + m`. Symmetric in its arguments. `+inf` when either
 /// is empty or the widths differ.
 pub fn dtw_distance(a: &Rows, b: &Rows, band: f64) -> f64 {
-    // The band is measured along the longer sequence, so `b` is the longer
-    // one (or either when equal): d(a, b) = d(b, a) exactly.
-    let (a, b) = if a.rows() > b.rows() { (b, a) } else { (a, b) };
-    let (n, m) = (a.rows(), b.rows());
-    if n == 0 || a.cols() != b.cols() {
-        return f64::INFINITY;
-    }
-    let window = band_windows(n, m, band);
-    let cost = |i: usize, j: usize| -> f64 {
-        a.row(i)
-            .iter()
-            .zip(b.row(j))
-            .map(|(x, y)| (x - y) * (x - y))
-            .sum()
-    };
-    // Two rows of the accumulated cost, `+inf` outside the band.
-    let mut prev = vec![f64::INFINITY; m];
-    let mut cur = vec![f64::INFINITY; m];
-    for (i, &(lo, hi)) in window.iter().enumerate() {
-        cur.fill(f64::INFINITY);
-        for j in lo..=hi {
-            let c = cost(i, j);
-            cur[j] = if i == 0 && j == 0 {
-                2.0 * c
-            } else {
-                let diag = if i > 0 && j > 0 {
-                    prev[j - 1] + 2.0 * c
-                } else {
-                    f64::INFINITY
-                };
-                let up = if i > 0 { prev[j] + c } else { f64::INFINITY };
-                let left = if j > 0 { cur[j - 1] + c } else { f64::INFINITY };
-                diag.min(up).min(left)
-            };
-        }
-        std::mem::swap(&mut prev, &mut cur);
-    }
-    prev[m - 1] / (n + m) as f64
+    crate::core::seqdist::plain_dtw(a, b, band)
 }
 
-/// The band of each row `i < n` over columns `0..m` (`n <= m`, `n >= 1`):
-/// the columns within `w = ceil(band * m)` of the diagonal `c_i = i (m-1) /
-/// (n-1)` joining the corner cells, widened so that consecutive rows'
-/// windows touch (a steep diagonal would otherwise leave gaps) and so row
-/// 0 starts at column 0 and the last row ends at `m - 1`.
-fn band_windows(n: usize, m: usize, band: f64) -> Vec<(usize, usize)> {
-    let w = (band * m as f64).ceil();
-    let slope = if n > 1 {
-        (m - 1) as f64 / (n - 1) as f64
-    } else {
-        0.0
-    };
-    let last = (m - 1) as f64;
-    let centre = |i: usize| i as f64 * slope;
-    (0..n)
-        .map(|i| {
-            let c = centre(i);
-            // Reach halfway to the neighbouring rows' centres at least.
-            let lo = (c - w).min(c - slope / 2.0).floor().max(0.0);
-            let hi = (c + w).max(c + slope / 2.0).ceil().min(last);
-            let (lo, hi) = if i == 0 { (0.0, hi) } else { (lo, hi) };
-            let hi = if i + 1 == n { last } else { hi };
-            // Both are whole numbers clamped into 0..=m-1.
-            (lo as usize, (hi as usize).max(lo as usize))
-        })
-        .collect()
-}
 
 #[cfg(test)]
 mod tests {
@@ -276,15 +212,15 @@ mod tests {
     #[test]
     fn band_windows_follow_the_scaled_diagonal_and_stay_connected() {
         // Equal lengths: a plain band of half-width 1 (10 % of 10).
-        let w = band_windows(10, 10, 0.1);
+        let w = crate::core::seqdist::band_windows(10, 10, 0.1);
         assert_eq!(w[0], (0, 1));
         assert_eq!(w[5], (4, 6));
         assert_eq!(w[9], (8, 9));
         // Steep: 3 rows over 41 columns, band 0: each row reaches halfway
         // to its neighbours, the first starts at 0, the last ends at 40.
-        let w = band_windows(3, 41, 0.0);
+        let w = crate::core::seqdist::band_windows(3, 41, 0.0);
         assert_eq!(w, vec![(0, 10), (10, 30), (30, 40)]);
-        let w = band_windows(1, 5, 0.0);
+        let w = crate::core::seqdist::band_windows(1, 5, 0.0);
         assert_eq!(w, vec![(0, 4)]);
     }
 

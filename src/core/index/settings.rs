@@ -152,15 +152,23 @@ impl IndexSettings {
     /// The complete settings of a preset.
     pub fn preset(preset: Preset) -> IndexSettings {
         match preset {
+            // Chosen by `motiondb eval` on the Bandai sample (README). Poses
+            // are heading-free joint positions and their velocities (angles
+            // made DTW and the HMMs worse). The LE graph is dense (200
+            // neighbours, c = 20 x the median neighbour distance): with 10
+            // neighbours, frames of one clip form weakly joined chains and
+            // the eigenvectors localise on them (the top 1 % of frames held
+            // 20-44 % of a coordinate's mean square), which cost
+            // recognition 0.2.
             Preset::Default => IndexSettings {
                 preset,
-                features: FeatureParams::default(),
+                features: FeatureParams::reranking(),
                 embedding: EmbeddingSettings {
                     method: EmbeddingMethod::Laplacian,
-                    dims: 8,
+                    dims: 16,
                     landmarks: 2000,
-                    knn: 10,
-                    kernel: Kernel::MedianKnn(1.0),
+                    knn: 200,
+                    kernel: Kernel::MedianKnn(20.0),
                     nystrom_k: 8,
                 },
                 clusters: ClusterSettings { k: 40, samples: 50, sample_size: None },

@@ -174,7 +174,7 @@ impl IndexSettings {
                 clusters: ClusterSettings { k: 40, samples: 50, sample_size: None },
                 strings: StringSettings { min_run: 2 },
                 sets: SetSettings { max_size: 16, quantile: 0.9, merge_jaccard: Some(0.8) },
-                hmm: HmmSettings { states: 3, max_iters: 30 },
+                hmm: HmmSettings { states: 3, max_iters: 10 },
                 rerank: Some(RerankSettings::default()),
                 seed: 0,
             },

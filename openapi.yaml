@@ -193,8 +193,125 @@ paths:
               schema: {type: string, format: binary}
         "400": {$ref: "#/components/responses/BadRequest"}
         "404": {$ref: "#/components/responses/NotFound"}
+  /collections/{collection}/clips/{id}/similar:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+      - $ref: "#/components/parameters/ClipId"
+      - $ref: "#/components/parameters/Limit"
+      - $ref: "#/components/parameters/Offset"
+      - $ref: "#/components/parameters/Members"
+      - $ref: "#/components/parameters/MinScore"
+    get:
+      summary: Motion sets and clips similar to a stored clip (the clip itself is left out)
+      operationId: similarClips
+      responses:
+        "200":
+          description: Ranked sets and the flat clip ranking
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/SearchAnswer"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+        "409": {$ref: "#/components/responses/NotReady"}
+  /collections/{collection}/search:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+      - $ref: "#/components/parameters/Limit"
+      - $ref: "#/components/parameters/Offset"
+      - $ref: "#/components/parameters/Members"
+      - $ref: "#/components/parameters/MinScore"
+    post:
+      summary: Motion sets and clips similar to an uploaded clip (not stored)
+      operationId: search
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          multipart/form-data:
+            schema:
+              type: object
+              properties:
+                file: {type: string, format: binary}
+      responses:
+        "200":
+          description: Ranked sets and the flat clip ranking
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/SearchAnswer"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+        "409": {$ref: "#/components/responses/NotReady"}
+        "413": {$ref: "#/components/responses/TooLarge"}
+        "415": {$ref: "#/components/responses/UnsupportedMediaType"}
+        "422": {$ref: "#/components/responses/SkeletonMismatch"}
+  /collections/{collection}/index:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+    get:
+      summary: The collection's index state
+      operationId: indexStatus
+      responses:
+        "200":
+          description: State of the served index and of any build
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/IndexStatus"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+  /collections/{collection}/index/rebuild:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+    post:
+      summary: Queue a rebuild of the collection's index
+      operationId: rebuildIndex
+      responses:
+        "202":
+          description: Queued
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  state: {type: string, enum: [empty, queued, building, ready, failed]}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+  /collections/{collection}/index/embedding:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+      - {name: sample, in: query, schema: {type: integer, minimum: 1, maximum: 20000, default: 2000}, description: At most this many landmark points}
+    get:
+      summary: Landmark points of the pose space, for plotting
+      operationId: indexEmbedding
+      responses:
+        "200":
+          description: Points with their first two coordinates, all coordinates, pose cluster and clip
+          content:
+            application/json:
+              schema:
+                type: object
+                properties:
+                  generation: {type: integer}
+                  dims: {type: integer}
+                  points:
+                    type: array
+                    items:
+                      type: object
+                      properties:
+                        x: {type: number}
+                        y: {type: number}
+                        coords: {type: array, items: {type: number}}
+                        cluster: {type: integer}
+                        clip: {type: string}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
+        "409": {$ref: "#/components/responses/NotReady"}
 components:
   parameters:
+    Limit: {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Motion sets to answer}
+    Offset: {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}, description: Sets to skip}
+    Members: {name: members, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Clips shown per set}
+    MinScore: {name: min_score, in: query, schema: {type: number}, description: Leave out sets scoring below this log-likelihood per frame}
     Collection:
       name: collection
       in: path
@@ -207,6 +324,11 @@ components:
       required: true
       schema: {type: string, pattern: "^[0-9a-f]{16}$"}
   responses:
+    NotReady:
+      description: The collection has no ready index yet; the message names its state
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
     BadRequest:
       description: Malformed request or BVH file; `line`, `column`, `joint`, `file`, `field` say where
       content:
@@ -233,6 +355,62 @@ components:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
   schemas:
+    SearchAnswer:
+      type: object
+      required: [generation, query, sets, clips]
+      properties:
+        generation: {type: integer}
+        query:
+          type: object
+          properties:
+            frames: {type: integer}
+            string: {type: array, items: {type: integer}, description: The query's motion string (pose cluster per run)}
+            embedding_dims: {type: integer}
+        sets:
+          type: array
+          items:
+            type: object
+            properties:
+              set: {type: integer}
+              rank: {type: integer}
+              score: {type: number, description: The set HMM's log-likelihood per frame of the query}
+              size: {type: integer}
+              members:
+                type: array
+                items:
+                  type: object
+                  properties:
+                    id: {type: string}
+                    name: {type: string}
+                    distance: {type: number, description: Weighted Levenshtein distance of the motion strings, 0 to 1}
+        clips:
+          type: array
+          description: The flat ranking without repeats (best first; its head is re-ranked by `dtw` where present)
+          items:
+            type: object
+            properties:
+              id: {type: string}
+              name: {type: string}
+              set: {type: integer}
+              distance: {type: number}
+              dtw: {type: number, description: DTW distance of the re-ranking sequences}
+    IndexStatus:
+      type: object
+      properties:
+        state: {type: string, enum: [empty, queued, building, ready, failed]}
+        generation: {type: integer, nullable: true}
+        stale: {type: boolean, description: Clips changed since the served index was built}
+        stage: {type: string, nullable: true}
+        progress: {type: number, nullable: true, minimum: 0, maximum: 1}
+        clips: {type: integer, nullable: true}
+        frames: {type: integer, nullable: true}
+        landmarks: {type: integer, nullable: true}
+        clusters: {type: integer, nullable: true}
+        sets: {type: integer, nullable: true}
+        built_at: {type: string, nullable: true}
+        build_seconds: {type: number, nullable: true}
+        last_error: {type: string, nullable: true}
+        builds: {type: integer, description: Builds completed since the server started}
     Error:
       type: object
       required: [error]
@@ -244,7 +422,7 @@ components:
             code:
               type: string
               description: Stable machine-readable code
-              enum: [invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, http_error, internal]
+              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, http_error, internal]
             message: {type: string}
             line: {type: integer, description: 1-based line in the BVH file (or JSON body)}
             column: {type: integer, description: 1-based column}

@@ -27,6 +27,9 @@ pub struct ServeArgs {
     /// Seconds a request without a large body (reads, listings) may take.
     #[arg(long, env = "MOTIONDB_REQUEST_TIMEOUT_S", default_value_t = 60)]
     pub request_timeout_s: u64,
+    /// Milliseconds without a change before a stale collection is rebuilt (coalesces bursts of uploads).
+    #[arg(long, env = "MOTIONDB_REBUILD_DEBOUNCE_MS", default_value_t = 1000)]
+    pub rebuild_debounce_ms: u64,
 }
 
 /// Which origins may call the API from a browser.
@@ -45,6 +48,7 @@ pub struct Config {
     pub cors: Cors,
     pub body_idle_timeout: Duration,
     pub request_timeout: Duration,
+    pub rebuild_debounce: Duration,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -86,6 +90,7 @@ impl ServeArgs {
             cors,
             body_idle_timeout: Duration::from_secs(self.body_idle_timeout_s),
             request_timeout: Duration::from_secs(self.request_timeout_s),
+            rebuild_debounce: Duration::from_millis(self.rebuild_debounce_ms),
         })
     }
 }
@@ -101,6 +106,7 @@ impl Config {
             cors: Cors::Off,
             body_idle_timeout: Duration::from_secs(30),
             request_timeout: Duration::from_secs(60),
+            rebuild_debounce: Duration::from_millis(200),
         }
     }
 }

@@ -6,7 +6,9 @@
 
 pub mod error;
 pub mod extract;
+pub mod indexer;
 mod routes;
+mod search;
 pub mod upload;
 
 use std::sync::Arc;
@@ -33,6 +35,7 @@ use extract::CollectionName;
 #[derive(Clone)]
 pub struct AppState {
     pub store: Store,
+    pub indexer: Arc<indexer::Indexer>,
     pub config: Arc<Config>,
     pub parse_limits: ParseLimits,
 }
@@ -87,8 +90,14 @@ pub fn route_table() -> (RouteTable, RouteTable) {
         .add("GET", "/collections/{collection}/clips", routes::list_clips)
         .add("GET", "/collections/{collection}/clips/{id}", routes::get_clip)
         .add("GET", "/collections/{collection}/clips/{id}/bvh", routes::get_clip_bvh)
-        .add("DELETE", "/collections/{collection}/clips/{id}", routes::delete_clip);
-    let large = RouteTable::new().add("POST", "/collections/{collection}/clips", routes::upload_clips);
+        .add("DELETE", "/collections/{collection}/clips/{id}", routes::delete_clip)
+        .add("GET", "/collections/{collection}/clips/{id}/similar", search::similar)
+        .add("GET", "/collections/{collection}/index", search::index_status)
+        .add("POST", "/collections/{collection}/index/rebuild", search::rebuild)
+        .add("GET", "/collections/{collection}/index/embedding", search::embedding);
+    let large = RouteTable::new()
+        .add("POST", "/collections/{collection}/clips", routes::upload_clips)
+        .add("POST", "/collections/{collection}/search", search::search);
     (small, large)
 }
 
@@ -184,7 +193,8 @@ impl Application {
             .map_err(|e| StartError::Store { path: config.data_dir.display().to_string(), source: crate::store::StoreError::Task(e.to_string()) })?;
         let store = Store::open(&config.data_dir).map_err(|source| StartError::Store { path: config.data_dir.display().to_string(), source })?;
         let listener = TcpListener::bind(config.addr).await.map_err(|source| StartError::Bind { addr: config.addr, source })?;
-        let state = AppState { store, config: Arc::new(config), parse_limits: ParseLimits::default() };
+        let indexer = indexer::Indexer::start(store.clone(), config.rebuild_debounce);
+        let state = AppState { store, indexer, config: Arc::new(config), parse_limits: ParseLimits::default() };
         Ok(Application { listener, state })
     }
 
@@ -199,7 +209,12 @@ impl Application {
     /// Serves until `shutdown` resolves, then finishes in-flight requests.
     pub async fn run_until(self, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
         let app = router(self.state.clone());
+        let worker = tokio::spawn(self.state.indexer.clone().run());
         axum::serve(self.listener, app).with_graceful_shutdown(shutdown).await?;
+        // A build in flight is abandoned: its generation was not switched in,
+        // and the collection is still stale, so the next start queues it.
+        worker.abort();
+        let _ = worker.await;
         // Everything acknowledged was flushed already; this makes the final
         // state of the log durable too before the process exits.
         if let Err(e) = self.state.store.flush_now() {

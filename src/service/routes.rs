@@ -129,13 +129,18 @@ pub async fn put_collection(State(state): State<AppState>, name: CollectionName,
         })?;
         Some(v)
     };
+    let changed = settings.is_some();
     let (rec, created) = state.store.put_collection(name.as_str(), settings).await?;
+    if changed && rec.clips > 0 {
+        state.indexer.mark_stale(name.as_str());
+    }
     let status = if created { StatusCode::CREATED } else { StatusCode::OK };
     Ok((status, Json(CollectionView::from(&rec))).into_response())
 }
 
 pub async fn delete_collection(State(state): State<AppState>, name: CollectionName) -> AppResult<StatusCode> {
     if state.store.delete_collection(name.as_str()).await? {
+        state.indexer.forget(name.as_str());
         Ok(StatusCode::NO_CONTENT)
     } else {
         Err(collection_not_found(&name))
@@ -161,6 +166,9 @@ pub async fn upload_clips(State(state): State<AppState>, name: CollectionName, Q
         other => AppError::from(other),
     })?;
     let any_created = inserted.iter().any(|i| matches!(i, Inserted::Created(_)));
+    if any_created {
+        state.indexer.mark_stale(name.as_str());
+    }
     let status = if any_created { StatusCode::CREATED } else { StatusCode::OK };
     let views: Vec<UploadedClip> = inserted
         .iter()
@@ -225,6 +233,7 @@ pub async fn get_clip_bvh(State(state): State<AppState>, path: ClipPath) -> AppR
 
 pub async fn delete_clip(State(state): State<AppState>, path: ClipPath) -> AppResult<StatusCode> {
     if state.store.delete_clip(path.collection.as_str(), path.id.0).await? {
+        state.indexer.mark_stale(path.collection.as_str());
         Ok(StatusCode::NO_CONTENT)
     } else {
         Err(clip_not_found(&path))

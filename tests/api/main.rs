@@ -8,3 +8,4 @@ mod collections;
 mod errors;
 mod openapi;
 mod restart;
+mod search;

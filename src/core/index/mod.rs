@@ -333,6 +333,10 @@ impl Index {
     pub fn clip_coords(&self, clip: usize) -> Rows {
         self.coords.slice_rows(self.clip_start[clip], self.clip_start[clip + 1])
     }
+    /// Row `row` of the embedding of all frames (clip after clip).
+    pub fn frame_coords(&self, row: usize) -> &[f64] {
+        self.coords.row(row)
+    }
     /// The pose cluster of every embedded frame, clip after clip.
     pub fn frame_cluster(&self, row: usize) -> usize {
         cluster::nearest_centre(&self.centres, self.coords.row(row))

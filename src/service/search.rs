@@ -1,0 +1,199 @@
+//! Index status, rebuilds, similarity search and the pose-space sample.
+
+use axum::Json;
+use axum::extract::{Request, State};
+use axum::http::StatusCode;
+use serde::Deserialize;
+
+use super::AppState;
+use super::error::{AppError, AppResult};
+use super::extract::{ClipId, ClipPath, CollectionName, Query};
+use super::indexer::{Served, State as IndexState};
+use super::upload;
+use crate::core::bvh::Clip;
+use crate::store::CollectionRecord;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SearchParams {
+    limit: Option<usize>,
+    offset: Option<usize>,
+    members: Option<usize>,
+    min_score: Option<f64>,
+}
+
+struct Checked {
+    limit: usize,
+    offset: usize,
+    members: usize,
+    min_score: Option<f64>,
+}
+
+pub const MAX_SETS: usize = 100;
+pub const MAX_MEMBERS: usize = 100;
+
+impl SearchParams {
+    fn check(&self) -> AppResult<Checked> {
+        let limit = self.limit.unwrap_or(10);
+        if limit == 0 || limit > MAX_SETS {
+            return Err(AppError::invalid_parameter("limit", format!("limit must be between 1 and {MAX_SETS}")));
+        }
+        let members = self.members.unwrap_or(10);
+        if members == 0 || members > MAX_MEMBERS {
+            return Err(AppError::invalid_parameter("members", format!("members must be between 1 and {MAX_MEMBERS}")));
+        }
+        if self.min_score.is_some_and(|m| !m.is_finite()) {
+            return Err(AppError::invalid_parameter("min_score", "min_score must be a finite number"));
+        }
+        Ok(Checked { limit, offset: self.offset.unwrap_or(0), members, min_score: self.min_score })
+    }
+}
+
+/// The served index, or 409 with the collection's state.
+fn served(state: &AppState, name: &CollectionName) -> AppResult<std::sync::Arc<Served>> {
+    state.indexer.current(name.as_str()).ok_or_else(|| {
+        let s = state.indexer.status(name.as_str());
+        let state_name = serde_json::to_value(s.state).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
+        AppError::new(StatusCode::CONFLICT, "index_not_ready", format!("collection {:?} has no ready index (state {state_name})", name.as_str()))
+    })
+}
+
+fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
+    let Some(s) = &rec.skeleton else { return Ok(()) };
+    if s.fingerprint == clip.skeleton.fingerprint() {
+        return Ok(());
+    }
+    let theirs = s.to_skeleton()?;
+    let diff = theirs.first_difference(&clip.skeleton);
+    let (joint, reason) = diff.map_or_else(|| (String::new(), "skeleton fingerprints differ".to_owned()), |d| (d.joint, d.reason));
+    Err(AppError::new(StatusCode::UNPROCESSABLE_ENTITY, "skeleton_mismatch", format!("the query's skeleton differs from the collection's at joint {joint}: {reason}")).with_joint(joint))
+}
+
+/// Runs the query on the blocking pool and shapes the answer.
+async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc<Served>, clip: Clip, exclude: Option<u64>, p: Checked) -> AppResult<Json<serde_json::Value>> {
+    let s = served.clone();
+    let result = tokio::task::spawn_blocking(move || {
+        let skip = exclude.and_then(|id| s.clip_ids.iter().position(|&c| c == id));
+        s.index.query(&clip, skip)
+    })
+    .await
+    .map_err(|e| AppError::internal("query task", e))?
+    .map_err(|e| AppError::new(StatusCode::UNPROCESSABLE_ENTITY, "query_failed", e.to_string()))?;
+    // Clips deleted since the build are left out of the answer.
+    let alive = |i: usize| state.store.clip_meta(rec, served.clip_ids[i]).ok().flatten().is_some();
+    let mut sets = Vec::new();
+    for (rank, hit) in result.sets.iter().filter(|h| p.min_score.is_none_or(|m| h.score >= m)).skip(p.offset).take(p.limit).enumerate() {
+        let members: Vec<serde_json::Value> = hit
+            .members
+            .iter()
+            .filter(|(c, _)| alive(*c))
+            .take(p.members)
+            .map(|&(c, d)| serde_json::json!({"id": ClipId::render(served.clip_ids[c]), "name": served.names[c], "distance": d}))
+            .collect();
+        sets.push(serde_json::json!({"set": hit.set, "rank": p.offset + rank + 1, "score": hit.score, "size": hit.members.len(), "members": members}));
+    }
+    let clips: Vec<serde_json::Value> = result
+        .clips
+        .iter()
+        .filter(|h| alive(h.clip))
+        .take(p.limit * p.members)
+        .map(|h| {
+            let mut v = serde_json::json!({"id": ClipId::render(served.clip_ids[h.clip]), "name": served.names[h.clip], "set": h.set, "distance": h.distance});
+            if let Some(d) = h.dtw.filter(|d| d.is_finite()) {
+                v["dtw"] = serde_json::json!(d);
+            }
+            v
+        })
+        .collect();
+    Ok(Json(serde_json::json!({
+        "generation": served.generation,
+        "query": {"frames": result.frames, "string": result.string, "embedding_dims": served.index.dims()},
+        "sets": sets,
+        "clips": clips,
+    })))
+}
+
+pub async fn search(State(state): State<AppState>, name: CollectionName, Query(q): Query<SearchParams>, req: Request) -> AppResult<Json<serde_json::Value>> {
+    let p = q.check()?;
+    let rec = state.collection(&name)?;
+    let (_, files) = upload::read_upload(req, None, state.config.max_body_bytes).await?;
+    if files.len() != 1 {
+        return Err(AppError::bad_request("invalid_body", format!("a search takes one clip, got {}", files.len())));
+    }
+    let parsed = upload::parse_files(files, state.parse_limits.clone()).await?.remove(0);
+    check_skeleton(&rec, &parsed.clip)?;
+    let served = served(&state, &name)?;
+    answer(&state, &rec, served, parsed.clip, None, p).await
+}
+
+pub async fn similar(State(state): State<AppState>, path: ClipPath, Query(q): Query<SearchParams>) -> AppResult<Json<serde_json::Value>> {
+    let p = q.check()?;
+    let rec = state.collection(&path.collection)?;
+    let stored = state
+        .store
+        .clip(&rec, path.id.0)?
+        .ok_or_else(|| AppError::not_found("clip_not_found", format!("no clip {} in collection {:?}", ClipId::render(path.id.0), path.collection.as_str())))?;
+    let served = served(&state, &path.collection)?;
+    answer(&state, &rec, served, stored.clip, Some(path.id.0), p).await
+}
+
+pub async fn index_status(State(state): State<AppState>, name: CollectionName) -> AppResult<Json<serde_json::Value>> {
+    let rec = state.collection(&name)?;
+    let status = state.indexer.status(name.as_str());
+    let served = state.indexer.current(name.as_str());
+    let stale = served.as_ref().map_or(rec.clips > 0, |s| s.revision != rec.revision);
+    let stats = served.as_ref().map(|s| s.index.stats().clone());
+    Ok(Json(serde_json::json!({
+        "state": status.state,
+        "generation": served.as_ref().map(|s| s.generation),
+        "stale": stale,
+        "stage": status.stage.filter(|_| status.state == IndexState::Building),
+        "progress": if status.state == IndexState::Building { Some(status.progress) } else { None },
+        "clips": stats.as_ref().map(|s| s.clips),
+        "frames": stats.as_ref().map(|s| s.frames),
+        "landmarks": stats.as_ref().map(|s| s.landmarks),
+        "clusters": stats.as_ref().map(|s| s.clusters),
+        "sets": stats.as_ref().map(|s| s.sets),
+        "built_at": served.as_ref().map(|s| s.built_at.clone()),
+        "build_seconds": served.as_ref().map(|s| s.build_seconds),
+        "last_error": status.last_error,
+        "builds": status.builds,
+    })))
+}
+
+pub async fn rebuild(State(state): State<AppState>, name: CollectionName) -> AppResult<(StatusCode, Json<serde_json::Value>)> {
+    state.collection(&name)?;
+    state.indexer.mark_stale(name.as_str());
+    Ok((StatusCode::ACCEPTED, Json(serde_json::json!({"state": state.indexer.status(name.as_str()).state}))))
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EmbeddingParams {
+    sample: Option<usize>,
+}
+
+pub const MAX_SAMPLE: usize = 20_000;
+
+pub async fn embedding(State(state): State<AppState>, name: CollectionName, Query(q): Query<EmbeddingParams>) -> AppResult<Json<serde_json::Value>> {
+    let sample = q.sample.unwrap_or(2000);
+    if sample == 0 || sample > MAX_SAMPLE {
+        return Err(AppError::invalid_parameter("sample", format!("sample must be between 1 and {MAX_SAMPLE}")));
+    }
+    state.collection(&name)?;
+    let served = served(&state, &name)?;
+    let ix = &served.index;
+    let rows = ix.embedding().landmark_indices();
+    // An even stride over the landmarks keeps every part of the space.
+    let step = rows.len().div_ceil(sample).max(1);
+    let points: Vec<serde_json::Value> = rows
+        .iter()
+        .step_by(step)
+        .map(|&r| {
+            let c = ix.frame_coords(r);
+            let clip = ix.clip_of_row(r);
+            serde_json::json!({"x": c.first(), "y": c.get(1), "coords": c, "cluster": ix.frame_cluster(r), "clip": ClipId::render(served.clip_ids[clip])})
+        })
+        .collect();
+    Ok(Json(serde_json::json!({"generation": served.generation, "dims": ix.dims(), "points": points})))
+}

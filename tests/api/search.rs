@@ -1,0 +1,97 @@
+//! The background index and similarity search on the real sample.
+
+use std::time::{Duration, Instant};
+
+use crate::helpers::*;
+
+/// Polls the index status (no fixed sleeps) until it is ready and not stale.
+async fn wait_ready(app: &TestApp, collection: &str) -> serde_json::Value {
+    let deadline = Instant::now() + Duration::from_secs(600);
+    loop {
+        let (status, body) = app.get_json(&format!("/collections/{collection}/index")).await;
+        assert_eq!(status, 200, "{body}");
+        if body["state"] == "ready" && body["stale"] == false {
+            return body;
+        }
+        assert_ne!(body["state"], "failed", "{body}");
+        assert!(Instant::now() < deadline, "index not ready in time: {body}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+fn content(name: &str) -> &str {
+    name.split('_').nth(1).unwrap_or("")
+}
+
+#[tokio::test]
+async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_kind() {
+    let app = spawn_app().await;
+    let files = bandai(350);
+    for chunk in files.chunks(50) {
+        let parts: Vec<(&str, Vec<u8>)> = chunk.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+        assert_eq!(app.upload_multipart("sample", &parts).await.status().as_u16(), 201);
+    }
+    let status = wait_ready(&app, "sample").await;
+    assert_eq!(status["clips"], 350);
+    assert!(status["builds"].as_u64().unwrap() <= 2, "a burst of uploads gives one or two builds: {status}");
+    assert!(status["sets"].as_u64().unwrap() > 0 && status["landmarks"].as_u64().unwrap() > 0);
+
+    let (_, list) = app.get_json("/collections/sample/clips?limit=1000").await;
+    let clips = list["clips"].as_array().unwrap();
+    assert_eq!(clips.len(), 350);
+    let mut precision = 0.0;
+    for c in clips {
+        let id = c["id"].as_str().unwrap();
+        let (status, a) = app.get_json(&format!("/collections/sample/clips/{id}/similar")).await;
+        assert_eq!(status, 200, "{a}");
+        assert!(!a["sets"].as_array().unwrap().is_empty());
+        let flat = a["clips"].as_array().unwrap();
+        assert!(flat.len() >= 10);
+        assert!(flat.iter().all(|h| h["id"] != id), "a clip is left out of its own answer");
+        for s in a["sets"].as_array().unwrap() {
+            assert!(s["score"].as_f64().unwrap().is_finite());
+        }
+        let name = c["name"].as_str().unwrap();
+        let hits = flat.iter().take(10).filter(|h| content(h["name"].as_str().unwrap()) == content(name)).count();
+        precision += hits as f64 / 10.0;
+    }
+    let p10 = precision / 350.0;
+    // `motiondb eval` measures P@10 0.882 for these settings (README), with
+    // a fifth of the clips held out; a stored clip sees all the others.
+    assert!(p10 >= 0.862, "P@10 over all 350 similar queries is {p10:.3}");
+
+    // An uploaded (not stored) clip.
+    let (_, query) = files[7].clone();
+    let r = app.client.post(app.url("/collections/sample/search?limit=3&members=2")).body(query).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let a: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(a["generation"], status["generation"]);
+    assert_eq!(a["sets"].as_array().unwrap().len(), 3);
+    assert!(a["sets"].as_array().unwrap().iter().all(|s| s["members"].as_array().unwrap().len() <= 2));
+    assert!(a["query"]["frames"].as_u64().unwrap() > 0);
+    assert!(!a["query"]["string"].as_array().unwrap().is_empty());
+
+    // Another skeleton: 422 naming the joint.
+    let r = app.client.post(app.url("/collections/sample/search")).body(corpus("bvh11__131_01.bvh")).send().await.unwrap();
+    let err = expect_error(r, 422, "skeleton_mismatch").await;
+    assert!(err["joint"].is_string());
+
+    // The pose-space sample for plotting.
+    let (status, e) = app.get_json("/collections/sample/index/embedding?sample=100").await;
+    assert_eq!(status, 200);
+    let pts = e["points"].as_array().unwrap();
+    assert!(!pts.is_empty() && pts.len() <= 100);
+    assert!(pts[0]["x"].is_number() && pts[0]["cluster"].is_number() && pts[0]["clip"].is_string());
+}
+
+#[tokio::test]
+async fn a_collection_without_a_ready_index_answers_409_with_its_state() {
+    let app = spawn_app().await;
+    let (_, bytes) = bandai(1).remove(0);
+    app.upload_raw("one", "a", bytes.clone()).await;
+    let r = app.client.post(app.url("/collections/one/search")).body(bytes).send().await.unwrap();
+    let err = expect_error(r, 409, "index_not_ready").await;
+    assert!(err["message"].as_str().unwrap().contains("state"));
+    let r = app.client.post(app.url("/collections/one/index/rebuild")).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+}

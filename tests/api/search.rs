@@ -95,3 +95,57 @@ async fn a_collection_without_a_ready_index_answers_409_with_its_state() {
     let r = app.client.post(app.url("/collections/one/index/rebuild")).send().await.unwrap();
     assert_eq!(r.status().as_u16(), 202);
 }
+
+/// Uploads the first `n` sample clips and waits for the index.
+async fn ready_collection(app: &TestApp, name: &str, n: usize) -> serde_json::Value {
+    let files = bandai(n);
+    let parts: Vec<(&str, Vec<u8>)> = files.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    assert_eq!(app.upload_multipart(name, &parts).await.status().as_u16(), 201);
+    wait_ready(app, name).await
+}
+
+#[tokio::test]
+async fn a_restarted_server_serves_the_same_generation_and_answers_without_rebuilding() {
+    let app = spawn_app().await;
+    let before = ready_collection(&app, "keep", 40).await;
+    let (_, list) = app.get_json("/collections/keep/clips?limit=3").await;
+    let id = list["clips"][2]["id"].as_str().unwrap().to_owned();
+    let (_, answer) = app.get_json(&format!("/collections/keep/clips/{id}/similar")).await;
+
+    let (dir, tmp) = app.stop().await;
+    let app = spawn_app_with(motiondb::config::Config::for_data_dir(dir)).await;
+    let (_, after) = app.get_json("/collections/keep/index").await;
+    assert_eq!(after["state"], "ready", "{after}");
+    assert_eq!(after["generation"], before["generation"]);
+    assert_eq!(after["stale"], false);
+    assert_eq!(after["builds"], 0, "served from the store, not rebuilt");
+    let (_, again) = app.get_json(&format!("/collections/keep/clips/{id}/similar")).await;
+    assert_eq!(again, answer, "the same answers after a restart");
+    app.stop().await;
+    drop(tmp);
+}
+
+#[tokio::test]
+async fn a_failed_rebuild_is_reported_and_the_previous_generation_keeps_serving() {
+    let app = spawn_app().await;
+    let before = ready_collection(&app, "fail", 30).await;
+    // Valid settings that cannot be built: more pose clusters than frames.
+    let r = app.client.put(app.url("/collections/fail")).body(r#"{"clusters": {"k": 100000}}"#).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let deadline = Instant::now() + Duration::from_secs(300);
+    let status = loop {
+        let (_, s) = app.get_json("/collections/fail/index").await;
+        if s["state"] == "failed" {
+            break s;
+        }
+        assert!(Instant::now() < deadline, "the build did not fail: {s}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    };
+    assert!(status["last_error"].as_str().is_some_and(|e| !e.is_empty()), "{status}");
+    assert_eq!(status["generation"], before["generation"]);
+    let (_, bytes) = bandai(1).remove(0);
+    let r = app.client.post(app.url("/collections/fail/search")).body(bytes).send().await.unwrap();
+    assert_eq!(r.status().as_u16(), 200, "the old generation still answers");
+    let a: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(a["generation"], before["generation"]);
+}

@@ -4,6 +4,7 @@ WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
 RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && touch src/lib.rs \
     && echo 'fn main() {}' > benches/parse.rs && echo 'fn main() {}' > benches/index.rs \
+    && echo 'fn main() {}' > benches/load.rs \
     && cargo build --release --locked && rm -rf src benches
 COPY src ./src
 COPY benches ./benches

@@ -247,7 +247,11 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
         .par_iter()
         .enumerate()
         .map(|(s, set)| {
-            let seqs: Vec<Rows> = set.members.iter().map(|&c| coords.slice_rows(clip_start[c], clip_start[c + 1])).collect();
+            let seqs: Vec<Rows> = set
+                .members
+                .iter()
+                .map(|&c| every_nth(&coords.slice_rows(clip_start[c], clip_start[c + 1]), frame_stride(clips[c].frame_time, settings.settings.hmm.hz)))
+                .collect();
             let refs: Vec<&Rows> = seqs.iter().collect();
             hmm::train(&refs, &hmm_params).map(|(m, _)| m).map_err(|source| IndexError::Hmm { set: s, source })
         })
@@ -287,6 +291,24 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
         rerank,
         stats,
     })
+}
+
+/// Every how many frames a clip of this frame time is seen at `hz` frames
+/// per second (`None`: every frame).
+fn frame_stride(frame_time: f64, hz: Option<f64>) -> usize {
+    match hz {
+        None => 1,
+        Some(hz) => ((1.0 / frame_time) / hz).round().max(1.0) as usize,
+    }
+}
+
+/// Every `n`-th row, the first included.
+fn every_nth(x: &Rows, n: usize) -> Rows {
+    if n <= 1 {
+        return x.clone();
+    }
+    let idx: Vec<usize> = (0..x.rows()).step_by(n).collect();
+    x.select(&idx)
 }
 
 fn global_variance(x: &Rows) -> f64 {
@@ -355,7 +377,8 @@ impl Index {
         let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
 
         // Score every set's HMM; a set is ranked by its log-likelihood per frame.
-        let scores: Vec<f64> = self.hmms.par_iter().map(|m| m.score(&coords)).collect::<Result<_, _>>().map_err(|e| IndexError::Query(e.to_string()))?;
+        let hmm_view = every_nth(&coords, frame_stride(query.frame_time, self.settings.hmm.hz));
+        let scores: Vec<f64> = self.hmms.par_iter().map(|m| m.score(&hmm_view)).collect::<Result<_, _>>().map_err(|e| IndexError::Query(e.to_string()))?;
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
             return Err(IndexError::Query(format!("set {i} scored a non-finite likelihood")));
         }

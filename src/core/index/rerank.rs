@@ -25,21 +25,10 @@ pub struct Rerank {
     pub candidates: usize,
 }
 
-/// Keeps about `hz` frames per second of a clip.
-fn resample(x: &Rows, frame_time: f64, hz: f64) -> Rows {
-    let fps = 1.0 / frame_time;
-    let stride = (fps / hz).round().max(1.0) as usize;
-    if stride == 1 {
-        return x.clone();
-    }
-    let idx: Vec<usize> = (0..x.rows()).step_by(stride).collect();
-    x.select(&idx)
-}
-
 impl Rerank {
     fn sequence_features(checked: &CheckedRerank, layout: &FeatureLayout, clip: &Clip, hz: f64) -> Result<Rows, IndexError> {
         let f = checked.features.extract_with(layout, clip).map_err(|source| IndexError::Features { clip: 0, source })?;
-        Ok(resample(&f, clip.frame_time, hz))
+        Ok(super::every_nth(&f, super::frame_stride(clip.frame_time, Some(hz))))
     }
 
     pub fn build(clips: &[&Clip], settings: &RerankSettings, checked: &CheckedRerank) -> Result<Rerank, IndexError> {

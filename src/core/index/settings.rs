@@ -78,6 +78,9 @@ pub struct SetSettings {
 pub struct HmmSettings {
     pub states: usize,
     pub max_iters: usize,
+    /// Frames per second the HMMs see, in training and in scoring alike
+    /// (every `round(fps / hz)`-th frame); `None`: every frame (the paper).
+    pub hz: Option<f64>,
 }
 
 /// The second stage of a query: the members of the best-scoring sets are
@@ -174,7 +177,7 @@ impl IndexSettings {
                 clusters: ClusterSettings { k: 40, samples: 50, sample_size: None },
                 strings: StringSettings { min_run: 2 },
                 sets: SetSettings { max_size: 16, quantile: 0.9, merge_jaccard: Some(0.8) },
-                hmm: HmmSettings { states: 3, max_iters: 10 },
+                hmm: HmmSettings { states: 3, max_iters: 10, hz: Some(15.0) },
                 rerank: Some(RerankSettings::default()),
                 seed: 0,
             },
@@ -195,7 +198,7 @@ impl IndexSettings {
                 clusters: ClusterSettings { k: 10, samples: 50, sample_size: None },
                 strings: StringSettings { min_run: 1 },
                 sets: SetSettings { max_size: 16, quantile: 0.9, merge_jaccard: Some(0.8) },
-                hmm: HmmSettings { states: 3, max_iters: 30 },
+                hmm: HmmSettings { states: 3, max_iters: 30, hz: None },
                 rerank: None,
                 seed: 0,
             },
@@ -258,6 +261,9 @@ impl IndexSettings {
             .map_err(|err| SettingsError::new("sets", err.to_string()))?;
         let hmm_params = HmmParams { states: self.hmm.states, max_iters: self.hmm.max_iters, seed: self.seed, ..HmmParams::default() };
         hmm_params.check().map_err(|err| SettingsError::new("hmm", err.to_string()))?;
+        if self.hmm.hz.is_some_and(|hz| !(hz.is_finite() && hz > 0.0)) {
+            return Err(SettingsError::new("hmm.hz", "must be a positive number"));
+        }
         let rerank = match &self.rerank {
             None => None,
             Some(r) => {

@@ -202,6 +202,12 @@ impl Application {
         self.listener.local_addr().unwrap_or(self.state.config.addr)
     }
 
+    /// The index worker, for tests that drive it step by step
+    /// (`try_execute_task`) with a long `rebuild_debounce`.
+    pub fn indexer(&self) -> Arc<indexer::Indexer> {
+        self.state.indexer.clone()
+    }
+
     pub fn port(&self) -> u16 {
         self.local_addr().port()
     }

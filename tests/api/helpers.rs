@@ -8,6 +8,7 @@ use tokio::sync::oneshot;
 
 pub struct TestApp {
     pub base: String,
+    pub indexer: std::sync::Arc<motiondb::service::indexer::Indexer>,
     pub client: reqwest::Client,
     pub data_dir: PathBuf,
     // Held so the folder lives as long as the app (None when the caller owns it).
@@ -30,11 +31,12 @@ pub async fn spawn_app_with(config: Config) -> TestApp {
     let data_dir = config.data_dir.clone();
     let app = Application::build(config).await.expect("application starts");
     let base = format!("http://{}", app.local_addr());
+    let indexer = app.indexer();
     let (tx, rx) = oneshot::channel::<()>();
     let handle = tokio::spawn(app.run_until(async move {
         let _ = rx.await;
     }));
-    TestApp { base, client: reqwest::Client::new(), data_dir, _tmp: None, shutdown: Some(tx), handle: Some(handle) }
+    TestApp { base, indexer, client: reqwest::Client::new(), data_dir, _tmp: None, shutdown: Some(tx), handle: Some(handle) }
 }
 
 impl TestApp {

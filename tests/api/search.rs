@@ -149,3 +149,42 @@ async fn a_failed_rebuild_is_reported_and_the_previous_generation_keeps_serving(
     let a: serde_json::Value = r.json().await.unwrap();
     assert_eq!(a["generation"], before["generation"]);
 }
+
+#[tokio::test]
+async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
+    // The worker waits an hour after a change: this test drives it.
+    let tmp = tempfile::tempdir().unwrap();
+    let mut config = motiondb::config::Config::for_data_dir(tmp.path().join("data"));
+    config.rebuild_debounce = Duration::from_secs(3600);
+    let app = spawn_app_with(config).await;
+    let files = bandai(150);
+    let parts: Vec<(&str, Vec<u8>)> = files[..100].iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    app.upload_multipart("gen", &parts).await;
+    let first = app.indexer.try_execute_task().await.expect("a queued build");
+    assert!(matches!(first, motiondb::service::indexer::Outcome::Built { generation: 1, .. }), "{first:?}");
+    assert!(app.indexer.try_execute_task().await.is_none(), "one build for one batch");
+
+    let parts: Vec<(&str, Vec<u8>)> = files[100..].iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    app.upload_multipart("gen", &parts).await;
+    let indexer = app.indexer.clone();
+    let build = tokio::spawn(async move { indexer.try_execute_task().await });
+    // Wait for the build to be under way, then search while it runs.
+    let deadline = Instant::now() + Duration::from_secs(120);
+    loop {
+        let (_, s) = app.get_json("/collections/gen/index").await;
+        if s["state"] == "building" {
+            assert_eq!(s["generation"], 1);
+            break;
+        }
+        assert!(!build.is_finished() && Instant::now() < deadline, "the build was never seen running: {s}");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    let r = app.client.post(app.url("/collections/gen/search")).body(files[120].1.clone()).send().await.unwrap();
+    let a: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(a["generation"], 1, "a search during the rebuild answers from the complete generation");
+    let second = build.await.unwrap().expect("the second build");
+    assert!(matches!(second, motiondb::service::indexer::Outcome::Built { generation: 2, .. }), "{second:?}");
+    let r = app.client.post(app.url("/collections/gen/search")).body(files[120].1.clone()).send().await.unwrap();
+    let a: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(a["generation"], 2);
+}

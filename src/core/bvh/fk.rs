@@ -37,6 +37,11 @@ const IDENTITY: Mat = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 /// # Panics
 /// When `frame >= clip.frames`, like slice indexing.
 pub fn world_positions(clip: &Clip, frame: usize) -> Vec<[f64; 3]> {
+    posed(clip, frame).pos
+}
+
+/// The pose of one frame; panics when `frame >= clip.frames`.
+fn posed(clip: &Clip, frame: usize) -> Pose {
     assert!(
         frame < clip.frames,
         "frame {frame} out of range for a clip of {} frames",
@@ -45,7 +50,7 @@ pub fn world_positions(clip: &Clip, frame: usize) -> Vec<[f64; 3]> {
     let rig = Rig::new(&clip.skeleton);
     let mut pose = Pose::new(rig.joints.len());
     rig.pose(frame_values(clip, frame), &mut pose);
-    pose.pos
+    pose
 }
 
 /// The world positions of every End Site in frame `frame`: joints in order,
@@ -54,14 +59,7 @@ pub fn world_positions(clip: &Clip, frame: usize) -> Vec<[f64; 3]> {
 /// # Panics
 /// When `frame >= clip.frames`, like slice indexing.
 pub fn end_site_positions(clip: &Clip, frame: usize) -> Vec<[f64; 3]> {
-    assert!(
-        frame < clip.frames,
-        "frame {frame} out of range for a clip of {} frames",
-        clip.frames
-    );
-    let rig = Rig::new(&clip.skeleton);
-    let mut pose = Pose::new(rig.joints.len());
-    rig.pose(frame_values(clip, frame), &mut pose);
+    let pose = posed(clip, frame);
     let mut out = Vec::new();
     push_end_sites(&clip.skeleton, &pose, &mut out);
     out.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()

@@ -73,6 +73,18 @@ fn build_once(clips: &[Clip]) -> (motiondb::core::index::Index, f64) {
     (index, t.elapsed().as_secs_f64())
 }
 
+/// CPU seconds this process has used (user + system), from /proc: a
+/// per-query cost that other processes on the machine do not inflate the
+/// way they inflate wall time.
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    // Fields after the parenthesised command name; utime and stime are 14 and 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<f64> = rest.split_whitespace().filter_map(|v| v.parse().ok()).collect();
+    // `rest` starts at field 3 (state, not a number), so field 14 is f[10].
+    f.get(10).zip(f.get(11)).map_or(f64::NAN, |(u, s)| (u + s) / 100.0)
+}
+
 fn median(v: &mut [f64]) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -93,7 +105,9 @@ fn main() {
     println!("index build, default settings, {} clips, {frames} frames, {} threads", clips.len(), rayon::current_num_threads());
     let mut totals = Vec::new();
     let mut last = None;
-    for run in 0..3 {
+    // `--builds N` (default 3): fewer builds when profiling queries.
+    let builds = args.iter().position(|a| a == "--builds").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(3usize);
+    for run in 0..builds.max(1) {
         let (index, secs) = build_once(&clips);
         let stages: Vec<String> = index.stats().seconds.iter().map(|(n, s)| format!("{n} {s:.2}")).collect();
         println!("  run {run}: {secs:.2} s  ({})", stages.join(", "));
@@ -118,6 +132,31 @@ fn main() {
         t[t.len() * 9 / 10]
     };
     println!("query ({} frames, {} sets): median {:.2} ms, p90 {p90:.2} ms", q.frames, index.sets().len(), median(&mut times));
+
+    // Every sample clip as a query, one after another: the per-query CPU
+    // cost a loaded server pays (the load bench's clients send these).
+    let mut times = Vec::new();
+    let mut stages: Vec<(&str, f64)> = Vec::new();
+    let rounds = args.iter().position(|a| a == "--query-rounds").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(2usize);
+    let cpu0 = cpu_seconds();
+    for _ in 0..rounds {
+        for c in &clips {
+            let t = Instant::now();
+            let a = index.query(c, None).unwrap();
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            assert!(!a.clips.is_empty());
+            for (i, (name, s)) in a.seconds.iter().enumerate() {
+                match stages.get_mut(i) {
+                    Some(st) => st.1 += s,
+                    None => stages.push((name, *s)),
+                }
+            }
+        }
+    }
+    let cpu = (cpu_seconds() - cpu0) * 1e3 / times.len() as f64;
+    let mean = times.iter().sum::<f64>() / times.len() as f64;
+    let per: Vec<String> = stages.iter().map(|(n, s)| format!("{n} {:.2}", s * 1e3 / times.len() as f64)).collect();
+    println!("query, every sample clip: median {:.2} ms, mean {mean:.2} ms, CPU {cpu:.2} ms ({} ms)", median(&mut times), per.join(", "));
 
     if args.iter().any(|a| a == "--scaling") {
         println!("scaling (child process per size): size\tframes\tbuild_s\tpeak_MiB");

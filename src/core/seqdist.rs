@@ -143,8 +143,20 @@ pub fn mean_speed(x: &Rows) -> f64 {
     total / (n - 1) as f64
 }
 
+/// Four independent sums, so the loop vectorises and is not bound by the
+/// latency of one chain of adds (the DTW's inner loop is this function).
 fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            let d = x[l] - y[l];
+            acc[l] += d * d;
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| (x - y) * (x - y)).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// Plain banded DTW (no penalty, no tempo term): the practitioner's
@@ -168,7 +180,11 @@ fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 
     let mut prev = vec![f64::INFINITY; m];
     let mut cur = vec![f64::INFINITY; m];
     for (i, &(lo, hi)) in window.iter().enumerate() {
-        cur.fill(f64::INFINITY);
+        // `cur` holds row i - 2, finite only inside that row's window.
+        if i >= 2 {
+            let (lo2, hi2) = window[i - 2];
+            cur[lo2..=hi2].fill(f64::INFINITY);
+        }
         let ai = a.row(i);
         for j in lo..=hi {
             let c = sq_dist(ai, b.row(j));

@@ -380,22 +380,7 @@ pub fn distance_matrix(
     // Row i holds the entries (i, j) for j > i.
     let upper: Vec<Vec<f64>> = (0..n)
         .into_par_iter()
-        .map(|i| {
-            let a = strings[i].symbols.as_slice();
-            let mut scratch = Batch::default();
-            let mut row = Vec::with_capacity(n - i - 1);
-            for chunk in strings[i + 1..].chunks(LANES) {
-                let mut bs: [&[u32]; LANES] = [&[]; LANES];
-                for (slot, b) in bs.iter_mut().zip(chunk) {
-                    *slot = b.symbols.as_slice();
-                }
-                let edits = scratch.edit_costs(a, &bs, model);
-                for (b, &edit) in chunk.iter().zip(&edits) {
-                    row.push(normalise(edit, a.len(), b.len(), model.indel));
-                }
-            }
-            row
-        })
+        .map(|i| normalised_row(&strings[i].symbols, &strings[i + 1..], model))
         .collect();
     let mut out = vec![0.0; n * n];
     for (i, row) in upper.iter().enumerate() {
@@ -406,6 +391,37 @@ pub fn distance_matrix(
         }
     }
     Ok(out)
+}
+
+/// [`weighted_levenshtein`] of `a` to each of `strings`, in order (a
+/// query against a collection: the batched DP, bit for bit the same values).
+pub fn distances_to(
+    a: &MotionString,
+    strings: &[MotionString],
+    model: &CostModel,
+) -> Result<Vec<f64>, StringError> {
+    model.check(0, a)?;
+    for (i, s) in strings.iter().enumerate() {
+        model.check(i + 1, s)?;
+    }
+    Ok(normalised_row(&a.symbols, strings, model))
+}
+
+/// Normalised distances of checked `a` to checked `strings`, `LANES` at a time.
+fn normalised_row(a: &[u32], strings: &[MotionString], model: &CostModel) -> Vec<f64> {
+    let mut scratch = Batch::default();
+    let mut row = Vec::with_capacity(strings.len());
+    for chunk in strings.chunks(LANES) {
+        let mut bs: [&[u32]; LANES] = [&[]; LANES];
+        for (slot, b) in bs.iter_mut().zip(chunk) {
+            *slot = b.symbols.as_slice();
+        }
+        let edits = scratch.edit_costs(a, &bs, model);
+        for (b, &edit) in chunk.iter().zip(&edits) {
+            row.push(normalise(edit, a.len(), b.len(), model.indel));
+        }
+    }
+    row
 }
 
 fn normalised_checked(
@@ -810,6 +826,25 @@ mod tests {
             .unwrap();
         assert_eq!(pool.install(|| distance_matrix(&strings, &m).unwrap()), d);
         assert!(distance_matrix(&[], &m).unwrap().is_empty());
+    }
+
+    #[test]
+    fn one_against_many_equals_pairwise_calls_bit_for_bit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(8);
+        let m = CostModel::new(&random_centres(&mut rng, 7, 4)).unwrap();
+        // 21 strings: two full batches of lanes and a partial one.
+        let strings: Vec<MotionString> = (0..21).map(|_| random_string(&mut rng, 7, 25)).collect();
+        let q = random_string(&mut rng, 7, 30);
+        let d = distances_to(&q, &strings, &m).unwrap();
+        assert_eq!(d.len(), strings.len());
+        for (s, &got) in strings.iter().zip(&d) {
+            assert_eq!(got.to_bits(), weighted_levenshtein(&q, s, &m).unwrap().to_bits());
+        }
+        assert!(distances_to(&q, &[], &m).unwrap().is_empty());
+        assert!(matches!(
+            distances_to(&q, &[s(&[0, 9])], &m),
+            Err(StringError::SymbolOutOfRange { string: 1, symbol: 9, .. })
+        ));
     }
 
     #[test]

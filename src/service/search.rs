@@ -79,8 +79,10 @@ async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc
     .await
     .map_err(|e| AppError::internal("query task", e))?
     .map_err(|e| AppError::new(StatusCode::UNPROCESSABLE_ENTITY, "query_failed", e.to_string()))?;
-    // Clips deleted since the build are left out of the answer.
-    let alive = |i: usize| state.store.clip_meta(rec, served.clip_ids[i]).ok().flatten().is_some();
+    // Clips deleted since the build are left out of the answer. Every
+    // change bumps the revision, so an unchanged collection needs no lookups.
+    let unchanged = rec.revision == served.revision;
+    let alive = |i: usize| unchanged || state.store.clip_exists(rec, served.clip_ids[i]).unwrap_or(false);
     let mut sets = Vec::new();
     for (rank, hit) in result.sets.iter().filter(|h| p.min_score.is_none_or(|m| h.score >= m)).skip(p.offset).take(p.limit).enumerate() {
         let members: Vec<serde_json::Value> = hit

@@ -409,6 +409,12 @@ impl Store {
         }
     }
 
+    /// Whether the clip is stored (no decoding: a query asks this for every
+    /// clip it shows when the collection changed since its index was built).
+    pub fn clip_exists(&self, rec: &CollectionRecord, id: u64) -> Result<bool, StoreError> {
+        Ok(self.clips.contains_key(clip_key(rec.id, id))?)
+    }
+
     /// The original bytes, exactly as uploaded.
     pub fn clip_bvh(&self, rec: &CollectionRecord, id: u64) -> Result<Option<sled::IVec>, StoreError> {
         Ok(self.clip_bvh.get(clip_key(rec.id, id))?)

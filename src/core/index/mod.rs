@@ -154,7 +154,7 @@ pub struct ClipHit {
     pub dtw: Option<f64>,
 }
 
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Answer {
     pub frames: usize,
     pub string: Vec<u32>,
@@ -164,6 +164,16 @@ pub struct Answer {
     pub sets: Vec<SetHit>,
     /// Every clip once, best first.
     pub clips: Vec<ClipHit>,
+    /// Wall seconds per query stage, in order (for benchmarks and logs).
+    pub seconds: Vec<(&'static str, f64)>,
+}
+
+/// Two answers are equal when they answer the same; how long each took is
+/// not part of the answer.
+impl PartialEq for Answer {
+    fn eq(&self, other: &Self) -> bool {
+        (self.frames, &self.string, &self.coords, &self.sets, &self.clips) == (other.frames, &other.string, &other.coords, &other.sets, &other.clips)
+    }
 }
 
 /// The fewest clips an index can be built from.
@@ -177,25 +187,37 @@ fn mix(seed: u64, i: u64) -> u64 {
     z ^ (z >> 31)
 }
 
+/// Wall time per pipeline stage, for `IndexStats` and `Answer`.
+struct StageClock {
+    laps: Vec<(&'static str, f64)>,
+    since: Instant,
+}
+
+impl StageClock {
+    fn new() -> Self {
+        StageClock { laps: Vec::new(), since: Instant::now() }
+    }
+
+    fn lap(&mut self, stage: &'static str) {
+        self.laps.push((stage, self.since.elapsed().as_secs_f64()));
+        self.since = Instant::now();
+    }
+}
+
 /// Builds the index of `clips` (one skeleton). `progress(stage, fraction)`
 /// is called as stages start and finish.
 pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Stage, f64) + Sync)) -> Result<Index, IndexError> {
     if clips.len() < MIN_CLIPS {
         return Err(IndexError::TooFewClips { min: MIN_CLIPS, got: clips.len() });
     }
-    let mut seconds = Vec::new();
-    let mut timer = Instant::now();
-    let mut lap = |name: &'static str, timer: &mut Instant| {
-        seconds.push((name, timer.elapsed().as_secs_f64()));
-        *timer = Instant::now();
-    };
+    let mut clock = StageClock::new();
 
     progress(Stage::Features, Stage::Features.start());
     let layout = settings.features.layout(&clips[0].skeleton).map_err(|source| IndexError::Features { clip: 0, source })?;
     let per_clip: Vec<Rows> = clips
         .par_iter()
         .enumerate()
-        .map(|(i, c)| settings.features.extract_with(&layout, c).map_err(|source| IndexError::Features { clip: i, source }))
+        .map(|(i, c)| pose_rows(&settings.settings, &settings.features, &layout, c).map_err(|source| IndexError::Features { clip: i, source }))
         .collect::<Result<_, _>>()?;
     let mut clip_start = Vec::with_capacity(clips.len() + 1);
     let mut total = 0;
@@ -210,18 +232,18 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
     }
     drop(per_clip);
     let features = Rows::new(all, layout.n_dims()).map_err(|e| IndexError::Query(e.to_string()))?;
-    lap("features", &mut timer);
+    clock.lap("features");
 
     progress(Stage::Embedding, Stage::Embedding.start());
     let fitted = embed::fit(&features, &settings.embed)?;
     drop(features);
     let embedding = fitted.embedding;
     let coords = fitted.coords;
-    lap("embedding", &mut timer);
+    clock.lap("embedding");
 
     progress(Stage::Clustering, Stage::Clustering.start());
     let clustering = cluster::clara(&coords, &settings.clara)?;
-    lap("clustering", &mut timer);
+    clock.lap("clustering");
 
     progress(Stage::Strings, Stage::Strings.start());
     let strings: Vec<MotionString> = (0..clips.len())
@@ -229,11 +251,11 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
         .collect::<Result<_, _>>()?;
     let costs = CostModel::new(&clustering.centres)?;
     let dist = strings::distance_matrix(&strings, &costs)?;
-    lap("strings", &mut timer);
+    clock.lap("strings");
 
     progress(Stage::Sets, Stage::Sets.start());
     let sets = sets::build_sets(&dist, clips.len(), &settings.sets)?;
-    lap("sets", &mut timer);
+    clock.lap("sets");
 
     progress(Stage::Hmms, Stage::Hmms.start());
     // One floor for every set: the variance of the whole embedding, so a set
@@ -250,18 +272,18 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
             let seqs: Vec<Rows> = set
                 .members
                 .iter()
-                .map(|&c| every_nth(&coords.slice_rows(clip_start[c], clip_start[c + 1]), frame_stride(clips[c].frame_time, settings.settings.hmm.hz)))
+                .map(|&c| every_nth(&coords.slice_rows(clip_start[c], clip_start[c + 1]), hmm_stride(&settings.settings, clips[c].frame_time)))
                 .collect();
             let refs: Vec<&Rows> = seqs.iter().collect();
             hmm::train(&refs, &hmm_params).map(|(m, _)| m).map_err(|source| IndexError::Hmm { set: s, source })
         })
         .collect::<Result<_, _>>()?;
-    lap("hmms", &mut timer);
+    clock.lap("hmms");
     let rerank = match (&settings.settings.rerank, &settings.rerank) {
         (Some(r), Some(c)) => Some(rerank::Rerank::build(clips, r, c)?),
         _ => None,
     };
-    lap("rerank", &mut timer);
+    clock.lap("rerank");
     progress(Stage::Hmms, 1.0);
 
     let seed = settings.settings.seed;
@@ -272,7 +294,7 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
         landmarks: embedding.landmark_indices().len(),
         clusters: clustering.centres.rows(),
         sets: sets.len(),
-        seconds,
+        seconds: clock.laps,
     };
     Ok(Index {
         settings: settings.settings.clone(),
@@ -300,6 +322,18 @@ fn frame_stride(frame_time: f64, hz: Option<f64>) -> usize {
         None => 1,
         Some(hz) => ((1.0 / frame_time) / hz).round().max(1.0) as usize,
     }
+}
+
+/// A clip's pose features at the pose pipeline's rate (`embedding.hz`).
+fn pose_rows(settings: &IndexSettings, features: &CheckedFeatureParams, layout: &FeatureLayout, clip: &Clip) -> Result<Rows, FeatureError> {
+    let f = features.extract_with(layout, clip)?;
+    Ok(every_nth(&f, frame_stride(clip.frame_time, settings.embedding.hz)))
+}
+
+/// The HMMs' stride over a clip's pose rows (already at `embedding.hz`).
+fn hmm_stride(settings: &IndexSettings, frame_time: f64) -> usize {
+    let pose = frame_stride(frame_time, settings.embedding.hz);
+    frame_stride(frame_time * pose as f64, settings.hmm.hz)
 }
 
 /// Every `n`-th row, the first included.
@@ -371,22 +405,28 @@ impl Index {
     /// Ranks every set and clip for `query`; `exclude` leaves one clip out
     /// of the answer (a stored clip asking for its neighbours).
     pub fn query(&self, query: &Clip, exclude: Option<usize>) -> Result<Answer, IndexError> {
-        let features = self.layout_features(query)?;
+        let mut clock = StageClock::new();
+        let full_rate = self.layout_features(query)?;
+        let features = every_nth(&full_rate, frame_stride(query.frame_time, self.settings.embedding.hz));
+        clock.lap("features");
         let coords = self.embedding.embed(&features)?;
+        clock.lap("embedding");
         let labels: Vec<usize> = coords.iter().map(|r| cluster::nearest_centre(&self.centres, r)).collect();
         let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
+        clock.lap("string");
 
         // Score every set's HMM; a set is ranked by its log-likelihood per frame.
-        let hmm_view = every_nth(&coords, frame_stride(query.frame_time, self.settings.hmm.hz));
+        let hmm_view = every_nth(&coords, hmm_stride(&self.settings, query.frame_time));
         let scores: Vec<f64> = self.hmms.par_iter().map(|m| m.score(&hmm_view)).collect::<Result<_, _>>().map_err(|e| IndexError::Query(e.to_string()))?;
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
             return Err(IndexError::Query(format!("set {i} scored a non-finite likelihood")));
         }
         let mut order: Vec<usize> = (0..self.sets.len()).collect();
         order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+        clock.lap("hmms");
 
         // Levenshtein distance of the query to every clip, computed once.
-        let dist: Vec<f64> = self.strings.iter().map(|s| strings::weighted_levenshtein(&string, s, &self.costs)).collect::<Result<_, _>>()?;
+        let dist = strings::distances_to(&string, &self.strings, &self.costs)?;
         let mut sets = Vec::with_capacity(order.len());
         let mut clips = Vec::with_capacity(self.strings.len());
         let mut seen = vec![false; self.strings.len()];
@@ -408,8 +448,9 @@ impl Index {
                 sets.push(SetHit { set: s, score: scores[s], members });
             }
         }
+        clock.lap("levenshtein");
         if let Some(r) = &self.rerank {
-            let q = r.embed_query(query)?;
+            let q = r.embed_query(query, Some((&self.features, &self.layout, &full_rate)))?;
             let n = r.candidates.min(clips.len());
             let head = &mut clips[..n];
             let ids: Vec<usize> = head.iter().map(|h| h.clip).collect();
@@ -420,8 +461,9 @@ impl Index {
                 let (da, db) = (a.dtw.unwrap_or(f64::INFINITY), b.dtw.unwrap_or(f64::INFINITY));
                 da.total_cmp(&db).then(self.priority[a.clip].cmp(&self.priority[b.clip]))
             });
+            clock.lap("rerank");
         }
-        Ok(Answer { frames: query.frames, string: string.symbols().to_vec(), coords, sets, clips })
+        Ok(Answer { frames: query.frames, string: string.symbols().to_vec(), coords, sets, clips, seconds: clock.laps })
     }
 
     fn layout_features(&self, clip: &Clip) -> Result<Rows, IndexError> {

@@ -10,7 +10,7 @@ use super::IndexError;
 use super::settings::{CheckedRerank, RerankSettings};
 use crate::core::bvh::{Clip, Skeleton};
 use crate::core::embed::{self, Embedding};
-use crate::core::features::FeatureLayout;
+use crate::core::features::{CheckedFeatureParams, FeatureLayout};
 use crate::core::matrix::Rows;
 use crate::core::seqdist;
 
@@ -56,9 +56,17 @@ impl Rerank {
         Ok(Rerank { checked: checked.clone(), layout, pca, coords, starts, hz: settings.hz, candidates: settings.candidates })
     }
 
-    /// The query's sequence in the re-ranking space.
-    pub fn embed_query(&self, clip: &Clip) -> Result<Rows, IndexError> {
-        let f = Self::sequence_features(&self.checked, &self.layout, clip, self.hz)?;
+    /// The query's sequence in the re-ranking space. `full_rate` are the
+    /// clip's features at every frame when the caller extracted them with
+    /// the same options and layout (the default preset does): they are then
+    /// not extracted twice.
+    pub fn embed_query(&self, clip: &Clip, full_rate: Option<(&CheckedFeatureParams, &FeatureLayout, &Rows)>) -> Result<Rows, IndexError> {
+        let f = match full_rate {
+            Some((params, layout, f)) if *params == self.checked.features && *layout == self.layout => {
+                super::every_nth(f, super::frame_stride(clip.frame_time, Some(self.hz)))
+            }
+            _ => Self::sequence_features(&self.checked, &self.layout, clip, self.hz)?,
+        };
         Ok(self.pca.embed(&f)?)
     }
 

@@ -47,6 +47,14 @@ pub struct EmbeddingSettings {
     pub knn: usize,
     pub kernel: Kernel,
     pub nystrom_k: usize,
+    /// Frames per second the pose pipeline sees (embedding, clusters,
+    /// strings, and the HMMs before `hmm.hz`): every `round(fps / hz)`-th
+    /// frame of a clip, its features taken at the full rate first (so
+    /// velocities are the clip's own). `None`: every frame (the paper). A
+    /// missing field reads as `None`, so indexes stored before the field
+    /// existed decode as what they were built with.
+    #[serde(default)]
+    pub hz: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -142,7 +150,7 @@ impl Default for HmmSettings {
 }
 impl Default for RerankSettings {
     fn default() -> Self {
-        RerankSettings { candidates: 200, features: FeatureParams::reranking(), dims: 16, hz: 15.0, distance: SeqDistParams::default() }
+        RerankSettings { candidates: 100, features: FeatureParams::reranking(), dims: 16, hz: 10.0, distance: SeqDistParams::default() }
     }
 }
 impl Default for IndexSettings {
@@ -162,22 +170,26 @@ impl IndexSettings {
             // neighbours, frames of one clip form weakly joined chains and
             // the eigenvectors localise on them (the top 1 % of frames held
             // 20-44 % of a coordinate's mean square), which cost
-            // recognition 0.2.
+            // recognition 0.2. The rates and sizes below (8-D, poses at
+            // 15 Hz, HMMs at 7.5 Hz, re-ranking 100 clips at 10 Hz) cut a
+            // query's CPU from 7.5 to 3 ms at the same P@10 (README, "What
+            // each change bought").
             Preset::Default => IndexSettings {
                 preset,
                 features: FeatureParams::reranking(),
                 embedding: EmbeddingSettings {
                     method: EmbeddingMethod::Laplacian,
-                    dims: 16,
+                    dims: 8,
                     landmarks: 2000,
                     knn: 200,
                     kernel: Kernel::MedianKnn(20.0),
                     nystrom_k: 8,
+                    hz: Some(15.0),
                 },
                 clusters: ClusterSettings { k: 40, samples: 50, sample_size: None },
                 strings: StringSettings { min_run: 2 },
                 sets: SetSettings { max_size: 16, quantile: 0.9, merge_jaccard: Some(0.8) },
-                hmm: HmmSettings { states: 3, max_iters: 10, hz: Some(15.0) },
+                hmm: HmmSettings { states: 3, max_iters: 10, hz: Some(7.5) },
                 rerank: Some(RerankSettings::default()),
                 seed: 0,
             },
@@ -194,6 +206,7 @@ impl IndexSettings {
                     knn: 10,
                     kernel: Kernel::Fixed(50_000.0),
                     nystrom_k: 8,
+                    hz: None,
                 },
                 clusters: ClusterSettings { k: 10, samples: 50, sample_size: None },
                 strings: StringSettings { min_run: 1 },
@@ -261,8 +274,10 @@ impl IndexSettings {
             .map_err(|err| SettingsError::new("sets", err.to_string()))?;
         let hmm_params = HmmParams { states: self.hmm.states, max_iters: self.hmm.max_iters, seed: self.seed, ..HmmParams::default() };
         hmm_params.check().map_err(|err| SettingsError::new("hmm", err.to_string()))?;
-        if self.hmm.hz.is_some_and(|hz| !(hz.is_finite() && hz > 0.0)) {
-            return Err(SettingsError::new("hmm.hz", "must be a positive number"));
+        for (field, hz) in [("embedding.hz", self.embedding.hz), ("hmm.hz", self.hmm.hz)] {
+            if hz.is_some_and(|hz| !(hz.is_finite() && hz > 0.0)) {
+                return Err(SettingsError::new(field, "must be a positive number"));
+            }
         }
         let rerank = match &self.rerank {
             None => None,

@@ -157,14 +157,14 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
     let mut config = motiondb::config::Config::for_data_dir(tmp.path().join("data"));
     config.rebuild_debounce = Duration::from_secs(3600);
     let app = spawn_app_with(config).await;
-    let files = bandai(150);
+    let files = bandai(151);
     let parts: Vec<(&str, Vec<u8>)> = files[..100].iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
     app.upload_multipart("gen", &parts).await;
     let first = app.indexer.try_execute_task().await.expect("a queued build");
     assert!(matches!(first, motiondb::service::indexer::Outcome::Built { generation: 1, .. }), "{first:?}");
     assert!(app.indexer.try_execute_task().await.is_none(), "one build for one batch");
 
-    let parts: Vec<(&str, Vec<u8>)> = files[100..].iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    let parts: Vec<(&str, Vec<u8>)> = files[100..150].iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
     app.upload_multipart("gen", &parts).await;
     let indexer = app.indexer.clone();
     let build = tokio::spawn(async move { indexer.try_execute_task().await });
@@ -182,9 +182,18 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
     let r = app.client.post(app.url("/collections/gen/search")).body(files[120].1.clone()).send().await.unwrap();
     let a: serde_json::Value = r.json().await.unwrap();
     assert_eq!(a["generation"], 1, "a search during the rebuild answers from the complete generation");
+    // Uploads are answered while the build runs (it is on the blocking pool),
+    // and go into the next generation.
+    let (name, bytes) = &files[150];
+    let r = app.upload_raw("gen", name, bytes.clone()).await;
+    assert_eq!(r.status().as_u16(), 201, "an upload during the rebuild is stored");
+    let (_, s) = app.get_json("/collections/gen/index").await;
+    assert_eq!(s["state"], "building", "the upload was answered before the build ended: {s}");
     let second = build.await.unwrap().expect("the second build");
     assert!(matches!(second, motiondb::service::indexer::Outcome::Built { generation: 2, .. }), "{second:?}");
     let r = app.client.post(app.url("/collections/gen/search")).body(files[120].1.clone()).send().await.unwrap();
     let a: serde_json::Value = r.json().await.unwrap();
     assert_eq!(a["generation"], 2);
+    let (_, s) = app.get_json("/collections/gen/index").await;
+    assert_eq!((s["clips"].as_u64(), s["stale"].as_bool()), (Some(150), Some(true)), "the upload waits for the next generation: {s}");
 }

@@ -72,9 +72,14 @@ async fn searches(http: &reqwest::Client, url: &str, bodies: &[Vec<u8>], clients
                     tokio::time::sleep_until(due.into()).await;
                 }
                 let sent = if period.is_some() { due } else { Instant::now() };
-                match http.post(&url).body(bodies[i % bodies.len()].clone()).send().await {
-                    Ok(r) if r.status().is_success() && r.bytes().await.is_ok() => lat.push(sent.elapsed().as_secs_f64() * 1e3),
-                    _ => errors += 1,
+                let ok = match http.post(&url).body(bodies[i % bodies.len()].clone()).send().await {
+                    Ok(r) => r.status().is_success() && r.bytes().await.is_ok(),
+                    Err(_) => false,
+                };
+                if ok {
+                    lat.push(sent.elapsed().as_secs_f64() * 1e3);
+                } else {
+                    errors += 1;
                 }
                 i += clients;
                 if let Some(p) = period {
@@ -139,6 +144,11 @@ async fn main() {
     // appended, so its bytes are new) must be answered while the
     // status still says `building`.
     http.post(format!("{base}/collections/load/index/rebuild")).send().await.unwrap();
+    let wait = Instant::now();
+    while status(&http, &base).await["state"] != "building" {
+        assert!(wait.elapsed() < Duration::from_secs(60), "the forced rebuild never started");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
     let mut uploads = Run { latencies_ms: Vec::new(), errors: 0, seconds: 0.0 };
     let (start, mut during) = (Instant::now(), 0usize);
     for (k, body) in bodies.iter().enumerate() {

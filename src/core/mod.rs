@@ -10,6 +10,7 @@ pub mod features;
 pub mod hmm;
 pub mod index;
 pub mod matrix;
+pub mod playback;
 pub mod seqdist;
 pub mod sets;
 pub mod strings;

@@ -93,6 +93,25 @@ pub fn all_end_site_positions(clip: &Clip) -> Vec<f64> {
     out
 }
 
+/// Joint and End Site world positions of the listed frames, row-major
+/// `(frames, joints * 3)` and `(frames, end_sites * 3)`; frames past the
+/// clip are left out. A player that shows every n-th frame poses only
+/// those, rather than all of them (`all_positions`) and throwing most away.
+pub fn positions_of_frames(
+    clip: &Clip,
+    frames: impl IntoIterator<Item = usize>,
+) -> (Vec<f64>, Vec<f64>) {
+    let rig = Rig::new(&clip.skeleton);
+    let mut pose = Pose::new(rig.joints.len());
+    let (mut joints, mut sites) = (Vec::new(), Vec::new());
+    for f in frames.into_iter().filter(|&f| f < clip.frames) {
+        rig.pose(frame_values(clip, f), &mut pose);
+        joints.extend(pose.pos.iter().flatten());
+        push_end_sites(&clip.skeleton, &pose, &mut sites);
+    }
+    (joints, sites)
+}
+
 /// The joint whose position and heading `positions_in_root_frame` measures
 /// from: the first joint, going down from the first ROOT through joints with
 /// a single child joint, that has two or more child joints (the pelvis). The

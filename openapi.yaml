@@ -10,6 +10,65 @@ info:
 servers:
   - url: http://127.0.0.1:8080
 paths:
+  /:
+    get:
+      summary: The web page (upload, browse, play, search, pose space)
+      description: |
+        Static files embedded in the binary. The page is a client of this API
+        like any other; `Cache-Control: no-cache` with an ETag.
+      operationId: webPage
+      responses:
+        "200":
+          description: The page
+          content:
+            text/html:
+              schema: {type: string}
+        "304": {description: Not modified (If-None-Match)}
+  /assets/{file}:
+    parameters:
+      - {name: file, in: path, required: true, schema: {type: string}, description: "A file of the page: style.css, api.js, player.js, plot.js, app.js, favicon.svg"}
+      - {name: v, in: query, schema: {type: string}, description: The file's version as the page links it; with the current one the answer may be cached for a year}
+    get:
+      summary: A file of the web page
+      operationId: webAsset
+      responses:
+        "200":
+          description: The file, with its content type
+          content:
+            text/javascript:
+              schema: {type: string}
+            text/css:
+              schema: {type: string}
+            image/svg+xml:
+              schema: {type: string}
+        "304": {description: Not modified (If-None-Match)}
+        "404": {$ref: "#/components/responses/NotFound"}
+  /positions:
+    parameters:
+      - $ref: "#/components/parameters/Fps"
+    post:
+      summary: Joint positions of a clip in the body, for playback (not stored)
+      description: The same answer as a stored clip's `positions`, for a query file the browser has not stored.
+      operationId: bodyPositions
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          multipart/form-data:
+            schema:
+              type: object
+              properties:
+                file: {type: string, format: binary}
+      responses:
+        "200":
+          description: The clip posed for playback
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Positions"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "413": {$ref: "#/components/responses/TooLarge"}
+        "415": {$ref: "#/components/responses/UnsupportedMediaType"}
   /healthz:
     get:
       summary: Liveness check
@@ -90,6 +149,7 @@ paths:
       parameters:
         - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 1000, default: 50}}
         - {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}}
+        - {name: name, in: query, schema: {type: string}, description: "Only clips whose name contains this, case ignored; `total` counts the matches"}
       responses:
         "200":
           description: One page of clips
@@ -141,7 +201,7 @@ paths:
                   - $ref: "#/components/schemas/UploadedClip"
                   - $ref: "#/components/schemas/UploadedClips"
         "201":
-          description: Stored. A raw upload answers the clip; a multipart upload answers `{"clips": [...]}`
+          description: 'Stored. A raw upload answers the clip; a multipart upload answers `{"clips": [...]}`'
           headers:
             Location:
               schema: {type: string}
@@ -193,6 +253,22 @@ paths:
               schema: {type: string, format: binary}
         "400": {$ref: "#/components/responses/BadRequest"}
         "404": {$ref: "#/components/responses/NotFound"}
+  /collections/{collection}/clips/{id}/positions:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+      - $ref: "#/components/parameters/ClipId"
+      - $ref: "#/components/parameters/Fps"
+    get:
+      summary: Every joint's world position per frame (forward kinematics), for playback
+      operationId: clipPositions
+      responses:
+        "200":
+          description: The clip posed for playback
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Positions"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/clips/{id}/similar:
     parameters:
       - $ref: "#/components/parameters/Collection"
@@ -201,6 +277,7 @@ paths:
       - $ref: "#/components/parameters/Offset"
       - $ref: "#/components/parameters/Members"
       - $ref: "#/components/parameters/MinScore"
+      - $ref: "#/components/parameters/Path"
     get:
       summary: Motion sets and clips similar to a stored clip (the clip itself is left out)
       operationId: similarClips
@@ -220,6 +297,7 @@ paths:
       - $ref: "#/components/parameters/Offset"
       - $ref: "#/components/parameters/Members"
       - $ref: "#/components/parameters/MinScore"
+      - $ref: "#/components/parameters/Path"
     post:
       summary: Motion sets and clips similar to an uploaded clip (not stored)
       operationId: search
@@ -312,6 +390,16 @@ components:
     Offset: {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}, description: Sets to skip}
     Members: {name: members, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Clips shown per set}
     MinScore: {name: min_score, in: query, schema: {type: number}, description: Leave out sets scoring below this log-likelihood per frame}
+    Path: {name: path, in: query, schema: {type: boolean, default: false}, description: "Also answer `query.path`: the query's embedded frames, for drawing its path through the pose space"}
+    Fps:
+      name: fps
+      in: query
+      schema: {type: integer, minimum: 1, maximum: 240, default: 30}
+      description: |
+        At most this many frames per second: every n-th frame of the clip is
+        shown (the first included), for the smallest n that meets the bound,
+        so no pose is interpolated. A clip recorded at or below the rate keeps
+        every frame.
     Collection:
       name: collection
       in: path
@@ -366,6 +454,10 @@ components:
             frames: {type: integer}
             string: {type: array, items: {type: integer}, description: The query's motion string (pose cluster per run)}
             embedding_dims: {type: integer}
+            path:
+              type: array
+              description: "With `path=true`: the query's coordinates in the pose space, one row of `embedding_dims` numbers per frame (as `index/embedding`'s `coords`)"
+              items: {type: array, items: {type: number}}
         sets:
           type: array
           items:
@@ -382,7 +474,7 @@ components:
                   properties:
                     id: {type: string}
                     name: {type: string}
-                    distance: {type: number, description: Weighted Levenshtein distance of the motion strings, 0 to 1}
+                    distance: {type: number, description: "Weighted Levenshtein distance of the motion strings, 0 to 1"}
         clips:
           type: array
           description: The flat ranking without repeats (best first; its head is re-ranked by `dtw` where present)
@@ -394,6 +486,31 @@ components:
               set: {type: integer}
               distance: {type: number}
               dtw: {type: number, description: DTW distance of the re-ranking sequences}
+    Positions:
+      type: object
+      required: [name, joints, parents, end_sites, source_frames, source_frame_time, stride, frame_time, frames, positions, end_site_positions]
+      properties:
+        id: {type: string, description: The stored clip's id (absent for POST /positions)}
+        name: {type: string}
+        joints: {type: array, items: {type: string}, description: Joint names in file order}
+        parents:
+          type: array
+          items: {type: integer, nullable: true}
+          description: Each joint's parent index; null for a ROOT
+        end_sites: {type: array, items: {type: integer}, description: "The joint each End Site hangs from, End Sites in file order"}
+        source_frames: {type: integer}
+        source_frame_time: {type: number, description: Seconds per frame of the clip}
+        stride: {type: integer, description: Every stride-th frame of the clip is shown}
+        frame_time: {type: number, description: Seconds between shown frames (stride x source_frame_time)}
+        frames: {type: integer, description: Shown frames}
+        positions:
+          type: array
+          description: "One row per shown frame: x, y, z of every joint in joint order, in the file's units and axes"
+          items: {type: array, items: {type: number}}
+        end_site_positions:
+          type: array
+          description: One row per shown frame, x, y, z of every End Site
+          items: {type: array, items: {type: number}}
     IndexStatus:
       type: object
       properties:

@@ -7,9 +7,11 @@
 pub mod error;
 pub mod extract;
 pub mod indexer;
+mod playback;
 mod routes;
 mod search;
 pub mod upload;
+mod web;
 
 use std::sync::Arc;
 
@@ -82,6 +84,8 @@ impl RouteTable {
 /// `large` and get no total-time limit, only the body idle timeout.
 pub fn route_table() -> (RouteTable, RouteTable) {
     let small = RouteTable::new()
+        .add("GET", "/", web::index)
+        .add("GET", "/assets/{file}", web::asset)
         .add("GET", "/healthz", routes::healthz)
         .add("GET", "/collections", routes::list_collections)
         .add("GET", "/collections/{collection}", routes::get_collection)
@@ -90,6 +94,7 @@ pub fn route_table() -> (RouteTable, RouteTable) {
         .add("GET", "/collections/{collection}/clips", routes::list_clips)
         .add("GET", "/collections/{collection}/clips/{id}", routes::get_clip)
         .add("GET", "/collections/{collection}/clips/{id}/bvh", routes::get_clip_bvh)
+        .add("GET", "/collections/{collection}/clips/{id}/positions", playback::clip_positions)
         .add("DELETE", "/collections/{collection}/clips/{id}", routes::delete_clip)
         .add("GET", "/collections/{collection}/clips/{id}/similar", search::similar)
         .add("GET", "/collections/{collection}/index", search::index_status)
@@ -97,7 +102,8 @@ pub fn route_table() -> (RouteTable, RouteTable) {
         .add("GET", "/collections/{collection}/index/embedding", search::embedding);
     let large = RouteTable::new()
         .add("POST", "/collections/{collection}/clips", routes::upload_clips)
-        .add("POST", "/collections/{collection}/search", search::search);
+        .add("POST", "/collections/{collection}/search", search::search)
+        .add("POST", "/positions", playback::body_positions);
     (small, large)
 }
 

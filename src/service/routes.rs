@@ -194,6 +194,8 @@ pub async fn upload_clips(State(state): State<AppState>, name: CollectionName, Q
 pub struct Page {
     limit: Option<usize>,
     offset: Option<usize>,
+    /// Only clips whose name contains this (case ignored).
+    name: Option<String>,
 }
 
 pub const DEFAULT_PAGE: usize = 50;
@@ -206,9 +208,12 @@ pub async fn list_clips(State(state): State<AppState>, name: CollectionName, Que
     }
     let offset = page.offset.unwrap_or(0);
     let rec = state.collection(&name)?;
-    let clips = state.store.list_clips(&rec, limit, offset)?;
+    let (clips, total) = match page.name.as_deref().map(str::trim).filter(|n| !n.is_empty()) {
+        None => (state.store.list_clips(&rec, limit, offset)?, rec.clips),
+        Some(needle) => state.store.find_clips(&rec, needle, limit, offset)?,
+    };
     let views: Vec<ClipView> = clips.iter().map(ClipView::from).collect();
-    Ok(Json(serde_json::json!({ "clips": views, "total": rec.clips, "limit": limit, "offset": offset })))
+    Ok(Json(serde_json::json!({ "clips": views, "total": total, "limit": limit, "offset": offset })))
 }
 
 pub async fn get_clip(State(state): State<AppState>, path: ClipPath) -> AppResult<Json<ClipView>> {
@@ -244,7 +249,7 @@ pub fn collection_not_found(name: &CollectionName) -> AppError {
     AppError::not_found("collection_not_found", format!("no collection named {:?}", name.as_str()))
 }
 
-fn clip_not_found(path: &ClipPath) -> AppError {
+pub fn clip_not_found(path: &ClipPath) -> AppError {
     AppError::not_found(
         "clip_not_found",
         format!("no clip {} in collection {:?}", ClipId::render(path.id.0), path.collection.as_str()),

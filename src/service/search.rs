@@ -20,6 +20,7 @@ pub struct SearchParams {
     offset: Option<usize>,
     members: Option<usize>,
     min_score: Option<f64>,
+    path: Option<bool>,
 }
 
 struct Checked {
@@ -27,6 +28,9 @@ struct Checked {
     offset: usize,
     members: usize,
     min_score: Option<f64>,
+    /// Answer the query's embedded frames too (`query.path`), for drawing
+    /// its path through the pose space.
+    path: bool,
 }
 
 pub const MAX_SETS: usize = 100;
@@ -45,7 +49,7 @@ impl SearchParams {
         if self.min_score.is_some_and(|m| !m.is_finite()) {
             return Err(AppError::invalid_parameter("min_score", "min_score must be a finite number"));
         }
-        Ok(Checked { limit, offset: self.offset.unwrap_or(0), members, min_score: self.min_score })
+        Ok(Checked { limit, offset: self.offset.unwrap_or(0), members, min_score: self.min_score, path: self.path.unwrap_or(false) })
     }
 }
 
@@ -105,9 +109,13 @@ async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc
             v
         })
         .collect();
+    let mut query = serde_json::json!({"frames": result.frames, "string": result.string, "embedding_dims": served.index.dims()});
+    if p.path {
+        query["path"] = result.coords.iter().collect();
+    }
     Ok(Json(serde_json::json!({
         "generation": served.generation,
-        "query": {"frames": result.frames, "string": result.string, "embedding_dims": served.index.dims()},
+        "query": query,
         "sets": sets,
         "clips": clips,
     })))
@@ -116,11 +124,7 @@ async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc
 pub async fn search(State(state): State<AppState>, name: CollectionName, Query(q): Query<SearchParams>, req: Request) -> AppResult<Json<serde_json::Value>> {
     let p = q.check()?;
     let rec = state.collection(&name)?;
-    let (_, files) = upload::read_upload(req, None, state.config.max_body_bytes).await?;
-    if files.len() != 1 {
-        return Err(AppError::bad_request("invalid_body", format!("a search takes one clip, got {}", files.len())));
-    }
-    let parsed = upload::parse_files(files, state.parse_limits.clone()).await?.remove(0);
+    let parsed = upload::read_one_clip(req, "a search", state.config.max_body_bytes, state.parse_limits.clone()).await?;
     check_skeleton(&rec, &parsed.clip)?;
     let served = served(&state, &name)?;
     answer(&state, &rec, served, parsed.clip, None, p).await

@@ -121,6 +121,17 @@ fn multipart_error(status: StatusCode, text: String, limit: usize) -> AppError {
     }
 }
 
+/// Reads and parses a body that must hold exactly one clip (a search or a
+/// playback query); `what` names the request in the error.
+pub async fn read_one_clip(req: Request, what: &str, max_body_bytes: usize, limits: ParseLimits) -> Result<ParsedFile, AppError> {
+    let (_, files) = read_upload(req, None, max_body_bytes).await?;
+    if files.len() != 1 {
+        return Err(AppError::bad_request("invalid_body", format!("{what} takes one clip, got {}", files.len())));
+    }
+    let mut parsed = parse_files(files, limits).await?;
+    parsed.pop().ok_or_else(|| AppError::internal("parse task", "one file in, none out"))
+}
+
 /// A file that parsed.
 pub struct ParsedFile {
     pub name: String,

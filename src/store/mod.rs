@@ -402,6 +402,26 @@ impl Store {
             .collect()
     }
 
+    /// One page of the clips whose name contains `needle` (case ignored),
+    /// in upload order, and how many match in all. Reads every clip's
+    /// metadata: names have no index of their own.
+    pub fn find_clips(&self, rec: &CollectionRecord, needle: &str, limit: usize, offset: usize) -> Result<(Vec<ClipMeta>, u64), StoreError> {
+        let needle = needle.to_lowercase();
+        let mut page = Vec::new();
+        let mut total = 0usize;
+        for v in self.clips.scan_prefix(collection_prefix(rec.id)).values() {
+            let meta: ClipMeta = serde_json::from_slice(&v?)?;
+            if !meta.name.to_lowercase().contains(&needle) {
+                continue;
+            }
+            if total >= offset && page.len() < limit {
+                page.push(meta);
+            }
+            total += 1;
+        }
+        Ok((page, u64::try_from(total).unwrap_or(u64::MAX)))
+    }
+
     pub fn clip_meta(&self, rec: &CollectionRecord, id: u64) -> Result<Option<ClipMeta>, StoreError> {
         match self.clips.get(clip_key(rec.id, id))? {
             None => Ok(None),

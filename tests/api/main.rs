@@ -7,5 +7,7 @@ mod clips;
 mod collections;
 mod errors;
 mod openapi;
+mod playback;
 mod restart;
 mod search;
+mod web;

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 use crate::helpers::*;
 
 /// Polls the index status (no fixed sleeps) until it is ready and not stale.
-async fn wait_ready(app: &TestApp, collection: &str) -> serde_json::Value {
+pub async fn wait_ready(app: &TestApp, collection: &str) -> serde_json::Value {
     let deadline = Instant::now() + Duration::from_secs(600);
     loop {
         let (status, body) = app.get_json(&format!("/collections/{collection}/index")).await;

@@ -1,0 +1,214 @@
+//! The web page in real headless Chromium (Debian's `chromium` and
+//! `chromium-driver`; `.ci/run` installs them): a server on port 0 with a
+//! fresh data folder, driven the way a person would use the page.
+//!
+//! `cargo test --test browser -- --ignored` also rewrites the README's
+//! screenshot (docs/search.png) from the whole sample.
+
+#[allow(dead_code)]
+#[path = "../api/helpers.rs"]
+mod helpers;
+mod webdriver;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use serde_json::json;
+
+use helpers::{TestApp, shared_data, spawn_app_with};
+use webdriver::Browser;
+
+const WAIT: Duration = Duration::from_secs(300);
+
+async fn app() -> (TestApp, tempfile::TempDir) {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let mut config = motiondb::config::Config::for_data_dir(tmp.path().join("data"));
+    config.rebuild_debounce = Duration::from_millis(50);
+    (spawn_app_with(config).await, tmp)
+}
+
+fn sample(names: &[&str]) -> Vec<PathBuf> {
+    let dir = shared_data("bandai-sample");
+    // chromedriver takes only canonical paths for file inputs.
+    names.iter().map(|n| dir.join(n).canonicalize().unwrap_or_else(|e| panic!("{n}: {e}"))).collect()
+}
+
+fn paths(files: &[PathBuf]) -> String {
+    files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join("\n")
+}
+
+/// Where the tests write their screenshots: `target/browser/`.
+fn screenshot_dir() -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).parent().expect("target dir").join("browser");
+    std::fs::create_dir_all(&dir).expect("screenshot dir");
+    dir
+}
+
+/// Creates a collection through the page's form and waits until it is picked.
+async fn create_collection(b: &Browser, name: &str) {
+    b.wait_for("the page to start", WAIT, "return document.getElementById('collection-select') && document.readyState === 'complete';").await;
+    let input = b.find("#new-collection").await;
+    b.send_keys(&input, name).await;
+    b.click(&b.find("#collection-form button[type=submit]").await).await;
+    b.wait_for(
+        "the new collection to be picked",
+        WAIT,
+        &format!("return document.getElementById('collection-select').value === {name:?} && !document.getElementById('library-list').textContent.includes('No collection');"),
+    )
+    .await;
+}
+
+async fn wait_index_ready(b: &Browser) {
+    b.wait_for(
+        "the index to be ready",
+        WAIT,
+        "const box = document.getElementById('index-box'); \
+         if (box.dataset.state === 'failed') return 'failed: ' + document.getElementById('index-label').textContent; \
+         return box.dataset.state === 'ready' && box.dataset.stale === 'false';",
+    )
+    .await;
+}
+
+/// Waits for ranked sets whose previews have loaded, then for every one of
+/// the first few previews to show a later frame than it showed before.
+async fn wait_playing_previews(b: &Browser) -> usize {
+    let sets = b
+        .wait_for(
+            "ranked sets with loaded previews",
+            WAIT,
+            "const rows = document.querySelectorAll('#results .set-row'); \
+             const loaded = document.querySelectorAll('#results .preview-view[data-loaded=true]'); \
+             return rows.length > 0 && loaded.length === document.querySelectorAll('#results .preview-view').length ? rows.length : 0;",
+        )
+        .await;
+    let before = b.run("return [...document.querySelectorAll('#results .preview-view')].slice(0, 3).map(p => Number(p.dataset.frame));", json!([])).await;
+    b.wait_for(
+        "the previews to advance",
+        WAIT,
+        &format!(
+            "const before = {before}; \
+             const now = [...document.querySelectorAll('#results .preview-view')].slice(0, 3).map(p => Number(p.dataset.frame)); \
+             return now.length === before.length && now.every((f, i) => f !== before[i]);"
+        ),
+    )
+    .await;
+    sets.as_u64().expect("set count") as usize
+}
+
+async fn page_errors(b: &Browser) -> serde_json::Value {
+    b.run("return window.motiondbErrors;", json!([])).await
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
+    let (app, _tmp) = app().await;
+    let b = Browser::start(1440, 900).await;
+    b.goto(&format!("{}/", app.base)).await;
+    create_collection(&b, "web").await;
+
+    // Three clips through the file input; each file answers on its own row.
+    let stored = sample(&["dataset-2_walk_normal_001.bvh", "dataset-2_walk_normal_002.bvh", "dataset-2_run_normal_001.bvh"]);
+    b.send_keys(&b.find("#upload-input").await, &paths(&stored)).await;
+    b.wait_for("three stored files", WAIT, "return document.querySelectorAll('#upload-list li[data-status=stored]').length === 3;").await;
+    wait_index_ready(&b).await;
+    let batch = b.run("return document.getElementById('batch-progress').value / document.getElementById('batch-progress').max;", json!([])).await;
+    assert_eq!(batch, 1.0, "the batch bar ends full");
+
+    // The library lists them; the filter narrows by name.
+    b.wait_for("three clips in the library", WAIT, "return document.querySelectorAll('#library-list button.clip').length === 3;").await;
+    b.send_keys(&b.find("#library-filter").await, "RUN").await;
+    b.wait_for(
+        "the filter to leave the run",
+        WAIT,
+        "const l = [...document.querySelectorAll('#library-list button.clip')]; return l.length === 1 && l[0].title.includes('_run_');",
+    )
+    .await;
+
+    // Search with a fourth clip: ranked sets of playing previews.
+    let query = sample(&["dataset-2_walk_normal_003.bvh"]);
+    b.send_keys(&b.find("#search-input").await, &paths(&query)).await;
+    let sets = wait_playing_previews(&b).await;
+    assert!(sets >= 1);
+    b.wait_for(
+        "the query and its best match to play",
+        WAIT,
+        "return document.getElementById('query-player').dataset.loaded === 'true' && document.getElementById('main-player').dataset.loaded === 'true';",
+    )
+    .await;
+    let scores = b.run("return [...document.querySelectorAll('#results .set-score')].map(s => Number(s.textContent.replace('score ', '')));", json!([])).await;
+    assert!(scores.as_array().unwrap().iter().all(|s| s.as_f64().is_some_and(f64::is_finite)), "every set shows its score: {scores}");
+
+    // The pose space shows the landmark points and the query's path.
+    let plot = b.wait_for("points in the pose space", WAIT, "const c = document.getElementById('pose-plot'); return Number(c.dataset.points) > 0 && Number(c.dataset.path) > 0 ? [Number(c.dataset.points), Number(c.dataset.path)] : 0;").await;
+    let frames = motiondb::core::bvh::parse(&std::fs::read(&query[0]).unwrap(), &Default::default()).unwrap().frames;
+    assert_eq!(plot[1], frames, "one path point per query frame: {plot}");
+    let lit = b
+        .run(
+            "const c = document.getElementById('pose-plot'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; \
+         let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++; return n;",
+            json!([]),
+        )
+        .await;
+    assert!(lit.as_u64().unwrap() > 100, "the plot canvas has painted pixels: {lit}");
+
+    let png = b.screenshot().await;
+    assert!(png.starts_with(b"\x89PNG"), "a PNG screenshot");
+    std::fs::write(screenshot_dir().join("search.png"), &png).expect("write the screenshot");
+
+    // Clicking a member plays it beside the query.
+    let last = b.find("#results .set-row:last-child li:last-child .preview").await;
+    b.click(&last).await;
+    let name = b.run("return document.querySelector('#results .set-row:last-child li:last-child .preview').title;", json!([])).await;
+    let last = name.as_str().unwrap().trim_end_matches(".bvh").to_owned();
+    b.wait_for("the clicked member to play", WAIT, &format!("return document.getElementById('main-name').textContent === {last:?};")).await;
+
+    // A broken file is rejected with the server's own message.
+    let broken_dir = tempfile::tempdir().unwrap();
+    let broken = broken_dir.path().join("broken.bvh");
+    let bytes = b"HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 1 Wrotation\n".to_vec();
+    std::fs::write(&broken, &bytes).unwrap();
+    let broken = broken.canonicalize().unwrap();
+    let r = app.client.post(app.url("/collections/web/clips?name=broken.bvh")).body(bytes).send().await.unwrap();
+    let err = helpers::expect_error(r, 400, "invalid_bvh").await;
+    let message = err["message"].as_str().unwrap().to_owned();
+    assert!(message.contains("line 5"), "{message}");
+    b.send_keys(&b.find("#upload-input").await, &broken.display().to_string()).await;
+    let shown = b
+        .wait_for("the rejection", WAIT, "const r = document.querySelector('#upload-list li[data-status=rejected] .result'); return r ? r.textContent : '';")
+        .await;
+    assert_eq!(shown.as_str().unwrap(), format!("rejected: {message}"));
+
+    assert_eq!(page_errors(&b).await, json!([]), "the page met no errors");
+    drop(b);
+    app.stop().await;
+}
+
+/// The README's screenshot: all but one sample clip stored, the one left
+/// out as the query. Run by hand (`-- --ignored`); it writes docs/search.png.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "rewrites docs/search.png; run by hand"]
+async fn readme_screenshot_of_a_search_over_the_sample() {
+    let (app, _tmp) = app().await;
+    let query_name = "dataset-2_walk-turn-left_feminine_002.bvh";
+    let files: Vec<(String, Vec<u8>)> = helpers::bandai(350).into_iter().filter(|(n, _)| n != query_name).collect();
+    for chunk in files.chunks(50) {
+        let parts: Vec<(&str, Vec<u8>)> = chunk.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+        assert_eq!(app.upload_multipart("bandai", &parts).await.status().as_u16(), 201);
+    }
+    let b = Browser::start(1440, 1000).await;
+    b.goto(&format!("{}/", app.base)).await;
+    wait_index_ready(&b).await;
+    b.send_keys(&b.find("#search-input").await, &paths(&sample(&[query_name]))).await;
+    wait_playing_previews(&b).await;
+    b.wait_for(
+        "both players",
+        WAIT,
+        "return document.getElementById('query-player').dataset.loaded === 'true' && document.getElementById('main-player').dataset.loaded === 'true';",
+    )
+    .await;
+    assert_eq!(page_errors(&b).await, json!([]));
+    let png = b.screenshot().await;
+    std::fs::write(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/search.png"), &png).expect("write docs/search.png");
+    drop(b);
+    app.stop().await;
+}

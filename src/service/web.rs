@@ -67,7 +67,7 @@ fn site() -> &'static Site {
         for (a, h) in ASSETS.iter().zip(&hashes) {
             index = index.replace(&format!("\"assets/{}\"", a.name), &format!("\"assets/{}?v={h}\"", a.name));
         }
-        let index_etag = format!("\"{}\"", short_hash(index.as_bytes()));
+        let index_etag = format!("W/\"{}\"", short_hash(index.as_bytes()));
         Site { index, index_etag, hashes }
     })
 }
@@ -75,12 +75,13 @@ fn site() -> &'static Site {
 const REVALIDATE: &str = "no-cache";
 const FOREVER: &str = "public, max-age=31536000, immutable";
 
-/// The body, or 304 when the client holds this version already.
+/// The body, or 304 when the client holds this version already. ETags are
+/// weak: the compression layer may send the same version gzipped.
 fn respond(request: &HeaderMap, etag: &str, cache: &'static str, content_type: &'static str, body: Body) -> Response {
     let matches = request
         .get(header::IF_NONE_MATCH)
         .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.split(',').any(|t| t.trim().trim_start_matches("W/") == etag || t.trim() == "*"));
+        .is_some_and(|v| v.split(',').any(|t| t.trim().trim_start_matches("W/") == etag.trim_start_matches("W/") || t.trim() == "*"));
     let mut resp = if matches { StatusCode::NOT_MODIFIED.into_response() } else { (StatusCode::OK, body).into_response() };
     let h = resp.headers_mut();
     if !matches {
@@ -105,5 +106,5 @@ pub async fn asset(Path(file): Path<String>, RawQuery(query): RawQuery, headers:
         ASSETS.iter().zip(&s.hashes).find(|(a, _)| a.name == file).ok_or_else(|| AppError::not_found("not_found", format!("no asset named {file:?}")))?;
     let asked = query.as_deref().unwrap_or("").split('&').find_map(|kv| kv.strip_prefix("v="));
     let cache = if asked == Some(hash.as_str()) { FOREVER } else { REVALIDATE };
-    Ok(respond(&headers, &format!("\"{hash}\""), cache, asset.content_type, Body::from(asset.body)))
+    Ok(respond(&headers, &format!("W/\"{hash}\""), cache, asset.content_type, Body::from(asset.body)))
 }

@@ -456,8 +456,9 @@ components:
             embedding_dims: {type: integer}
             path:
               type: array
-              description: "With `path=true`: the query's coordinates in the pose space, one row of `embedding_dims` numbers per frame (as `index/embedding`'s `coords`)"
+              description: "With `path=true`: the query's coordinates in the pose space, one row of `embedding_dims` numbers per `path_stride`-th frame from the first (the pose pipeline's rate; as `index/embedding`'s `coords`)"
               items: {type: array, items: {type: number}}
+            path_stride: {type: integer, minimum: 1, description: "With `path=true`: query frames per row of `path` (row i is frame i * path_stride)"}
         sets:
           type: array
           items:

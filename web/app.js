@@ -69,7 +69,9 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     empty: 'Drop a query file or press Similar on a clip',
     onFrame: (_, seconds) => {
       if (state.query && state.answer && state.answer.query.path) {
-        plot.setMarker(Math.round(seconds / state.query.sourceFrameTime));
+        // Path point i is the query's frame i * path_stride.
+        const frame = Math.round(seconds / state.query.sourceFrameTime);
+        plot.setMarker(Math.floor(frame / (state.answer.query.path_stride || 1)));
       }
     },
   });

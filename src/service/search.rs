@@ -114,6 +114,7 @@ async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc
     let mut query = serde_json::json!({"frames": result.frames, "string": result.string, "embedding_dims": served.index.dims()});
     if p.path {
         query["path"] = result.coords.iter().collect();
+        query["path_stride"] = result.stride.into();
     }
     Ok(Json(serde_json::json!({
         "generation": served.generation,

@@ -134,7 +134,9 @@ async fn a_search_answers_the_querys_path_through_the_pose_space_when_asked() {
     let a: Value = r.json().await.unwrap();
     let dims = a["query"]["embedding_dims"].as_u64().unwrap() as usize;
     let path = a["query"]["path"].as_array().expect("query.path");
-    assert_eq!(path.len() as u64, a["query"]["frames"].as_u64().unwrap(), "one point per query frame");
+    let (frames, stride) = (a["query"]["frames"].as_u64().unwrap(), a["query"]["path_stride"].as_u64().unwrap());
+    assert!(stride >= 1);
+    assert_eq!(path.len() as u64, frames.div_ceil(stride), "one point per every path_stride-th query frame");
     assert!(path.iter().all(|p| p.as_array().unwrap().len() == dims && p.as_array().unwrap().iter().all(Value::is_f64)));
 
     let r = app.client.post(app.url("/collections/path/search?limit=2")).body(query).send().await.unwrap();

@@ -158,8 +158,10 @@ pub struct ClipHit {
 pub struct Answer {
     pub frames: usize,
     pub string: Vec<u32>,
-    /// `(frames, dims)` the query's embedded frames.
+    /// `(rows, dims)` the query's embedded frames: every `stride`-th frame
+    /// from the first (the pose pipeline's rate, `embedding.hz`).
     pub coords: Rows,
+    pub stride: usize,
     /// Every set, best score first.
     pub sets: Vec<SetHit>,
     /// Every clip once, best first.
@@ -172,7 +174,7 @@ pub struct Answer {
 /// not part of the answer.
 impl PartialEq for Answer {
     fn eq(&self, other: &Self) -> bool {
-        (self.frames, &self.string, &self.coords, &self.sets, &self.clips) == (other.frames, &other.string, &other.coords, &other.sets, &other.clips)
+        (self.frames, &self.string, &self.coords, self.stride, &self.sets, &self.clips) == (other.frames, &other.string, &other.coords, other.stride, &other.sets, &other.clips)
     }
 }
 
@@ -407,7 +409,8 @@ impl Index {
     pub fn query(&self, query: &Clip, exclude: Option<usize>) -> Result<Answer, IndexError> {
         let mut clock = StageClock::new();
         let full_rate = self.layout_features(query)?;
-        let features = every_nth(&full_rate, frame_stride(query.frame_time, self.settings.embedding.hz));
+        let stride = frame_stride(query.frame_time, self.settings.embedding.hz);
+        let features = every_nth(&full_rate, stride);
         clock.lap("features");
         let coords = self.embedding.embed(&features)?;
         clock.lap("embedding");
@@ -463,7 +466,7 @@ impl Index {
             });
             clock.lap("rerank");
         }
-        Ok(Answer { frames: query.frames, string: string.symbols().to_vec(), coords, sets, clips, seconds: clock.laps })
+        Ok(Answer { frames: query.frames, string: string.symbols().to_vec(), coords, stride, sets, clips, seconds: clock.laps })
     }
 
     fn layout_features(&self, clip: &Clip) -> Result<Rows, IndexError> {

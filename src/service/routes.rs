@@ -9,6 +9,7 @@ use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
 use super::AppState;
+use super::body::WholeBody;
 use super::error::{AppError, AppResult};
 use super::extract::{ClipId, ClipPath, CollectionName, Query};
 use super::upload::{self, UploadKind};
@@ -106,7 +107,7 @@ pub async fn get_collection(State(state): State<AppState>, name: CollectionName)
     Ok(Json(CollectionView::from(&rec)))
 }
 
-pub async fn put_collection(State(state): State<AppState>, name: CollectionName, body: axum::body::Bytes) -> AppResult<Response> {
+pub async fn put_collection(State(state): State<AppState>, name: CollectionName, WholeBody(body): WholeBody) -> AppResult<Response> {
     let settings = if body.iter().all(u8::is_ascii_whitespace) {
         None
     } else {

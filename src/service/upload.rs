@@ -3,10 +3,12 @@
 //! clip takes a quarter of a second, too long for an async worker thread.
 
 use axum::body::Bytes;
+use axum::extract::multipart::MultipartError;
 use axum::extract::{FromRequest, Multipart, Request};
 use axum::http::{StatusCode, header};
 use sha2::{Digest, Sha256};
 
+use super::body;
 use super::error::AppError;
 use crate::core::bvh::{self, Clip, ParseLimits};
 
@@ -46,19 +48,12 @@ pub fn clip_name(raw: &str, field: &str) -> Result<String, AppError> {
     Ok(base.to_owned())
 }
 
-fn body_error(status: StatusCode, text: String, limit: usize) -> AppError {
-    if status == StatusCode::PAYLOAD_TOO_LARGE {
-        AppError::new(status, "payload_too_large", format!("request body is larger than the limit of {limit} bytes"))
-    } else {
-        AppError::bad_request("invalid_body", text)
-    }
-}
-
 /// Reads the files of an upload. `name` (the query parameter) names a raw
 /// upload, or the single file of a multipart one.
 pub async fn read_upload(req: Request, name: Option<&str>, limit: usize) -> Result<(UploadKind, Vec<UploadFile>), AppError> {
     let content_type = req.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_owned();
     let mime = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+    body::check_declared_length(req.headers(), limit)?;
     if mime == "multipart/form-data" {
         let files = read_multipart(req, limit).await?;
         let files = match (name, files.len()) {
@@ -77,7 +72,9 @@ pub async fn read_upload(req: Request, name: Option<&str>, limit: usize) -> Resu
             format!("content type {mime:?} is not accepted: send the BVH file as application/octet-stream or as multipart/form-data"),
         ));
     }
-    let bytes = Bytes::from_request(req, &()).await.map_err(|e| body_error(e.status(), e.body_text(), limit))?;
+    let bytes = Bytes::from_request(req, &())
+        .await
+        .map_err(|e| body::read_error(&e, e.status(), limit, || AppError::bad_request("invalid_body", e.body_text())))?;
     let name = match name {
         Some(n) => clip_name(n, "name")?,
         None => format!("clip-{}", &hex::encode(Sha256::digest(&bytes))[..12]),
@@ -92,7 +89,7 @@ async fn read_multipart(req: Request, limit: usize) -> Result<Vec<UploadFile>, A
         let field = match mp.next_field().await {
             Ok(Some(f)) => f,
             Ok(None) => break,
-            Err(e) => return Err(multipart_error(e.status(), e.body_text(), limit)),
+            Err(e) => return Err(multipart_error(&e, limit)),
         };
         // Plain form fields (no file name, not named `file`) are not clips.
         let file_name = field.file_name().map(str::to_owned);
@@ -100,7 +97,7 @@ async fn read_multipart(req: Request, limit: usize) -> Result<Vec<UploadFile>, A
             continue;
         }
         let index = files.len() + 1;
-        let bytes = field.bytes().await.map_err(|e| multipart_error(e.status(), e.body_text(), limit))?;
+        let bytes = field.bytes().await.map_err(|e| multipart_error(&e, limit))?;
         let name = match file_name {
             Some(f) => clip_name(&f, "filename").map_err(|e| e.with_file(f.clone()))?,
             None => format!("file-{index}"),
@@ -113,12 +110,8 @@ async fn read_multipart(req: Request, limit: usize) -> Result<Vec<UploadFile>, A
     Ok(files)
 }
 
-fn multipart_error(status: StatusCode, text: String, limit: usize) -> AppError {
-    if status == StatusCode::PAYLOAD_TOO_LARGE {
-        body_error(status, text, limit)
-    } else {
-        AppError::bad_request("invalid_multipart", text)
-    }
+fn multipart_error(e: &MultipartError, limit: usize) -> AppError {
+    body::read_error(e, e.status(), limit, || AppError::bad_request("invalid_multipart", e.body_text()))
 }
 
 /// A file that parsed.

@@ -24,6 +24,20 @@ paths:
                 properties:
                   status: {type: string, example: ok}
                   version: {type: string}
+  /metrics:
+    get:
+      summary: Prometheus metrics (text exposition format 0.0.4)
+      description: |
+        Requests by route template, method and status; latency histograms by
+        route; clips and frames per collection; the generation and state of
+        each collection's index; index builds by outcome and their durations.
+      operationId: metrics
+      responses:
+        "200":
+          description: The exposition
+          content:
+            text/plain:
+              schema: {type: string}
   /collections:
     get:
       summary: List collections

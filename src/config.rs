@@ -30,6 +30,15 @@ pub struct ServeArgs {
     /// Milliseconds without a change before a stale collection is rebuilt (coalesces bursts of uploads).
     #[arg(long, env = "MOTIONDB_REBUILD_DEBOUNCE_MS", default_value_t = 1000)]
     pub rebuild_debounce_ms: u64,
+    /// Log lines as human-readable text or as one JSON object per line.
+    #[arg(long, env = "MOTIONDB_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    Text,
+    Json,
 }
 
 /// Which origins may call the API from a browser.

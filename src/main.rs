@@ -3,8 +3,9 @@
 
 use clap::{Parser, Subcommand};
 
-use motiondb::config::ServeArgs;
-use motiondb::service::{Application, shutdown_signal};
+use motiondb::config::{LogFormat, ServeArgs};
+use motiondb::service::{Application, shutdown_signal, telemetry};
+use tracing_subscriber::util::SubscriberInitExt;
 
 #[derive(Parser)]
 #[command(name = "motiondb", version, about = "A motion-capture database that finds BVH clips by what they look like")]
@@ -52,9 +53,8 @@ struct EvalArgs {
     settings: Option<String>,
 }
 
-fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "motiondb=info,tower_http=info".into());
-    tracing_subscriber::fmt().with_env_filter(filter).init();
+fn init_tracing(format: LogFormat) {
+    telemetry::log_subscriber(format, telemetry::env_filter(), std::io::stderr).init();
 }
 
 fn main() -> std::process::ExitCode {
@@ -89,7 +89,7 @@ fn main() -> std::process::ExitCode {
             }
         }
         Command::Serve(args) => {
-            init_tracing();
+            init_tracing(args.log_format);
             let config = match args.check() {
                 Ok(c) => c,
                 Err(e) => {

@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::Notify;
 
+use super::metrics::Histogram;
 use crate::core::bvh::Clip;
 use crate::core::index::{self, Index, IndexSettings, Stage};
 use crate::store::Store;
@@ -46,6 +47,16 @@ impl Default for Status {
     fn default() -> Self {
         Status { state: State::Empty, stage: None, progress: 0.0, last_error: None, builds: 0 }
     }
+}
+
+/// Builds since start-up, for `/metrics`: they outlive a deleted
+/// collection's status, so the counters never go back.
+#[derive(Debug, Clone, Default)]
+pub struct BuildTotals {
+    pub succeeded: u64,
+    pub failed: u64,
+    /// Seconds of each successful build (pipeline and stored generation).
+    pub seconds: Histogram,
 }
 
 /// A served index and what maps its clip positions to stored clips.
@@ -87,6 +98,7 @@ pub struct Indexer {
     queue: Mutex<VecDeque<String>>,
     status: Mutex<HashMap<String, Status>>,
     served: RwLock<HashMap<String, Arc<Served>>>,
+    totals: Mutex<BuildTotals>,
     last_change: Mutex<Instant>,
     wake: Notify,
     debounce: Duration,
@@ -113,6 +125,7 @@ impl Indexer {
             queue: Mutex::new(VecDeque::new()),
             status: Mutex::new(HashMap::new()),
             served: RwLock::new(HashMap::new()),
+            totals: Mutex::new(BuildTotals::default()),
             last_change: Mutex::new(Instant::now()),
             wake: Notify::new(),
             debounce,
@@ -148,6 +161,10 @@ impl Indexer {
 
     pub fn status(&self, name: &str) -> Status {
         self.status.lock().unwrap_or_else(|e| e.into_inner()).get(name).cloned().unwrap_or_default()
+    }
+
+    pub fn build_totals(&self) -> BuildTotals {
+        self.totals.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
     pub fn current(&self, name: &str) -> Option<Arc<Served>> {
@@ -277,6 +294,11 @@ impl Indexer {
             s.last_error = None;
             s.builds += 1;
         });
+        {
+            let mut t = self.totals.lock().unwrap_or_else(|e| e.into_inner());
+            t.succeeded += 1;
+            t.seconds.observe(seconds);
+        }
         Outcome::Built { collection: name.to_owned(), generation: pointer.generation }
     }
 
@@ -287,6 +309,7 @@ impl Indexer {
             s.stage = None;
             s.last_error = Some(error.clone());
         });
+        self.totals.lock().unwrap_or_else(|e| e.into_inner()).failed += 1;
         Outcome::Failed { collection: name.to_owned(), error }
     }
 }

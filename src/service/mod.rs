@@ -8,8 +8,10 @@ pub mod body;
 pub mod error;
 pub mod extract;
 pub mod indexer;
+pub mod metrics;
 mod routes;
 mod search;
+pub mod telemetry;
 pub mod upload;
 
 use std::sync::Arc;
@@ -24,7 +26,6 @@ use tokio::net::TcpListener;
 use tower_http::compression::CompressionLayer;
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use tower_http::timeout::{RequestBodyTimeoutLayer, TimeoutLayer};
-use tower_http::trace::TraceLayer;
 
 use crate::config::{Config, Cors};
 use crate::core::bvh::ParseLimits;
@@ -39,6 +40,7 @@ pub struct AppState {
     pub indexer: Arc<indexer::Indexer>,
     pub config: Arc<Config>,
     pub parse_limits: ParseLimits,
+    pub metrics: Arc<metrics::Metrics>,
 }
 
 impl AppState {
@@ -84,6 +86,7 @@ impl RouteTable {
 pub fn route_table() -> (RouteTable, RouteTable) {
     let small = RouteTable::new()
         .add("GET", "/healthz", routes::healthz)
+        .add("GET", "/metrics", metrics::metrics)
         .add("GET", "/collections", routes::list_collections)
         .add("GET", "/collections/{collection}", routes::get_collection)
         .add("PUT", "/collections/{collection}", routes::put_collection)
@@ -119,22 +122,22 @@ pub fn router(state: AppState) -> Router {
         .layer(DefaultBodyLimit::max(config.max_body_bytes))
         .layer(RequestBodyTimeoutLayer::new(config.body_idle_timeout))
         .layer(middleware::from_fn(json_errors))
-        .layer(CompressionLayer::new())
-        .layer(TraceLayer::new_for_http());
+        .layer(CompressionLayer::new());
     let app = match &config.cors {
         Cors::Off => app,
         Cors::Any => app.layer(cors_layer(AllowOrigin::any())),
         Cors::Origins(list) => app.layer(cors_layer(AllowOrigin::list(list.clone()))),
     };
-    app.with_state(state)
+    // Outermost, so CORS answers and every error carry the request id too.
+    app.layer(middleware::from_fn_with_state(state.metrics.clone(), telemetry::track)).with_state(state)
 }
 
 fn cors_layer(origin: AllowOrigin) -> CorsLayer {
     CorsLayer::new()
         .allow_origin(origin)
         .allow_methods([Method::GET, Method::PUT, Method::POST, Method::DELETE])
-        .allow_headers([header::CONTENT_TYPE, header::AUTHORIZATION])
-        .expose_headers([header::LOCATION])
+        .allow_headers([header::CONTENT_TYPE, header::AUTHORIZATION, telemetry::REQUEST_ID])
+        .expose_headers([header::LOCATION, telemetry::REQUEST_ID])
 }
 
 async fn unknown_route(uri: axum::http::Uri) -> AppError {
@@ -195,7 +198,7 @@ impl Application {
         let store = Store::open(&config.data_dir).map_err(|source| StartError::Store { path: config.data_dir.display().to_string(), source })?;
         let listener = TcpListener::bind(config.addr).await.map_err(|source| StartError::Bind { addr: config.addr, source })?;
         let indexer = indexer::Indexer::start(store.clone(), config.rebuild_debounce);
-        let state = AppState { store, indexer, config: Arc::new(config), parse_limits: ParseLimits::default() };
+        let state = AppState { store, indexer, config: Arc::new(config), parse_limits: ParseLimits::default(), metrics: Arc::default() };
         Ok(Application { listener, state })
     }
 

@@ -6,6 +6,8 @@ mod helpers;
 mod clips;
 mod collections;
 mod errors;
+mod metrics;
 mod openapi;
 mod restart;
 mod search;
+mod telemetry;

@@ -5,15 +5,24 @@ info:
   description: |
     A motion-capture database that finds BVH clips by what they look like.
     Every error answers `{"error": {"code", "message", ...}}` (schema `Error`).
+
+    Keys are optional. With `MOTIONDB_API_KEY` set, writes (uploads,
+    deletes, settings, rebuilds) need `Authorization: Bearer <key>`; with
+    `MOTIONDB_READ_KEY` set too, reads (every GET, and searches) need either
+    key. `/healthz` never needs one. Without keys every request is allowed.
   license:
     name: MIT OR Apache-2.0
 servers:
   - url: http://127.0.0.1:8080
+security:
+  - {}
+  - bearer: []
 paths:
   /healthz:
     get:
       summary: Liveness check
       operationId: healthz
+      security: []
       responses:
         "200":
           description: The service is up
@@ -31,6 +40,7 @@ paths:
         Requests by route template, method and status; latency histograms by
         route; clips and frames per collection; the generation and state of
         each collection's index; index builds by outcome and their durations.
+        Needs the read key when one is set.
       operationId: metrics
       responses:
         "200":
@@ -38,6 +48,7 @@ paths:
           content:
             text/plain:
               schema: {type: string}
+        "401": {$ref: "#/components/responses/Unauthorized"}
   /collections:
     get:
       summary: List collections
@@ -53,6 +64,7 @@ paths:
                   collections:
                     type: array
                     items: {$ref: "#/components/schemas/Collection"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
   /collections/{collection}:
     parameters:
       - $ref: "#/components/parameters/Collection"
@@ -66,6 +78,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Collection"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
     put:
       summary: Create a collection, or replace its settings
@@ -88,12 +101,16 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Collection"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
     delete:
       summary: Delete a collection and all of its clips
       operationId: deleteCollection
       responses:
         "204": {description: Deleted}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/clips:
     parameters:
@@ -120,6 +137,7 @@ paths:
                   limit: {type: integer}
                   offset: {type: integer}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
     post:
       summary: Upload one clip (raw body) or several (multipart/form-data)
@@ -155,7 +173,7 @@ paths:
                   - $ref: "#/components/schemas/UploadedClip"
                   - $ref: "#/components/schemas/UploadedClips"
         "201":
-          description: Stored. A raw upload answers the clip; a multipart upload answers `{"clips": [...]}`
+          description: 'Stored. A raw upload answers the clip; a multipart upload answers `{"clips": [...]}`'
           headers:
             Location:
               schema: {type: string}
@@ -167,6 +185,8 @@ paths:
                   - $ref: "#/components/schemas/UploadedClip"
                   - $ref: "#/components/schemas/UploadedClips"
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
         "413": {$ref: "#/components/responses/TooLarge"}
         "415": {$ref: "#/components/responses/UnsupportedMediaType"}
         "422": {$ref: "#/components/responses/SkeletonMismatch"}
@@ -184,6 +204,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Clip"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
     delete:
       summary: Delete a clip
@@ -191,6 +212,8 @@ paths:
       responses:
         "204": {description: Deleted}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/clips/{id}/bvh:
     parameters:
@@ -206,6 +229,7 @@ paths:
             application/octet-stream:
               schema: {type: string, format: binary}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/clips/{id}/similar:
     parameters:
@@ -225,6 +249,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/SearchAnswer"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
         "409": {$ref: "#/components/responses/NotReady"}
   /collections/{collection}/search:
@@ -254,6 +279,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/SearchAnswer"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
         "409": {$ref: "#/components/responses/NotReady"}
         "413": {$ref: "#/components/responses/TooLarge"}
@@ -272,6 +298,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/IndexStatus"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/index/rebuild:
     parameters:
@@ -289,6 +316,8 @@ paths:
                 properties:
                   state: {type: string, enum: [empty, queued, building, ready, failed]}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/index/embedding:
     parameters:
@@ -318,9 +347,15 @@ paths:
                         cluster: {type: integer}
                         clip: {type: string}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
         "409": {$ref: "#/components/responses/NotReady"}
 components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: The write key (`MOTIONDB_API_KEY`) or, for reads, the read key (`MOTIONDB_READ_KEY`)
   parameters:
     Limit: {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Motion sets to answer}
     Offset: {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}, description: Sets to skip}
@@ -338,6 +373,19 @@ components:
       required: true
       schema: {type: string, pattern: "^[0-9a-f]{16}$"}
   responses:
+    Unauthorized:
+      description: A key is needed and is missing, malformed (`reason` `missing_key`, `malformed_authorization`) or wrong (`invalid_key`)
+      headers:
+        WWW-Authenticate:
+          schema: {type: string, example: 'Bearer realm="motiondb"'}
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    Forbidden:
+      description: The read-only key was sent for a write (`reason` `read_only_key`)
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
     NotReady:
       description: The collection has no ready index yet; the message names its state
       content:
@@ -436,7 +484,7 @@ components:
             code:
               type: string
               description: Stable machine-readable code
-              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, http_error, internal]
+              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, unauthorized, forbidden, http_error, internal]
             message: {type: string}
             line: {type: integer, description: 1-based line in the BVH file (or JSON body)}
             column: {type: integer, description: 1-based column}

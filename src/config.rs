@@ -6,6 +6,8 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
+use crate::service::auth::{ApiKey, KeyError, Keys};
+
 /// `motiondb serve` flags; each also reads an environment variable.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {
@@ -30,6 +32,18 @@ pub struct ServeArgs {
     /// Milliseconds without a change before a stale collection is rebuilt (coalesces bursts of uploads).
     #[arg(long, env = "MOTIONDB_REBUILD_DEBOUNCE_MS", default_value_t = 1000)]
     pub rebuild_debounce_ms: u64,
+    /// Key that writes need as `Authorization: Bearer <key>` (at least 16 visible ASCII characters). Prefer the variable or the file: a flag shows in `ps`.
+    #[arg(long, env = "MOTIONDB_API_KEY", hide_env_values = true)]
+    pub api_key: Option<Secret>,
+    /// File holding the write key (a trailing newline is ignored).
+    #[arg(long, env = "MOTIONDB_API_KEY_FILE")]
+    pub api_key_file: Option<PathBuf>,
+    /// Read-only key: when set, reads need it or the write key. Needs a write key.
+    #[arg(long, env = "MOTIONDB_READ_KEY", hide_env_values = true)]
+    pub read_key: Option<Secret>,
+    /// File holding the read-only key (a trailing newline is ignored).
+    #[arg(long, env = "MOTIONDB_READ_KEY_FILE")]
+    pub read_key_file: Option<PathBuf>,
     /// Log lines as human-readable text or as one JSON object per line.
     #[arg(long, env = "MOTIONDB_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -39,6 +53,24 @@ pub struct ServeArgs {
 pub enum LogFormat {
     Text,
     Json,
+}
+
+/// A key as given on the command line or in the environment; `Debug`
+/// never shows it.
+#[derive(Clone)]
+pub struct Secret(String);
+
+impl std::str::FromStr for Secret {
+    type Err = std::convert::Infallible;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Ok(Secret(s.to_owned()))
+    }
+}
+
+impl std::fmt::Debug for Secret {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Secret(..)")
+    }
 }
 
 /// Which origins may call the API from a browser.
@@ -58,6 +90,7 @@ pub struct Config {
     pub body_idle_timeout: Duration,
     pub request_timeout: Duration,
     pub rebuild_debounce: Duration,
+    pub keys: Keys,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -66,6 +99,30 @@ pub enum ConfigError {
     BadOrigin(String),
     #[error("{0} must be greater than zero")]
     Zero(&'static str),
+    #[error("{0} and {0}_FILE are both set; set one")]
+    KeyTwice(&'static str),
+    #[error("cannot read {name}_FILE {path}: {source}")]
+    KeyFile { name: &'static str, path: String, source: std::io::Error },
+    #[error("{name} {source}")]
+    BadKey { name: &'static str, source: KeyError },
+    #[error("MOTIONDB_READ_KEY is set without MOTIONDB_API_KEY: writes would stay open while reads need a key")]
+    ReadKeyWithoutWriteKey,
+    #[error("MOTIONDB_READ_KEY equals MOTIONDB_API_KEY: the read key would also write")]
+    SameKeys,
+}
+
+/// A key from its variable or its file (`name` is the variable's name).
+fn key(name: &'static str, value: Option<Secret>, file: Option<PathBuf>) -> Result<Option<ApiKey>, ConfigError> {
+    let secret = match (value, file) {
+        (Some(_), Some(_)) => return Err(ConfigError::KeyTwice(name)),
+        (Some(Secret(s)), None) => s,
+        (None, Some(path)) => {
+            let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::KeyFile { name, path: path.display().to_string(), source })?;
+            text.trim_end_matches(['\n', '\r']).to_owned()
+        }
+        (None, None) => return Ok(None),
+    };
+    ApiKey::parse(&secret).map(Some).map_err(|source| ConfigError::BadKey { name, source })
 }
 
 impl ServeArgs {
@@ -92,6 +149,13 @@ impl ServeArgs {
         if self.request_timeout_s == 0 {
             return Err(ConfigError::Zero("request_timeout_s"));
         }
+        let write = key("MOTIONDB_API_KEY", self.api_key, self.api_key_file)?;
+        let read = key("MOTIONDB_READ_KEY", self.read_key, self.read_key_file)?;
+        match (&write, &read) {
+            (None, Some(_)) => return Err(ConfigError::ReadKeyWithoutWriteKey),
+            (Some(w), Some(r)) if w == r => return Err(ConfigError::SameKeys),
+            _ => {}
+        }
         Ok(Config {
             addr: self.addr,
             data_dir: self.data_dir,
@@ -100,6 +164,7 @@ impl ServeArgs {
             body_idle_timeout: Duration::from_secs(self.body_idle_timeout_s),
             request_timeout: Duration::from_secs(self.request_timeout_s),
             rebuild_debounce: Duration::from_millis(self.rebuild_debounce_ms),
+            keys: Keys { write, read },
         })
     }
 }
@@ -116,6 +181,7 @@ impl Config {
             body_idle_timeout: Duration::from_secs(30),
             request_timeout: Duration::from_secs(60),
             rebuild_debounce: Duration::from_millis(200),
+            keys: Keys::default(),
         }
     }
 }

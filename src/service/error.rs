@@ -73,6 +73,11 @@ impl AppError {
         self
     }
 
+    pub fn with_reason(mut self, reason: &'static str) -> AppError {
+        self.body.reason = Some(reason);
+        self
+    }
+
     /// A BVH file that does not parse: 400 with where and why.
     pub fn invalid_bvh(e: &ParseError) -> AppError {
         let mut err = AppError::bad_request("invalid_bvh", e.to_string());

@@ -4,6 +4,7 @@
 //! block them for long: BVH parsing and multi-megabyte store transactions
 //! go to the blocking pool (`upload::parse_files`, `Store::insert_clips`).
 
+pub mod auth;
 pub mod body;
 pub mod error;
 pub mod extract;
@@ -114,6 +115,8 @@ pub fn routes() -> Vec<(&'static str, &'static str)> {
 pub fn router(state: AppState) -> Router {
     let config = state.config.clone();
     let (small, large) = route_table();
+    let served: Vec<_> = small.entries.iter().chain(&large.entries).copied().collect();
+    let policy = Arc::new(auth::Policy::new(config.keys.clone(), &served));
     let small = small.router.layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, config.request_timeout));
     let app = small
         .merge(large.router)
@@ -121,6 +124,7 @@ pub fn router(state: AppState) -> Router {
         .method_not_allowed_fallback(method_not_allowed)
         .layer(DefaultBodyLimit::max(config.max_body_bytes))
         .layer(RequestBodyTimeoutLayer::new(config.body_idle_timeout))
+        .layer(middleware::from_fn_with_state(policy, auth::require_key))
         .layer(middleware::from_fn(json_errors))
         .layer(CompressionLayer::new());
     let app = match &config.cors {
@@ -197,6 +201,7 @@ impl Application {
             .map_err(|e| StartError::Store { path: config.data_dir.display().to_string(), source: crate::store::StoreError::Task(e.to_string()) })?;
         let store = Store::open(&config.data_dir).map_err(|source| StartError::Store { path: config.data_dir.display().to_string(), source })?;
         let listener = TcpListener::bind(config.addr).await.map_err(|source| StartError::Bind { addr: config.addr, source })?;
+        auth::announce(&config.keys, listener.local_addr().unwrap_or(config.addr));
         let indexer = indexer::Indexer::start(store.clone(), config.rebuild_debounce);
         let state = AppState { store, indexer, config: Arc::new(config), parse_limits: ParseLimits::default(), metrics: Arc::default() };
         Ok(Application { listener, state })

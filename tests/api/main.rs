@@ -3,6 +3,7 @@
 
 mod helpers;
 
+mod auth;
 mod clips;
 mod collections;
 mod errors;

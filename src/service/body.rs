@@ -15,12 +15,19 @@ use super::AppState;
 use super::error::AppError;
 
 pub fn too_large(limit: usize) -> AppError {
-    AppError::new(StatusCode::PAYLOAD_TOO_LARGE, "payload_too_large", format!("request body is larger than the limit of {limit} bytes"))
+    AppError::new(
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "payload_too_large",
+        format!("request body is larger than the limit of {limit} bytes"),
+    )
 }
 
 /// 413 at once when `Content-Length` already says the body is too large.
 pub fn check_declared_length(headers: &HeaderMap, limit: usize) -> Result<(), AppError> {
-    let declared = headers.get(header::CONTENT_LENGTH).and_then(|v| v.to_str().ok()).and_then(|v| v.trim().parse::<u64>().ok());
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.trim().parse::<u64>().ok());
     match declared {
         Some(n) if n > u64::try_from(limit).unwrap_or(u64::MAX) => Err(too_large(limit)),
         _ => Ok(()),
@@ -40,9 +47,18 @@ fn is_idle_timeout(err: &(dyn Error + 'static)) -> bool {
 
 /// The API's error for a body read that failed with `err` (whose own
 /// status is `status`); `other` is the error for a body that is malformed.
-pub fn read_error(err: &(dyn Error + 'static), status: StatusCode, limit: usize, other: impl FnOnce() -> AppError) -> AppError {
+pub fn read_error(
+    err: &(dyn Error + 'static),
+    status: StatusCode,
+    limit: usize,
+    other: impl FnOnce() -> AppError,
+) -> AppError {
     if is_idle_timeout(err) {
-        AppError::new(StatusCode::REQUEST_TIMEOUT, "timeout", "the request body stopped arriving (no data for the body idle timeout)")
+        AppError::new(
+            StatusCode::REQUEST_TIMEOUT,
+            "timeout",
+            "the request body stopped arriving (no data for the body idle timeout)",
+        )
     } else if status == StatusCode::PAYLOAD_TOO_LARGE {
         too_large(limit)
     } else {
@@ -61,6 +77,10 @@ impl FromRequest<AppState> for WholeBody {
         Bytes::from_request(req, state)
             .await
             .map(WholeBody)
-            .map_err(|e| read_error(&e, e.status(), limit, || AppError::bad_request("invalid_body", e.body_text())))
+            .map_err(|e| {
+                read_error(&e, e.status(), limit, || {
+                    AppError::bad_request("invalid_body", e.body_text())
+                })
+            })
     }
 }

@@ -149,12 +149,6 @@ impl RawResponse {
     }
 }
 
-/// `GET {path}` over a bare connection (see `raw_request`).
-pub async fn raw_get(app: &TestApp, path: &str) -> (u16, serde_json::Value) {
-    let r = raw_request(app, "GET", path, &[], b"").await;
-    (r.status, r.json())
-}
-
 /// Sends one request over a bare TCP connection, byte for byte: HTTP
 /// clients normalise paths (`%2E%2E` becomes `..` and is resolved), which
 /// would hide what a hostile client can send. `Connection: close` and, for a body,

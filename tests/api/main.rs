@@ -7,6 +7,7 @@ mod auth;
 mod clips;
 mod collections;
 mod errors;
+mod hostile;
 mod metrics;
 mod openapi;
 mod restart;

@@ -5,10 +5,18 @@ info:
   description: |
     A motion-capture database that finds BVH clips by what they look like.
     Every error answers `{"error": {"code", "message", ...}}` (schema `Error`).
+
+    Keys are optional. With `MOTIONDB_API_KEY` set, writes (uploads,
+    deletes, settings, rebuilds) need `Authorization: Bearer <key>`; with
+    `MOTIONDB_READ_KEY` set too, reads (every GET, and searches) need either
+    key. `/healthz` never needs one. Without keys every request is allowed.
   license:
     name: MIT OR Apache-2.0
 servers:
   - url: http://127.0.0.1:8080
+security:
+  - {}
+  - bearer: []
 paths:
   /:
     get:
@@ -73,6 +81,7 @@ paths:
     get:
       summary: Liveness check
       operationId: healthz
+      security: []
       responses:
         "200":
           description: The service is up
@@ -83,6 +92,22 @@ paths:
                 properties:
                   status: {type: string, example: ok}
                   version: {type: string}
+  /metrics:
+    get:
+      summary: Prometheus metrics (text exposition format 0.0.4)
+      description: |
+        Requests by route template, method and status; latency histograms by
+        route; clips and frames per collection; the generation and state of
+        each collection's index; index builds by outcome and their durations.
+        Needs the read key when one is set.
+      operationId: metrics
+      responses:
+        "200":
+          description: The exposition
+          content:
+            text/plain:
+              schema: {type: string}
+        "401": {$ref: "#/components/responses/Unauthorized"}
   /collections:
     get:
       summary: List collections
@@ -98,6 +123,7 @@ paths:
                   collections:
                     type: array
                     items: {$ref: "#/components/schemas/Collection"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
   /collections/{collection}:
     parameters:
       - $ref: "#/components/parameters/Collection"
@@ -111,6 +137,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Collection"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
     put:
       summary: Create a collection, or replace its settings
@@ -133,12 +160,17 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Collection"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "408": {$ref: "#/components/responses/Timeout"}
     delete:
       summary: Delete a collection and all of its clips
       operationId: deleteCollection
       responses:
         "204": {description: Deleted}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/clips:
     parameters:
@@ -166,6 +198,7 @@ paths:
                   limit: {type: integer}
                   offset: {type: integer}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
     post:
       summary: Upload one clip (raw body) or several (multipart/form-data)
@@ -213,6 +246,9 @@ paths:
                   - $ref: "#/components/schemas/UploadedClip"
                   - $ref: "#/components/schemas/UploadedClips"
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
+        "408": {$ref: "#/components/responses/Timeout"}
         "413": {$ref: "#/components/responses/TooLarge"}
         "415": {$ref: "#/components/responses/UnsupportedMediaType"}
         "422": {$ref: "#/components/responses/SkeletonMismatch"}
@@ -230,6 +266,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Clip"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
     delete:
       summary: Delete a clip
@@ -237,6 +274,8 @@ paths:
       responses:
         "204": {description: Deleted}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/clips/{id}/bvh:
     parameters:
@@ -252,6 +291,7 @@ paths:
             application/octet-stream:
               schema: {type: string, format: binary}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/clips/{id}/positions:
     parameters:
@@ -288,6 +328,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/SearchAnswer"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
         "409": {$ref: "#/components/responses/NotReady"}
   /collections/{collection}/search:
@@ -318,7 +359,9 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/SearchAnswer"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
+        "408": {$ref: "#/components/responses/Timeout"}
         "409": {$ref: "#/components/responses/NotReady"}
         "413": {$ref: "#/components/responses/TooLarge"}
         "415": {$ref: "#/components/responses/UnsupportedMediaType"}
@@ -336,6 +379,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/IndexStatus"}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/index/rebuild:
     parameters:
@@ -353,6 +397,8 @@ paths:
                 properties:
                   state: {type: string, enum: [empty, queued, building, ready, failed]}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "403": {$ref: "#/components/responses/Forbidden"}
         "404": {$ref: "#/components/responses/NotFound"}
   /collections/{collection}/index/embedding:
     parameters:
@@ -382,9 +428,15 @@ paths:
                         cluster: {type: integer}
                         clip: {type: string}
         "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
         "409": {$ref: "#/components/responses/NotReady"}
 components:
+  securitySchemes:
+    bearer:
+      type: http
+      scheme: bearer
+      description: The write key (`MOTIONDB_API_KEY`) or, for reads, the read key (`MOTIONDB_READ_KEY`)
   parameters:
     Limit: {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Motion sets to answer}
     Offset: {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}, description: Sets to skip}
@@ -412,6 +464,19 @@ components:
       required: true
       schema: {type: string, pattern: "^[0-9a-f]{16}$"}
   responses:
+    Unauthorized:
+      description: A key is needed and is missing, malformed (`reason` `missing_key`, `malformed_authorization`) or wrong (`invalid_key`)
+      headers:
+        WWW-Authenticate:
+          schema: {type: string, example: 'Bearer realm="motiondb"'}
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    Forbidden:
+      description: The read-only key was sent for a write (`reason` `read_only_key`)
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
     NotReady:
       description: The collection has no ready index yet; the message names its state
       content:
@@ -424,6 +489,11 @@ components:
           schema: {$ref: "#/components/schemas/Error"}
     NotFound:
       description: No such collection, clip or route
+      content:
+        application/json:
+          schema: {$ref: "#/components/schemas/Error"}
+    Timeout:
+      description: The body stopped arriving for longer than the body idle timeout (`code` `timeout`)
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
@@ -540,7 +610,7 @@ components:
             code:
               type: string
               description: Stable machine-readable code
-              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, http_error, internal]
+              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, unauthorized, forbidden, http_error, internal]
             message: {type: string}
             line: {type: integer, description: 1-based line in the BVH file (or JSON body)}
             column: {type: integer, description: 1-based column}

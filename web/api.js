@@ -53,8 +53,31 @@ const Api = (() => {
     }
   }
 
+  // A server started with API keys wants `Authorization: Bearer <key>`;
+  // the page keeps the key the user gave in this browser's local storage.
+  const KEY = 'motiondb.apiKey';
+  function apiKey() {
+    try {
+      return localStorage.getItem(KEY) || '';
+    } catch {
+      return '';
+    }
+  }
+  function setApiKey(key) {
+    try {
+      if (key) localStorage.setItem(KEY, key);
+      else localStorage.removeItem(KEY);
+    } catch {
+      // Storage may be off (private windows): the key then lasts for no request.
+    }
+  }
+  function withKey(headers = {}) {
+    const key = apiKey();
+    return key ? { ...headers, Authorization: `Bearer ${key}` } : headers;
+  }
+
   async function call(op, { params, query, body, headers } = {}) {
-    const res = await fetch(url(op, params, query), { method: ROUTES[op][0], body, headers });
+    const res = await fetch(url(op, params, query), { method: ROUTES[op][0], body, headers: withKey(headers) });
     const text = await res.text();
     const json = parse(text);
     if (!res.ok) throw new ApiError(res.status, json, text);
@@ -71,6 +94,8 @@ const Api = (() => {
       const xhr = new XMLHttpRequest();
       xhr.open(ROUTES[op][0], url(op, params, query));
       xhr.setRequestHeader('Content-Type', 'application/octet-stream');
+      const key = apiKey();
+      if (key) xhr.setRequestHeader('Authorization', `Bearer ${key}`);
       xhr.upload.onprogress = (e) => {
         if (onProgress) onProgress(e.loaded, e.lengthComputable ? e.total : file.size);
       };
@@ -84,5 +109,5 @@ const Api = (() => {
     });
   }
 
-  return { ROUTES, ApiError, url, call, send };
+  return { ROUTES, ApiError, url, call, send, apiKey, setApiKey };
 })();

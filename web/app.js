@@ -60,6 +60,9 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
   }
 
   function describe(err) {
+    if (err instanceof Api.ApiError && (err.status === 401 || err.status === 403)) {
+      return `${err.message} (press Key to give the server's API key)`;
+    }
     return err instanceof Api.ApiError ? err.message : String(err && err.message ? err.message : err);
   }
 
@@ -254,6 +257,14 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
       label.textContent = 'empty: an index needs 2 clips';
     }
   }
+
+  $('api-key').addEventListener('click', () => {
+    const key = window.prompt('API key (empty to forget it):', Api.apiKey());
+    if (key === null) return;
+    Api.setApiKey(key.trim());
+    notice(key.trim() ? 'API key saved in this browser; reloading' : 'API key forgotten', 'info');
+    window.location.reload();
+  });
 
   $('rebuild').addEventListener('click', async () => {
     try {

@@ -3,11 +3,15 @@
 
 mod helpers;
 
+mod auth;
 mod clips;
 mod collections;
 mod errors;
+mod hostile;
+mod metrics;
 mod openapi;
 mod playback;
 mod restart;
 mod search;
+mod telemetry;
 mod web;

@@ -147,7 +147,7 @@ async fn a_search_answers_the_querys_path_through_the_pose_space_when_asked() {
     let id = list["clips"][0]["id"].as_str().unwrap();
     let (status, a) = app.get_json(&format!("/collections/path/clips/{id}/similar?path=true")).await;
     assert_eq!(status, 200);
-    assert_eq!(a["query"]["path"].as_array().unwrap().len() as u64, a["query"]["frames"].as_u64().unwrap());
+    assert_eq!(a["query"]["path"].as_array().unwrap().len() as u64, a["query"]["frames"].as_u64().unwrap().div_ceil(a["query"]["path_stride"].as_u64().unwrap()));
     let r = app.client.get(app.url(&format!("/collections/path/clips/{id}/similar?path=maybe"))).send().await.unwrap();
     expect_error(r, 400, "invalid_parameter").await;
 }

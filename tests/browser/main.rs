@@ -140,8 +140,11 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
 
     // The pose space shows the landmark points and the query's path.
     let plot = b.wait_for("points in the pose space", WAIT, "const c = document.getElementById('pose-plot'); return Number(c.dataset.points) > 0 && Number(c.dataset.path) > 0 ? [Number(c.dataset.points), Number(c.dataset.path)] : 0;").await;
-    let frames = motiondb::core::bvh::parse(&std::fs::read(&query[0]).unwrap(), &Default::default()).unwrap().frames;
-    assert_eq!(plot[1], frames, "one path point per query frame: {plot}");
+    let clip = motiondb::core::bvh::parse(&std::fs::read(&query[0]).unwrap(), &Default::default()).unwrap();
+    let frames = clip.frames;
+    // The pose pipeline sees every round(fps / embedding.hz)-th frame.
+    let stride = motiondb::core::index::IndexSettings::preset(motiondb::core::index::Preset::Default).embedding.hz.map_or(1, |hz| (1.0 / clip.frame_time / hz).round().max(1.0) as usize);
+    assert_eq!(plot[1], frames.div_ceil(stride), "one path point per path_stride-th query frame: {plot}");
     let lit = b
         .run(
             "const c = document.getElementById('pose-plot'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; \

@@ -30,6 +30,9 @@ pub struct ServeArgs {
     /// Milliseconds without a change before a stale collection is rebuilt (coalesces bursts of uploads).
     #[arg(long, env = "MOTIONDB_REBUILD_DEBOUNCE_MS", default_value_t = 1000)]
     pub rebuild_debounce_ms: u64,
+    /// Once listening, write the bound address (`127.0.0.1:41234`) to this file, so a supervisor or test that passes port 0 learns the port.
+    #[arg(long, env = "MOTIONDB_ADDR_FILE")]
+    pub addr_file: Option<PathBuf>,
 }
 
 /// Which origins may call the API from a browser.
@@ -49,6 +52,7 @@ pub struct Config {
     pub body_idle_timeout: Duration,
     pub request_timeout: Duration,
     pub rebuild_debounce: Duration,
+    pub addr_file: Option<PathBuf>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -91,6 +95,7 @@ impl ServeArgs {
             body_idle_timeout: Duration::from_secs(self.body_idle_timeout_s),
             request_timeout: Duration::from_secs(self.request_timeout_s),
             rebuild_debounce: Duration::from_millis(self.rebuild_debounce_ms),
+            addr_file: self.addr_file,
         })
     }
 }
@@ -107,6 +112,7 @@ impl Config {
             body_idle_timeout: Duration::from_secs(30),
             request_timeout: Duration::from_secs(60),
             rebuild_debounce: Duration::from_millis(200),
+            addr_file: None,
         }
     }
 }

@@ -185,6 +185,18 @@ pub enum StartError {
     Store { path: String, source: crate::store::StoreError },
     #[error("cannot listen on {addr}: {source}")]
     Bind { addr: std::net::SocketAddr, source: std::io::Error },
+    #[error("cannot write the address file {path}: {source}")]
+    AddrFile { path: String, source: std::io::Error },
+}
+
+/// Writes `addr` to a sibling temporary file and renames it into place, so
+/// a reader polling for the file never sees it half-written. The listener
+/// is bound already: a client that reads the file may connect at once.
+fn write_addr_file(path: &std::path::Path, addr: std::net::SocketAddr) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    std::fs::write(&tmp, format!("{addr}\n"))?;
+    std::fs::rename(&tmp, path)
 }
 
 impl Application {
@@ -195,7 +207,11 @@ impl Application {
         let listener = TcpListener::bind(config.addr).await.map_err(|source| StartError::Bind { addr: config.addr, source })?;
         let indexer = indexer::Indexer::start(store.clone(), config.rebuild_debounce);
         let state = AppState { store, indexer, config: Arc::new(config), parse_limits: ParseLimits::default() };
-        Ok(Application { listener, state })
+        let app = Application { listener, state };
+        if let Some(path) = &app.state.config.addr_file {
+            write_addr_file(path, app.local_addr()).map_err(|source| StartError::AddrFile { path: path.display().to_string(), source })?;
+        }
+        Ok(app)
     }
 
     pub fn local_addr(&self) -> std::net::SocketAddr {

@@ -8,7 +8,9 @@
 //!   their durable key layout.
 //! - `service`: the axum HTTP API over the store.
 //! - `config`: flags and environment variables, checked once.
+//! - `client`: `motiondb import` / `export`, an HTTP client of the API.
 
+pub mod client;
 pub mod config;
 pub mod core;
 pub mod evaluate;

@@ -1,5 +1,6 @@
 //! The `motiondb` command line: `serve` runs the HTTP service; `eval` and
-//! `bench` measure retrieval quality and speed on a folder of clips.
+//! `bench` measure retrieval quality and speed on a folder of clips;
+//! `import` and `export` move a folder of BVH files in and out of a server.
 
 use clap::{Parser, Subcommand};
 
@@ -19,6 +20,10 @@ enum Command {
     Serve(ServeArgs),
     /// Measure retrieval quality and recognition rate on a labelled folder of BVH files.
     Eval(EvalArgs),
+    /// Upload every .bvh file below a folder into a collection (skipping what is already there).
+    Import(motiondb::client::ImportArgs),
+    /// Write every original file of a collection into a folder.
+    Export(motiondb::client::ExportArgs),
 }
 
 #[derive(clap::Args)]
@@ -60,6 +65,8 @@ fn init_tracing() {
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     match cli.command {
+        Command::Import(args) => motiondb::client::run_import(args),
+        Command::Export(args) => motiondb::client::run_export(args),
         Command::Eval(a) => {
             let settings = match a.settings.as_deref().map(serde_json::from_str::<serde_json::Value>).transpose() {
                 Ok(s) => s,

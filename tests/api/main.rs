@@ -3,6 +3,7 @@
 
 mod helpers;
 
+mod client;
 mod clips;
 mod collections;
 mod errors;

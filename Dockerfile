@@ -2,9 +2,11 @@
 FROM rust:1.95-slim-bookworm AS build
 WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
+# Cargo wants every [[bench]] file of the manifest to exist: one empty
+# main per bench named there, so a new bench needs no change here.
 RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && touch src/lib.rs \
-    && echo 'fn main() {}' > benches/parse.rs && echo 'fn main() {}' > benches/index.rs \
-    && echo 'fn main() {}' > benches/load.rs \
+    && for b in $(grep -A1 '^\[\[bench\]\]' Cargo.toml | sed -n 's/^name = "\(.*\)"/\1/p'); do \
+         echo 'fn main() {}' > "benches/$b.rs"; done \
     && cargo build --release --locked && rm -rf src benches
 COPY src ./src
 COPY benches ./benches

@@ -65,6 +65,8 @@ pub enum ClientError {
     Server {
         what: String,
         status: u16,
+        /// The API's error code (empty when the body was not the API's).
+        code: String,
         message: String,
     },
     #[error("{}: {source}", .path.display())]
@@ -181,35 +183,32 @@ impl Remote {
         })
     }
 
+    /// A GET answered 200; any other answer is `ClientError::Server`.
+    async fn get_ok(&self, url: &str) -> Result<reqwest::Response, ClientError> {
+        let resp = self
+            .send(self.request(reqwest::Method::GET, url), url)
+            .await?;
+        if resp.status().as_u16() == 200 {
+            Ok(resp)
+        } else {
+            Err(server_error(format!("GET {url}"), resp).await)
+        }
+    }
+
     /// Every clip of the collection in upload order; none when it does not
     /// exist yet.
     pub async fn list_clips(&self) -> Result<Vec<RemoteClip>, ClientError> {
         let mut out = Vec::new();
         loop {
             let url = self.url(&format!("/clips?limit={PAGE}&offset={}", out.len()));
-            let resp = self
-                .send(self.request(reqwest::Method::GET, &url), &url)
-                .await?;
-            let status = resp.status().as_u16();
-            if status == 404 && out.is_empty() {
-                let body = error_body(resp).await;
-                if body.code == "collection_not_found" {
+            let resp = match self.get_ok(&url).await {
+                Err(ClientError::Server { code, .. })
+                    if code == "collection_not_found" && out.is_empty() =>
+                {
                     return Ok(out);
                 }
-                return Err(ClientError::Server {
-                    what: format!("GET {url}"),
-                    status,
-                    message: body.message,
-                });
-            }
-            if status != 200 {
-                let body = error_body(resp).await;
-                return Err(ClientError::Server {
-                    what: format!("GET {url}"),
-                    status,
-                    message: body.message,
-                });
-            }
+                other => other?,
+            };
             let page: Page = resp.json().await.map_err(|source| ClientError::Transport {
                 url: url.clone(),
                 source,
@@ -247,31 +246,13 @@ impl Remote {
                     column: e.column,
                 }))
             }
-            _ => {
-                let e = error_body(resp).await;
-                Err(ClientError::Server {
-                    what: format!("POST {url}"),
-                    status,
-                    message: e.message,
-                })
-            }
+            _ => Err(server_error(format!("POST {url}"), resp).await),
         }
     }
 
     async fn download(&self, clip: &RemoteClip) -> Result<Vec<u8>, ClientError> {
         let url = self.url(&format!("/clips/{}/bvh", clip.id));
-        let resp = self
-            .send(self.request(reqwest::Method::GET, &url), &url)
-            .await?;
-        let status = resp.status().as_u16();
-        if status != 200 {
-            let e = error_body(resp).await;
-            return Err(ClientError::Server {
-                what: format!("GET {url}"),
-                status,
-                message: e.message,
-            });
-        }
+        let resp = self.get_ok(&url).await?;
         let bytes = resp
             .bytes()
             .await
@@ -286,6 +267,18 @@ impl Remote {
             });
         }
         Ok(bytes.to_vec())
+    }
+}
+
+/// An answer the client has no use for, as an error that names the request.
+async fn server_error(what: String, resp: reqwest::Response) -> ClientError {
+    let status = resp.status().as_u16();
+    let body = error_body(resp).await;
+    ClientError::Server {
+        what,
+        status,
+        code: body.code,
+        message: body.message,
     }
 }
 
@@ -532,18 +525,7 @@ pub async fn export(
     let clips = remote.list_clips().await?;
     if clips.is_empty() {
         // An unknown collection lists as empty; say which it is.
-        let url = remote.url("");
-        let resp = remote
-            .send(remote.request(reqwest::Method::GET, &url), &url)
-            .await?;
-        if resp.status().as_u16() != 200 {
-            let status = resp.status().as_u16();
-            return Err(ClientError::Server {
-                what: format!("GET {url}"),
-                status,
-                message: error_body(resp).await.message,
-            });
-        }
+        remote.get_ok(&remote.url("")).await?;
     }
     std::fs::create_dir_all(dir).map_err(io_error(dir))?;
     let names = export_names(&clips);

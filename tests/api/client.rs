@@ -45,6 +45,16 @@ fn library(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     good
 }
 
+/// A fresh server and the folder of `library`, under a temp folder that
+/// lives as long as the returned guard.
+async fn app_with_library() -> (TestApp, tempfile::TempDir, PathBuf, Vec<(PathBuf, Vec<u8>)>) {
+    let app = spawn_app().await;
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("lib");
+    let good = library(&root);
+    (app, tmp, root, good)
+}
+
 fn names(paths: &[PathBuf], root: &Path) -> Vec<String> {
     paths
         .iter()
@@ -54,10 +64,7 @@ fn names(paths: &[PathBuf], root: &Path) -> Vec<String> {
 
 #[tokio::test]
 async fn import_reports_stored_duplicate_and_rejected_files_and_a_rerun_uploads_nothing() {
-    let app = spawn_app().await;
-    let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path().join("lib");
-    library(&root);
+    let (app, _tmp, root, _) = app_with_library().await;
     let remote = remote(&app, "lib", None);
 
     let first = client::import(&remote, &root, 2, &mut Progress::hidden())
@@ -131,10 +138,7 @@ async fn import_reports_stored_duplicate_and_rejected_files_and_a_rerun_uploads_
 
 #[tokio::test]
 async fn export_writes_every_original_file_back_byte_for_byte() {
-    let app = spawn_app().await;
-    let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path().join("lib");
-    let good = library(&root);
+    let (app, tmp, root, good) = app_with_library().await;
     let remote = remote(&app, "lib", None);
     client::import(&remote, &root, 2, &mut Progress::hidden())
         .await
@@ -218,10 +222,7 @@ async fn run_cli(args: Vec<String>) -> std::process::Output {
 
 #[tokio::test]
 async fn the_import_command_lists_each_rejection_and_exits_1_then_export_exits_0() {
-    let app = spawn_app().await;
-    let tmp = tempfile::tempdir().unwrap();
-    let root = tmp.path().join("lib");
-    library(&root);
+    let (app, tmp, root, _) = app_with_library().await;
     let dir = root.to_string_lossy().into_owned();
     let out = run_cli(vec![
         "import".into(),

@@ -276,14 +276,23 @@ async fn main() {
     let (mut rss_checkpoint, mut rss_peak) = (0u64, 0u64);
     let mut build_seconds_max: f64 = 0.0;
     let mut rss_series: Vec<String> = Vec::new();
+    let mut window = (u64::MAX, 0u64);
     let mut states = std::collections::BTreeMap::<String, u64>::new();
     while run_started.elapsed() < Duration::from_secs(seconds) {
         tokio::time::sleep(Duration::from_secs(1)).await;
         let rss = server.rss_kib().unwrap_or(0);
         rss_peak = rss_peak.max(rss);
+        // Builds come and go, so each 30 s window is shown as its lowest
+        // and highest sample: the floor is what the server keeps.
+        window = (window.0.min(rss), window.1.max(rss));
         let t = run_started.elapsed().as_secs();
         if t / 30 > rss_series.len() as u64 {
-            rss_series.push(format!("{t} s {:.0}", rss as f64 / 1024.0));
+            rss_series.push(format!(
+                "{t} s: {:.0}-{:.0}",
+                window.0 as f64 / 1024.0,
+                window.1 as f64 / 1024.0
+            ));
+            window = (u64::MAX, 0);
         }
         if rss_checkpoint == 0 && run_started.elapsed() >= checkpoint {
             rss_checkpoint = rss;

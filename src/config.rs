@@ -32,6 +32,9 @@ pub struct ServeArgs {
     /// Milliseconds without a change before a stale collection is rebuilt (coalesces bursts of uploads).
     #[arg(long, env = "MOTIONDB_REBUILD_DEBOUNCE_MS", default_value_t = 1000)]
     pub rebuild_debounce_ms: u64,
+    /// Once listening, write the bound address (`127.0.0.1:41234`) to this file, so a supervisor or test that passes port 0 learns the port.
+    #[arg(long, env = "MOTIONDB_ADDR_FILE")]
+    pub addr_file: Option<PathBuf>,
     /// Key that writes need as `Authorization: Bearer <key>` (at least 16 visible ASCII characters). Prefer the variable or the file: a flag shows in `ps`.
     #[arg(long, env = "MOTIONDB_API_KEY", hide_env_values = true)]
     pub api_key: Option<Secret>,
@@ -90,6 +93,7 @@ pub struct Config {
     pub body_idle_timeout: Duration,
     pub request_timeout: Duration,
     pub rebuild_debounce: Duration,
+    pub addr_file: Option<PathBuf>,
     pub keys: Keys,
 }
 
@@ -164,6 +168,7 @@ impl ServeArgs {
             body_idle_timeout: Duration::from_secs(self.body_idle_timeout_s),
             request_timeout: Duration::from_secs(self.request_timeout_s),
             rebuild_debounce: Duration::from_millis(self.rebuild_debounce_ms),
+            addr_file: self.addr_file,
             keys: Keys { write, read },
         })
     }
@@ -181,6 +186,7 @@ impl Config {
             body_idle_timeout: Duration::from_secs(30),
             request_timeout: Duration::from_secs(60),
             rebuild_debounce: Duration::from_millis(200),
+            addr_file: None,
             keys: Keys::default(),
         }
     }

@@ -11,6 +11,8 @@ RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && touch src/lib.r
 COPY src ./src
 COPY benches ./benches
 COPY migrations ./migrations
+# The web page is embedded in the binary at build time.
+COPY web ./web
 COPY openapi.yaml ./
 RUN touch src/main.rs src/lib.rs && cargo build --release --locked --bin motiondb
 

@@ -84,8 +84,14 @@ pub struct IndexPointer {
     pub build_seconds: f64,
 }
 
-/// Size of one stored index chunk.
-const INDEX_CHUNK: usize = 1 << 20;
+/// Size of one stored index chunk. sled 0.34 writes a value larger than
+/// about 128 KiB (segment size / 4) to its own file under `blobs/` and does
+/// not delete that file when the value is removed (sled issue #786), so
+/// 1 MiB chunks left every replaced generation on disk for good (7.8 GB
+/// after 300 generations of 8 MiB). Chunks below the threshold live in the
+/// log, whose segments sled reclaims. Generations stored with other chunk
+/// sizes still read: a pointer counts chunks, not bytes.
+const INDEX_CHUNK: usize = 64 << 10;
 
 /// The part of a skeleton that decides whether two clips are comparable:
 /// names, parents and channels (offsets differ between performers).

@@ -6,6 +6,7 @@
 use axum::Json;
 use axum::extract::{Request, State};
 use serde::{Deserialize, Serialize, Serializer};
+use sha2::{Digest, Sha256};
 
 use super::AppState;
 use super::error::{AppError, AppResult};
@@ -105,5 +106,6 @@ pub async fn body_positions(State(state): State<AppState>, Query(q): Query<Playb
     let fps = q.fps()?;
     let parsed = upload::read_one_clip(req, "a playback request", state.config.max_body_bytes, state.parse_limits.clone()).await?;
     let posed = pose(parsed.clip, fps).await?;
-    Ok(Json(PositionsView::new(None, parsed.name, posed)))
+    let name = parsed.name.unwrap_or_else(|| upload::content_name(&Sha256::digest(&parsed.bytes).into()));
+    Ok(Json(PositionsView::new(None, name, posed)))
 }

@@ -3,7 +3,8 @@
 use axum::Json;
 use axum::extract::{Request, State};
 use axum::http::StatusCode;
-use serde::Deserialize;
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
 
 use super::AppState;
 use super::error::{AppError, AppResult};
@@ -73,8 +74,57 @@ fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
     Err(AppError::new(StatusCode::UNPROCESSABLE_ENTITY, "skeleton_mismatch", format!("the query's skeleton differs from the collection's at joint {joint}: {reason}")).with_joint(joint))
 }
 
+/// The search answer (see `openapi.yaml`, `SearchAnswer`). Typed and
+/// borrowed rather than built as a `serde_json::Value`: an answer has a few
+/// hundred fields, and a tree of maps for each was a visible share of a
+/// search's CPU.
+#[derive(Serialize)]
+struct SearchAnswer<'a> {
+    generation: u64,
+    query: QueryView<'a>,
+    sets: Vec<SetView<'a>>,
+    clips: Vec<ClipView<'a>>,
+}
+
+#[derive(Serialize)]
+struct QueryView<'a> {
+    frames: usize,
+    string: &'a [u32],
+    embedding_dims: usize,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    path: Option<Vec<&'a [f64]>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    path_stride: Option<usize>,
+}
+
+#[derive(Serialize)]
+struct SetView<'a> {
+    set: usize,
+    rank: usize,
+    score: f64,
+    size: usize,
+    members: Vec<MemberView<'a>>,
+}
+
+#[derive(Serialize)]
+struct MemberView<'a> {
+    id: String,
+    name: &'a str,
+    distance: f64,
+}
+
+#[derive(Serialize)]
+struct ClipView<'a> {
+    id: String,
+    name: &'a str,
+    set: usize,
+    distance: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    dtw: Option<f64>,
+}
+
 /// Runs the query on the blocking pool and shapes the answer.
-async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc<Served>, clip: Clip, exclude: Option<u64>, p: Checked) -> AppResult<Json<serde_json::Value>> {
+async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc<Served>, clip: Clip, exclude: Option<u64>, p: Checked) -> AppResult<Response> {
     let s = served.clone();
     let result = tokio::task::spawn_blocking(move || {
         let skip = exclude.and_then(|id| s.clip_ids.iter().position(|&c| c == id));
@@ -87,44 +137,46 @@ async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc
     // change bumps the revision, so an unchanged collection needs no lookups.
     let unchanged = rec.revision == served.revision;
     let alive = |i: usize| unchanged || state.store.clip_exists(rec, served.clip_ids[i]).unwrap_or(false);
-    let mut sets = Vec::new();
-    for (rank, hit) in result.sets.iter().filter(|h| p.min_score.is_none_or(|m| h.score >= m)).skip(p.offset).take(p.limit).enumerate() {
-        let members: Vec<serde_json::Value> = hit
-            .members
-            .iter()
-            .filter(|(c, _)| alive(*c))
-            .take(p.members)
-            .map(|&(c, d)| serde_json::json!({"id": ClipId::render(served.clip_ids[c]), "name": served.names[c], "distance": d}))
-            .collect();
-        sets.push(serde_json::json!({"set": hit.set, "rank": p.offset + rank + 1, "score": hit.score, "size": hit.members.len(), "members": members}));
-    }
-    let clips: Vec<serde_json::Value> = result
+    let member = |c: usize, distance: f64| MemberView { id: ClipId::render(served.clip_ids[c]), name: &served.names[c], distance };
+    let sets = result
+        .sets
+        .iter()
+        .filter(|h| p.min_score.is_none_or(|m| h.score >= m))
+        .skip(p.offset)
+        .take(p.limit)
+        .enumerate()
+        .map(|(rank, hit)| SetView {
+            set: hit.set,
+            rank: p.offset + rank + 1,
+            score: hit.score,
+            size: hit.members.len(),
+            members: hit.members.iter().filter(|(c, _)| alive(*c)).take(p.members).map(|&(c, d)| member(c, d)).collect(),
+        })
+        .collect();
+    let clips = result
         .clips
         .iter()
         .filter(|h| alive(h.clip))
         .take(p.limit * p.members)
-        .map(|h| {
-            let mut v = serde_json::json!({"id": ClipId::render(served.clip_ids[h.clip]), "name": served.names[h.clip], "set": h.set, "distance": h.distance});
-            if let Some(d) = h.dtw.filter(|d| d.is_finite()) {
-                v["dtw"] = serde_json::json!(d);
-            }
-            v
+        .map(|h| ClipView {
+            id: ClipId::render(served.clip_ids[h.clip]),
+            name: &served.names[h.clip],
+            set: h.set,
+            distance: h.distance,
+            dtw: h.dtw.filter(|d| d.is_finite()),
         })
         .collect();
-    let mut query = serde_json::json!({"frames": result.frames, "string": result.string, "embedding_dims": served.index.dims()});
-    if p.path {
-        query["path"] = result.coords.iter().collect();
-        query["path_stride"] = result.stride.into();
-    }
-    Ok(Json(serde_json::json!({
-        "generation": served.generation,
-        "query": query,
-        "sets": sets,
-        "clips": clips,
-    })))
+    let query = QueryView {
+        frames: result.frames,
+        string: &result.string,
+        embedding_dims: served.index.dims(),
+        path: p.path.then(|| result.coords.iter().collect()),
+        path_stride: p.path.then_some(result.stride),
+    };
+    Ok(Json(SearchAnswer { generation: served.generation, query, sets, clips }).into_response())
 }
 
-pub async fn search(State(state): State<AppState>, name: CollectionName, Query(q): Query<SearchParams>, req: Request) -> AppResult<Json<serde_json::Value>> {
+pub async fn search(State(state): State<AppState>, name: CollectionName, Query(q): Query<SearchParams>, req: Request) -> AppResult<Response> {
     let p = q.check()?;
     let rec = state.collection(&name)?;
     let parsed = upload::read_one_clip(req, "a search", state.config.max_body_bytes, state.parse_limits.clone()).await?;
@@ -133,7 +185,7 @@ pub async fn search(State(state): State<AppState>, name: CollectionName, Query(q
     answer(&state, &rec, served, parsed.clip, None, p).await
 }
 
-pub async fn similar(State(state): State<AppState>, path: ClipPath, Query(q): Query<SearchParams>) -> AppResult<Json<serde_json::Value>> {
+pub async fn similar(State(state): State<AppState>, path: ClipPath, Query(q): Query<SearchParams>) -> AppResult<Response> {
     let p = q.check()?;
     let rec = state.collection(&path.collection)?;
     let stored = state

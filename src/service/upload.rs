@@ -12,10 +12,18 @@ use super::body;
 use super::error::AppError;
 use crate::core::bvh::{self, Clip, ParseLimits};
 
-/// One uploaded file, not yet parsed.
+/// One uploaded file, not yet parsed. `name` is `None` for a raw body sent
+/// without `?name=`: an upload then names it after its content
+/// (`content_name`), and a search, which stores nothing, never hashes it.
 pub struct UploadFile {
-    pub name: String,
+    pub name: Option<String>,
     pub bytes: Bytes,
+}
+
+/// The name of a clip uploaded without one: `clip-` and the first 12 hex
+/// digits of its SHA-256, so re-uploading the same bytes gives the same name.
+pub fn content_name(sha256: &[u8; 32]) -> String {
+    format!("clip-{}", &hex::encode(sha256)[..12])
 }
 
 /// The body's shape, which decides the answer's shape.
@@ -59,7 +67,7 @@ pub async fn read_upload(req: Request, name: Option<&str>, limit: usize) -> Resu
         let files = match (name, files.len()) {
             (Some(n), 1) => {
                 let n = clip_name(n, "name")?;
-                files.into_iter().map(|f| UploadFile { name: n.clone(), bytes: f.bytes }).collect()
+                files.into_iter().map(|f| UploadFile { name: Some(n.clone()), bytes: f.bytes }).collect()
             }
             _ => files,
         };
@@ -75,10 +83,7 @@ pub async fn read_upload(req: Request, name: Option<&str>, limit: usize) -> Resu
     let bytes = Bytes::from_request(req, &())
         .await
         .map_err(|e| body::read_error(&e, e.status(), limit, || AppError::bad_request("invalid_body", e.body_text())))?;
-    let name = match name {
-        Some(n) => clip_name(n, "name")?,
-        None => format!("clip-{}", &hex::encode(Sha256::digest(&bytes))[..12]),
-    };
+    let name = name.map(|n| clip_name(n, "name")).transpose()?;
     Ok((UploadKind::Raw, vec![UploadFile { name, bytes }]))
 }
 
@@ -102,7 +107,7 @@ async fn read_multipart(req: Request, limit: usize) -> Result<Vec<UploadFile>, A
             Some(f) => clip_name(&f, "filename").map_err(|e| e.with_file(f.clone()))?,
             None => format!("file-{index}"),
         };
-        files.push(UploadFile { name, bytes });
+        files.push(UploadFile { name: Some(name), bytes });
     }
     if files.is_empty() {
         return Err(AppError::bad_request("invalid_multipart", "the multipart body holds no file field (send files as -F file=@clip.bvh)"));
@@ -114,15 +119,34 @@ fn multipart_error(e: &MultipartError, limit: usize) -> AppError {
     body::read_error(e, e.status(), limit, || AppError::bad_request("invalid_multipart", e.body_text()))
 }
 
+/// A clip sent with a request that does not store it (a search, a
+/// playback query): parsed, never hashed.
+pub struct OneClip {
+    pub name: Option<String>,
+    pub bytes: Bytes,
+    pub clip: Clip,
+}
+
 /// Reads and parses a body that must hold exactly one clip (a search or a
 /// playback query); `what` names the request in the error.
-pub async fn read_one_clip(req: Request, what: &str, max_body_bytes: usize, limits: ParseLimits) -> Result<ParsedFile, AppError> {
-    let (_, files) = read_upload(req, None, max_body_bytes).await?;
+pub async fn read_one_clip(req: Request, what: &str, max_body_bytes: usize, limits: ParseLimits) -> Result<OneClip, AppError> {
+    let (_, mut files) = read_upload(req, None, max_body_bytes).await?;
     if files.len() != 1 {
         return Err(AppError::bad_request("invalid_body", format!("{what} takes one clip, got {}", files.len())));
     }
-    let mut parsed = parse_files(files, limits).await?;
-    parsed.pop().ok_or_else(|| AppError::internal("parse task", "one file in, none out"))
+    let UploadFile { name, bytes } = files.pop().ok_or_else(|| AppError::internal("read body", "one file counted, none there"))?;
+    tokio::task::spawn_blocking(move || match bvh::parse(&bytes, &limits) {
+        Ok(clip) => Ok(OneClip { name, bytes, clip }),
+        Err(e) => {
+            let err = AppError::invalid_bvh(&e);
+            Err(match name {
+                Some(n) => err.with_file(n),
+                None => err,
+            })
+        }
+    })
+    .await
+    .map_err(|e| AppError::internal("parse task", e))?
 }
 
 /// A file that parsed.
@@ -139,9 +163,10 @@ pub async fn parse_files(files: Vec<UploadFile>, limits: ParseLimits) -> Result<
         files
             .into_iter()
             .map(|f| {
-                let clip = bvh::parse(&f.bytes, &limits).map_err(|e| AppError::invalid_bvh(&e).with_file(f.name.clone()))?;
                 let sha256: [u8; 32] = Sha256::digest(&f.bytes).into();
-                Ok(ParsedFile { name: f.name, bytes: f.bytes, clip, sha256 })
+                let name = f.name.unwrap_or_else(|| content_name(&sha256));
+                let clip = bvh::parse(&f.bytes, &limits).map_err(|e| AppError::invalid_bvh(&e).with_file(name.clone()))?;
+                Ok(ParsedFile { name, bytes: f.bytes, clip, sha256 })
             })
             .collect()
     })

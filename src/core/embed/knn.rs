@@ -10,19 +10,26 @@
 //! shrinks with the norms. WrappedDegrees is a plain loop, run across
 //! landmarks so that it vectorises.
 //!
-//! Nearest-landmark search screens in single precision (twice the
-//! throughput): the `k + 8` best candidates by the f32 score are re-ranked by
-//! their exact f64 distance, which is also what is handed on (kernel weights,
-//! kernel width). A true neighbour could only be missed if f32 rounding
-//! (about `1e-7` of the squared norms) moved it past 8 others, i.e. among
-//! distances equal to that precision, where the choice does not matter. Full
-//! distance rows (`map_blocks`, for MDS) are f64. Each output row depends
+//! Nearest-landmark search (SqEuclidean) is exact and prunes with a lower
+//! bound: the landmarks' first `SCREEN_DIMS` principal axes split every
+//! centred row into a projection `p` and a residual `r`, and
+//! `||x - l||^2 = ||p_x - p_l||^2 + ||r_x - r_l||^2
+//!             >= ||p_x - p_l||^2 + (|r_x| - |r_l|)^2`.
+//! The bound costs a gemm in `SCREEN_DIMS` dimensions instead of `n_dims`
+//! (a fifth, for the default poses), in f32. The `k + 8` landmarks of lowest
+//! bound get their exact f64 distance; then every other landmark whose bound
+//! is not above the `k`-th exact distance (plus a margin for f32 rounding)
+//! gets one too, so no true neighbour is missed, however well or badly the
+//! axes fit. On pose features the second pass rarely finds anything. The
+//! exact distances are what is handed on (kernel weights, kernel width).
+//! WrappedDegrees screens all `n_dims` in f32, its `k + 8` best re-ranked
+//! exactly. Full distance rows (`map_blocks`, for MDS) are f64. Each output row depends
 //! only on its own input row, and block sizes depend only on the input, so
 //! results do not depend on the number of threads.
 
 use std::ops::{AddAssign, Mul, Sub};
 
-use nalgebra::{DMatrixView, DMatrixViewMut};
+use nalgebra::{DMatrixView, DMatrixViewMut, SymmetricEigen};
 use rayon::prelude::*;
 
 use super::params::Metric;
@@ -45,6 +52,15 @@ fn block_rows(n: usize) -> usize {
     }
 }
 
+/// Principal axes of the lower bound of the exact SqEuclidean search. More
+/// axes make the bound tighter and its gemm dearer; 16 captures nearly all
+/// of the pose features' variance.
+const SCREEN_DIMS: usize = 16;
+
+/// Relative slack on the f32 lower bound: its rounding error is about
+/// `SCREEN_DIMS * 6e-8` of the squared norms involved, far below this.
+const SCREEN_SLACK: f64 = 1e-5;
+
 /// Landmarks per tile of the wrapped-degrees loop: the tile's `(TILE, d)`
 /// slice stays in L2 while a whole query block streams over it.
 const TILE: usize = 256;
@@ -64,9 +80,93 @@ pub(super) struct LandmarkIndex {
     norms: Vec<f64>,
     /// (n_dims): the landmark mean (SqEuclidean only).
     mean: Vec<f64>,
-    /// `prepared` and `norms` in f32, for the screening pass of `nearest`.
+    /// `prepared` in f32, for the WrappedDegrees screen of `nearest`.
     prepared32: Vec<f32>,
-    norms32: Vec<f32>,
+    /// The lower bound of the SqEuclidean `nearest` (empty otherwise).
+    screen: Screen,
+}
+
+/// The landmarks' first principal axes and what the lower bound needs of
+/// each landmark: its projection and the length of its residual.
+#[derive(Clone, Default)]
+struct Screen {
+    /// Column-major `(n_dims, r)`: orthonormal axes, largest variance first.
+    axes: Vec<f64>,
+    r: usize,
+    /// Column-major `(m, r)`: the centred landmarks' projections.
+    proj32: Vec<f32>,
+    /// `(m)`: squared norms of the projections.
+    proj_norms32: Vec<f32>,
+    /// `(m)`: lengths of the residuals (centred row less its projection).
+    resid32: Vec<f32>,
+    /// The largest projection norm, which scales the rounding margin.
+    max_proj_norm: f64,
+}
+
+impl Screen {
+    /// `prepared`: the centred landmarks, column-major `(m, d)`; `norms`
+    /// their squared norms.
+    fn new(prepared: &[f64], norms: &[f64], m: usize, d: usize) -> Screen {
+        if m == 0 || d == 0 {
+            return Screen::default();
+        }
+        let x = DMatrixView::from_slice(prepared, m, d);
+        let cov = x.transpose() * x;
+        let eig = SymmetricEigen::new(cov);
+        let mut order: Vec<usize> = (0..d).collect();
+        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]).then(a.cmp(&b)));
+        let r = SCREEN_DIMS.min(d);
+        let mut axes = Vec::with_capacity(d * r);
+        for &c in &order[..r] {
+            axes.extend(eig.eigenvectors.column(c).iter());
+        }
+        let u = DMatrixView::from_slice(&axes, d, r);
+        let proj = x * u;
+        let mut proj_norms32 = Vec::with_capacity(m);
+        let mut resid32 = Vec::with_capacity(m);
+        let mut max_proj_norm: f64 = 0.0;
+        for (i, &n) in norms.iter().enumerate() {
+            let pn: f64 = proj.row(i).iter().map(|v| v * v).sum();
+            max_proj_norm = max_proj_norm.max(pn);
+            proj_norms32.push(pn as f32);
+            resid32.push((n - pn).max(0.0).sqrt() as f32);
+        }
+        let proj32 = proj.as_slice().iter().map(|&v| v as f32).collect();
+        Screen { axes, r, proj32, proj_norms32, resid32, max_proj_norm }
+    }
+
+    /// `(rows, m)` row-major f32 lower bounds of the squared distances from
+    /// a block of centred query rows `(rows, d)` to every landmark, and each
+    /// row's rounding margin.
+    fn bounds(&self, centred: &[f64], rows: usize, d: usize) -> (Vec<f32>, Vec<f64>) {
+        let m = self.proj_norms32.len();
+        // Row-major `(rows, d)` is column-major `Q^T`; `U^T Q^T` then holds
+        // one query's projection per column, the layout the gemm wants.
+        let qt = DMatrixView::from_slice(centred, d, rows);
+        let u = DMatrixView::from_slice(&self.axes, d, self.r);
+        let pq = u.transpose() * qt;
+        let mut extra = Vec::with_capacity(rows);
+        for i in 0..rows {
+            let pn: f64 = pq.column(i).iter().map(|v| v * v).sum();
+            let n: f64 = centred[i * d..(i + 1) * d].iter().map(|v| v * v).sum();
+            extra.push((pn, (n - pn).max(0.0).sqrt()));
+        }
+        let pq32: Vec<f32> = pq.as_slice().iter().map(|&v| v as f32).collect();
+        let mut out = vec![0.0f32; rows * m];
+        let l = DMatrixView::from_slice(&self.proj32, m, self.r);
+        let qt = DMatrixView::from_slice(&pq32, self.r, rows);
+        DMatrixViewMut::from_slice(&mut out, m, rows).gemm(-2.0, &l, &qt, 0.0);
+        let mut slack = Vec::with_capacity(rows);
+        for (row, &(pn, rq)) in out.chunks_exact_mut(m).zip(&extra) {
+            let (pn32, rq32) = (pn as f32, rq as f32);
+            for ((v, &b), &rl) in row.iter_mut().zip(&self.proj_norms32).zip(&self.resid32) {
+                let gap = rq32 - rl;
+                *v += pn32 + b + gap * gap;
+            }
+            slack.push(SCREEN_SLACK * (pn + self.max_proj_norm));
+        }
+        (out, slack)
+    }
 }
 
 /// The `k` nearest landmarks of each query row, nearest first, ties broken
@@ -146,8 +246,10 @@ impl LandmarkIndex {
                 prep
             }
         };
-        let prepared32 = prepared.iter().map(|&v| v as f32).collect();
-        let norms32 = norms.iter().map(|&v| v as f32).collect();
+        let (prepared32, screen) = match metric {
+            Metric::SqEuclidean => (Vec::new(), Screen::new(&prepared, &norms, m, d)),
+            Metric::WrappedDegrees => (prepared.iter().map(|&v| v as f32).collect(), Screen::default()),
+        };
         Self {
             metric,
             points,
@@ -155,7 +257,7 @@ impl LandmarkIndex {
             norms,
             mean,
             prepared32,
-            norms32,
+            screen,
         }
     }
 
@@ -217,27 +319,6 @@ impl LandmarkIndex {
             let dists = self.distance_block(block, out.len() / out_cols);
             f(start, &dists, out);
         })
-    }
-
-    /// `(rows, m)` row-major single-precision scores `||l_j||^2 - 2 q.l_j`
-    /// (the squared distance less `||q||^2`, which does not change the
-    /// ranking within a row) for a block of raw query rows (SqEuclidean).
-    fn screen_block(&self, block: &[f64], rows: usize) -> Vec<f32> {
-        let (m, d) = (self.len(), self.n_dims());
-        let mut q = Vec::with_capacity(rows * d);
-        for row in block.chunks_exact(d) {
-            q.extend(row.iter().zip(&self.mean).map(|(v, mu)| (v - mu) as f32));
-        }
-        let mut out = vec![0.0f32; rows * m];
-        let l = DMatrixView::from_slice(&self.prepared32, m, d);
-        let qt = DMatrixView::from_slice(&q, d, rows);
-        DMatrixViewMut::from_slice(&mut out, m, rows).gemm(-2.0, &l, &qt, 0.0);
-        for row in out.chunks_exact_mut(m) {
-            row.iter_mut()
-                .zip(&self.norms32)
-                .for_each(|(v, &b)| *v += b);
-        }
-        out
     }
 
     /// `(rows, m)` row-major distances from `block` (`(rows, n_dims)` raw
@@ -314,16 +395,28 @@ impl LandmarkIndex {
             };
             match self.metric {
                 Metric::SqEuclidean => {
-                    let scores = self.screen_block(block, rows);
+                    let mut centred = Vec::with_capacity(block.len());
+                    for row in block.chunks_exact(d) {
+                        centred.extend(row.iter().zip(&self.mean).map(|(v, mu)| v - mu));
+                    }
+                    let (bounds, slack) = self.screen.bounds(&centred, rows, d);
                     let mut val = vec![0.0f32; cand];
-                    for (r, (srow, orow)) in scores
+                    let mut seen = vec![false; m];
+                    for (r, (brow, orow)) in bounds
                         .chunks_exact(m)
                         .zip(out.chunks_exact_mut(k))
                         .enumerate()
                     {
                         let skip = if exclude_self { start + r } else { usize::MAX };
-                        let found = smallest_k(srow, cand, skip, &mut idx, &mut val);
+                        let found = smallest_k(brow, cand, skip, &mut idx, &mut val);
                         finish(r, found, &idx, orow);
+                        // Every landmark left out has a bound of at least
+                        // the largest bound let in: past the k-th distance,
+                        // none can be nearer (the common case).
+                        let k_th = orow[k - 1].1;
+                        if found < others && f64::from(val[found - 1]) <= k_th + slack[r] {
+                            self.complete(&block[r * d..(r + 1) * d], brow, slack[r], skip, &idx[..found], &mut seen, orow);
+                        }
                     }
                 }
                 Metric::WrappedDegrees => {
@@ -345,6 +438,36 @@ impl LandmarkIndex {
         });
         let (idx, dist) = pairs.into_iter().unzip();
         Neighbours { k, idx, dist }
+    }
+
+    /// The second pass of the exact SqEuclidean search: `orow` holds the `k`
+    /// nearest of the `checked` candidates, ascending; every other landmark
+    /// whose lower bound (`bounds`) does not exceed the `k`-th distance gets
+    /// its exact distance and enters the list if nearer. `seen` is all false
+    /// on entry and on return.
+    #[allow(clippy::too_many_arguments)]
+    fn complete(&self, qrow: &[f64], bounds: &[f32], slack: f64, skip: usize, checked: &[usize], seen: &mut [bool], orow: &mut [(usize, f64)]) {
+        let k = orow.len();
+        let worst = |orow: &[(usize, f64)]| if checked.len() < k { f64::INFINITY } else { orow[k - 1].1 };
+        let mut limit = worst(orow) + slack;
+        checked.iter().for_each(|&j| seen[j] = true);
+        for (j, &b) in bounds.iter().enumerate() {
+            if f64::from(b) > limit || seen[j] || j == skip {
+                continue;
+            }
+            let dj = distance(self.metric, qrow, self.points.row(j));
+            let (last_j, last_d) = orow[k - 1];
+            if dj < last_d || (dj == last_d && j < last_j) {
+                let mut pos = k - 1;
+                while pos > 0 && (dj < orow[pos - 1].1 || (dj == orow[pos - 1].1 && j < orow[pos - 1].0)) {
+                    orow[pos] = orow[pos - 1];
+                    pos -= 1;
+                }
+                orow[pos] = (j, dj);
+                limit = worst(orow) + slack;
+            }
+        }
+        checked.iter().for_each(|&j| seen[j] = false);
     }
 }
 
@@ -381,8 +504,8 @@ where
 /// Writes the indices and values of the `k` smallest entries of `row`
 /// (skipping index `skip`) into `idx`/`dist`, ascending, earlier index first
 /// on ties; returns how many were found (`k` unless the row is too short).
-/// Runs of 8 whose minimum cannot enter the list are skipped after one
-/// branch-free minimum: once the list has filled, that is most of them.
+/// Runs of 8 with no entry below the list's last are skipped after one
+/// branch-free test: once the list has filled, that is most of them.
 fn smallest_k<T: PartialOrd + Copy>(
     row: &[T],
     k: usize,
@@ -395,11 +518,10 @@ fn smallest_k<T: PartialOrd + Copy>(
     let tail = chunks.remainder();
     for (c, chunk) in chunks.enumerate() {
         if len == k {
-            let low = chunk
-                .iter()
-                .copied()
-                .fold(chunk[0], |a, b| if b < a { b } else { a });
-            if low >= dist[k - 1] {
+            // A branch-free "any below the k-th" (it vectorises; a minimum
+            // over the run did not).
+            let worst = dist[k - 1];
+            if !chunk.iter().fold(false, |any, &d| any | (d < worst)) {
                 continue;
             }
         }
@@ -491,6 +613,57 @@ mod tests {
                     assert_eq!(idx[t], all[t].1);
                     assert_eq!(dist[t], all[t].0);
                 }
+            }
+        }
+    }
+
+    /// Brute-force `k` nearest of query row `i` (skipping landmark `skip`).
+    fn brute(metric: Metric, q: &Rows, i: usize, lm: &Rows, k: usize, skip: usize) -> Vec<(f64, usize)> {
+        let mut all: Vec<(f64, usize)> = (0..lm.rows())
+            .filter(|&j| j != skip)
+            .map(|j| (distance(metric, q.row(i), lm.row(j)), j))
+            .collect();
+        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        all.truncate(k);
+        all
+    }
+
+    /// Points near a 3-D subspace of 40 dimensions (with `noise` off it), as
+    /// pose features are, and points with no structure at all: the lower
+    /// bound is tight for the first and loose for the second, and the search
+    /// must be exact for both, with and without leaving a landmark out.
+    #[test]
+    fn the_pruned_search_is_exact_whether_or_not_the_axes_fit() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let basis: Vec<f64> = (0..3 * 40).map(|_| rng.r#gen::<f64>() - 0.5).collect();
+        let low_rank = |n: usize, noise: f64, rng: &mut ChaCha8Rng| {
+            let mut data = Vec::with_capacity(n * 40);
+            for _ in 0..n {
+                let z: Vec<f64> = (0..3).map(|_| 10.0 * (rng.r#gen::<f64>() - 0.5)).collect();
+                for c in 0..40 {
+                    data.push(5.0 + (0..3).map(|a| z[a] * basis[a * 40 + c]).sum::<f64>() + noise * (rng.r#gen::<f64>() - 0.5));
+                }
+            }
+            Rows::new(data, 40).unwrap()
+        };
+        let cases = [
+            (low_rank(400, 0.01, &mut rng), low_rank(90, 0.01, &mut rng)),
+            (low_rank(400, 2.0, &mut rng), low_rank(90, 2.0, &mut rng)),
+            (random_rows(400, 40, 12, 3.0, -1.0), random_rows(90, 40, 13, 3.0, -1.0)),
+        ];
+        for (lm, q) in &cases {
+            let index = LandmarkIndex::new(lm.clone(), Metric::SqEuclidean);
+            let nb = index.nearest(q, 9, false);
+            for i in 0..q.rows() {
+                let want = brute(Metric::SqEuclidean, q, i, lm, 9, usize::MAX);
+                let (idx, dist) = nb.row(i);
+                assert_eq!(idx, want.iter().map(|w| w.1).collect::<Vec<_>>().as_slice());
+                assert_eq!(dist, want.iter().map(|w| w.0).collect::<Vec<_>>().as_slice());
+            }
+            let nb = index.nearest(lm, 30, true);
+            for i in 0..lm.rows() {
+                let want = brute(Metric::SqEuclidean, lm, i, lm, 30, i);
+                assert_eq!(nb.row(i).0, want.iter().map(|w| w.1).collect::<Vec<_>>().as_slice());
             }
         }
     }

@@ -96,6 +96,7 @@ fn main() -> std::process::ExitCode {
             }
         }
         Command::Serve(args) => {
+            motiondb::service::allocator::limit_malloc_arenas();
             init_tracing(args.log_format);
             let config = match args.check() {
                 Ok(c) => c,

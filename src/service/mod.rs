@@ -4,6 +4,7 @@
 //! block them for long: BVH parsing and multi-megabyte store transactions
 //! go to the blocking pool (`upload::parse_files`, `Store::insert_clips`).
 
+pub mod allocator;
 pub mod auth;
 pub mod body;
 pub mod error;

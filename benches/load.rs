@@ -20,6 +20,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use bytes::Bytes;
 use motiondb::config::Config;
 use motiondb::service::Application;
 
@@ -54,7 +55,7 @@ impl Run {
 
 /// `clients` tasks sending searches until `seconds` pass; with `rate`, each
 /// client sends on its own schedule of `rate / clients` per second.
-async fn searches(http: &reqwest::Client, url: &str, bodies: &[Vec<u8>], clients: usize, seconds: u64, rate: Option<f64>) -> Run {
+async fn searches(http: &reqwest::Client, url: &str, bodies: &[Bytes], clients: usize, seconds: u64, rate: Option<f64>) -> Run {
     let start = Instant::now();
     let deadline = start + Duration::from_secs(seconds);
     let mut tasks = Vec::new();
@@ -111,7 +112,8 @@ async fn main() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
     let mut files: Vec<_> = std::fs::read_dir(&dir).expect("bandai-sample").map(|e| e.unwrap().path()).collect();
     files.sort();
-    let bodies: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(f).unwrap()).collect();
+    // `Bytes`, so each request shares its body instead of copying 200 KB.
+    let bodies: Vec<Bytes> = files.iter().map(|f| Bytes::from(std::fs::read(f).unwrap())).collect();
 
     let tmp = tempfile::tempdir().unwrap();
     let app = Application::build(Config::for_data_dir(tmp.path().join("data"))).await.unwrap();
@@ -121,7 +123,7 @@ async fn main() {
     for (i, chunk) in bodies.chunks(50).enumerate() {
         let mut form = reqwest::multipart::Form::new();
         for (j, b) in chunk.iter().enumerate() {
-            form = form.part("file", reqwest::multipart::Part::bytes(b.clone()).file_name(format!("{i}-{j}.bvh")));
+            form = form.part("file", reqwest::multipart::Part::bytes(b.to_vec()).file_name(format!("{i}-{j}.bvh")));
         }
         http.post(format!("{base}/collections/load/clips")).multipart(form).send().await.unwrap();
     }
@@ -153,7 +155,7 @@ async fn main() {
     let (start, mut during) = (Instant::now(), 0usize);
     for (k, body) in bodies.iter().enumerate() {
         let before = status(&http, &base).await["state"] == "building";
-        let mut b = body.clone();
+        let mut b = body.to_vec();
         b.extend(std::iter::repeat_n(b'\n', k + 1));
         let t = Instant::now();
         match http.post(format!("{base}/collections/load/clips?name=extra-{k}")).body(b).send().await {

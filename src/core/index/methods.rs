@@ -90,6 +90,7 @@ impl HmmClassifier {
 struct TrainedHmms {
     labels: Vec<String>,
     models: Vec<GaussianHmm>,
+    settings: IndexSettings,
     features: crate::core::features::CheckedFeatureParams,
     embedding: embed::Embedding,
 }
@@ -107,7 +108,8 @@ impl Classifier for HmmClassifier {
         let clips: Vec<&Clip> = by_label.iter().flat_map(|(_, c)| c.iter().copied()).collect();
         let first = clips.first().ok_or("no training clips")?;
         let layout = checked.features.layout(&first.skeleton)?;
-        let per_clip: Vec<Rows> = clips.par_iter().map(|c| checked.features.extract_with(&layout, c)).collect::<Result<_, _>>()?;
+        // The served pipeline's rates: poses at `embedding.hz`, HMMs at `hmm.hz`.
+        let per_clip: Vec<Rows> = clips.par_iter().map(|c| super::pose_rows(&checked.settings, &checked.features, &layout, c)).collect::<Result<_, _>>()?;
         let mut all = Vec::new();
         for f in &per_clip {
             all.extend_from_slice(f.as_slice());
@@ -116,8 +118,9 @@ impl Classifier for HmmClassifier {
         let fitted = embed::fit(&features, &checked.embed)?;
         let mut start = 0;
         let mut embedded = Vec::with_capacity(per_clip.len());
-        for f in &per_clip {
-            embedded.push(fitted.coords.slice_rows(start, start + f.rows()));
+        for (f, c) in per_clip.iter().zip(&clips) {
+            let stride = super::hmm_stride(&checked.settings, c.frame_time, super::pose_stride(&checked.settings, c.frame_time));
+            embedded.push(super::every_nth_owned(fitted.coords.slice_rows(start, start + f.rows()), stride));
             start += f.rows();
         }
         let params = HmmParams { states: self.states, seed, ..checked.hmm_params.clone() }.check()?;
@@ -137,6 +140,7 @@ impl Classifier for HmmClassifier {
         Ok(Box::new(TrainedHmms {
             labels: by_label.iter().map(|(l, _)| l.clone()).collect(),
             models,
+            settings: checked.settings,
             features: checked.features,
             embedding: fitted.embedding,
         }))
@@ -146,7 +150,9 @@ impl Classifier for HmmClassifier {
 impl TrainedClassifier for TrainedHmms {
     fn classify(&self, query: &Clip) -> Result<String, MethodError> {
         let layout = self.features.layout(&query.skeleton)?;
-        let coords = self.embedding.embed(&self.features.extract_with(&layout, query)?)?;
+        let coords = self.embedding.embed(&super::pose_rows(&self.settings, &self.features, &layout, query)?)?;
+        let ft = query.frame_time;
+        let coords = super::every_nth_owned(coords, super::hmm_stride(&self.settings, ft, super::pose_stride(&self.settings, ft)));
         let mut best: Option<(f64, usize)> = None;
         for (i, m) in self.models.iter().enumerate() {
             let s = m.score(&coords)?;

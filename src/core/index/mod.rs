@@ -21,6 +21,7 @@ pub mod methods;
 mod rerank;
 pub mod settings;
 
+use std::borrow::Cow;
 use std::time::Instant;
 
 use rayon::prelude::*;
@@ -274,7 +275,10 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
             let seqs: Vec<Rows> = set
                 .members
                 .iter()
-                .map(|&c| every_nth(&coords.slice_rows(clip_start[c], clip_start[c + 1]), hmm_stride(&settings.settings, clips[c].frame_time)))
+                .map(|&c| {
+                    let ft = clips[c].frame_time;
+                    every_nth_owned(coords.slice_rows(clip_start[c], clip_start[c + 1]), hmm_stride(&settings.settings, ft, pose_stride(&settings.settings, ft)))
+                })
                 .collect();
             let refs: Vec<&Rows> = seqs.iter().collect();
             hmm::train(&refs, &hmm_params).map(|(m, _)| m).map_err(|source| IndexError::Hmm { set: s, source })
@@ -329,22 +333,32 @@ fn frame_stride(frame_time: f64, hz: Option<f64>) -> usize {
 /// A clip's pose features at the pose pipeline's rate (`embedding.hz`).
 fn pose_rows(settings: &IndexSettings, features: &CheckedFeatureParams, layout: &FeatureLayout, clip: &Clip) -> Result<Rows, FeatureError> {
     let f = features.extract_with(layout, clip)?;
-    Ok(every_nth(&f, frame_stride(clip.frame_time, settings.embedding.hz)))
+    Ok(every_nth_owned(f, pose_stride(settings, clip.frame_time)))
 }
 
-/// The HMMs' stride over a clip's pose rows (already at `embedding.hz`).
-fn hmm_stride(settings: &IndexSettings, frame_time: f64) -> usize {
-    let pose = frame_stride(frame_time, settings.embedding.hz);
-    frame_stride(frame_time * pose as f64, settings.hmm.hz)
+/// The pose pipeline's stride over a clip's frames (`embedding.hz`).
+fn pose_stride(settings: &IndexSettings, frame_time: f64) -> usize {
+    frame_stride(frame_time, settings.embedding.hz)
 }
 
-/// Every `n`-th row, the first included.
-fn every_nth(x: &Rows, n: usize) -> Rows {
+/// The HMMs' stride over a clip's pose rows, which are every `pose_stride`-th
+/// frame.
+fn hmm_stride(settings: &IndexSettings, frame_time: f64, pose_stride: usize) -> usize {
+    frame_stride(frame_time * pose_stride as f64, settings.hmm.hz)
+}
+
+/// Every `n`-th row, the first included; `x` itself when that is every row.
+fn every_nth(x: &Rows, n: usize) -> Cow<'_, Rows> {
     if n <= 1 {
-        return x.clone();
+        return Cow::Borrowed(x);
     }
     let idx: Vec<usize> = (0..x.rows()).step_by(n).collect();
-    x.select(&idx)
+    Cow::Owned(x.select(&idx))
+}
+
+/// `every_nth` of rows the caller no longer needs.
+fn every_nth_owned(x: Rows, n: usize) -> Rows {
+    if n <= 1 { x } else { every_nth(&x, n).into_owned() }
 }
 
 fn global_variance(x: &Rows) -> f64 {
@@ -409,7 +423,7 @@ impl Index {
     pub fn query(&self, query: &Clip, exclude: Option<usize>) -> Result<Answer, IndexError> {
         let mut clock = StageClock::new();
         let full_rate = self.layout_features(query)?;
-        let stride = frame_stride(query.frame_time, self.settings.embedding.hz);
+        let stride = pose_stride(&self.settings, query.frame_time);
         let features = every_nth(&full_rate, stride);
         clock.lap("features");
         let coords = self.embedding.embed(&features)?;
@@ -419,7 +433,7 @@ impl Index {
         clock.lap("string");
 
         // Score every set's HMM; a set is ranked by its log-likelihood per frame.
-        let hmm_view = every_nth(&coords, hmm_stride(&self.settings, query.frame_time));
+        let hmm_view = every_nth(&coords, hmm_stride(&self.settings, query.frame_time, stride));
         let scores: Vec<f64> = self.hmms.par_iter().map(|m| m.score(&hmm_view)).collect::<Result<_, _>>().map_err(|e| IndexError::Query(e.to_string()))?;
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
             return Err(IndexError::Query(format!("set {i} scored a non-finite likelihood")));

@@ -4,6 +4,8 @@
 //! these features under DTW separate motions that differ in pace (walk and
 //! run, raising and waving a hand) far better than joint angles do.
 
+use std::borrow::Cow;
+
 use rayon::prelude::*;
 
 use super::IndexError;
@@ -28,7 +30,7 @@ pub struct Rerank {
 impl Rerank {
     fn sequence_features(checked: &CheckedRerank, layout: &FeatureLayout, clip: &Clip, hz: f64) -> Result<Rows, IndexError> {
         let f = checked.features.extract_with(layout, clip).map_err(|source| IndexError::Features { clip: 0, source })?;
-        Ok(super::every_nth(&f, super::frame_stride(clip.frame_time, Some(hz))))
+        Ok(super::every_nth_owned(f, super::frame_stride(clip.frame_time, Some(hz))))
     }
 
     pub fn build(clips: &[&Clip], settings: &RerankSettings, checked: &CheckedRerank) -> Result<Rerank, IndexError> {
@@ -65,7 +67,7 @@ impl Rerank {
             Some((params, layout, f)) if *params == self.checked.features && *layout == self.layout => {
                 super::every_nth(f, super::frame_stride(clip.frame_time, Some(self.hz)))
             }
-            _ => Self::sequence_features(&self.checked, &self.layout, clip, self.hz)?,
+            _ => Cow::Owned(Self::sequence_features(&self.checked, &self.layout, clip, self.hz)?),
         };
         Ok(self.pca.embed(&f)?)
     }

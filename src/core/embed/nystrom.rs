@@ -38,6 +38,9 @@ use rayon::prelude::*;
 use super::knn::LandmarkIndex;
 use crate::core::matrix::Rows;
 
+/// Rows per rayon task of the weighted average.
+const ROWS_PER_TASK: usize = 256;
+
 /// `queries` (n, n_dims) -> (n, dims), `coords` the landmarks' (m, dims).
 pub(super) fn extend(
     index: &LandmarkIndex,
@@ -52,7 +55,9 @@ pub(super) fn extend(
     if nb.k == 0 {
         return out;
     }
-    out.par_chunks_mut(dims).enumerate().for_each(|(i, y)| {
+    // A row is a few dozen flops: rows go to rayon in runs, or a query's
+    // hundred rows would cost more in task hand-offs than in arithmetic.
+    out.par_chunks_mut(dims).enumerate().with_min_len(ROWS_PER_TASK).for_each(|(i, y)| {
         let (idx, dist) = nb.row(i);
         let mut total = 0.0;
         for (&j, &d) in idx.iter().zip(dist) {

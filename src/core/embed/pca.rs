@@ -97,8 +97,11 @@ pub(super) fn fit(landmarks: &Rows, dims: usize) -> Result<(Pca, EmbedStats), Em
 pub(super) fn project(pca: &Pca, queries: &Rows) -> Vec<f64> {
     let dims = pca.components.rows();
     let mut out = vec![0.0; queries.rows() * dims];
+    // One row is `dims * n_dims` flops (2,000 for the re-ranking space):
+    // rows go to rayon in runs, so a query's few dozen rows stay on one task.
     out.par_chunks_mut(dims)
         .zip(queries.as_slice().par_chunks(queries.cols()))
+        .with_min_len(64)
         .for_each(|(y, x)| {
             for (yk, axis) in y.iter_mut().zip(pca.components.iter()) {
                 *yk = x

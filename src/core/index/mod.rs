@@ -434,7 +434,8 @@ impl Index {
 
         // Score every set's HMM; a set is ranked by its log-likelihood per frame.
         let hmm_view = every_nth(&coords, hmm_stride(&self.settings, query.frame_time, stride));
-        let scores: Vec<f64> = self.hmms.par_iter().map(|m| m.score(&hmm_view)).collect::<Result<_, _>>().map_err(|e| IndexError::Query(e.to_string()))?;
+        // A set's score takes a microsecond or two: sets go to rayon in runs.
+        let scores: Vec<f64> = self.hmms.par_iter().with_min_len(16).map(|m| m.score(&hmm_view)).collect::<Result<_, _>>().map_err(|e| IndexError::Query(e.to_string()))?;
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
             return Err(IndexError::Query(format!("set {i} scored a non-finite likelihood")));
         }

@@ -78,6 +78,6 @@ impl Rerank {
     }
 
     pub fn distances(&self, query: &Rows, clips: &[usize]) -> Vec<f64> {
-        clips.par_iter().map(|&c| self.distance(query, c)).collect()
+        clips.par_iter().with_min_len(4).map(|&c| self.distance(query, c)).collect()
     }
 }

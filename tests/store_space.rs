@@ -1,9 +1,12 @@
-//! Disk space: replaced index generations do not stay on disk. sled 0.34
-//! never deletes the files it keeps for large values (`blobs/`), so the
-//! store must keep index chunks below that size; this holds the folder to
-//! a small multiple of one generation after many.
+//! Disk space: replaced index generations and deleted clips do not stay on
+//! disk. sled 0.34 never deletes the files it keeps for large log messages
+//! (`blobs/`), so the store keeps index chunks and clip chunks small; this
+//! holds the folder to a small size after many generations, and after many
+//! large clips uploaded and deleted.
 
-use motiondb::store::Store;
+use motiondb::core::bvh;
+use motiondb::store::{Inserted, NewClip, Store};
+use sha2::Digest;
 
 fn folder_bytes(dir: &std::path::Path) -> u64 {
     std::fs::read_dir(dir)
@@ -57,5 +60,116 @@ async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
         bytes < 80 << 20,
         "the data folder holds {} MiB after 40 generations of 4 MiB",
         bytes >> 20
+    );
+}
+
+/// The `count` largest clips of the Bandai sample (each well above sled's
+/// blob threshold), parsed and hashed the way an upload is.
+fn largest_sample_clips(count: usize) -> Vec<NewClip> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
+    let mut files: Vec<(u64, std::path::PathBuf)> = std::fs::read_dir(&dir)
+        .unwrap_or_else(|e| {
+            panic!(
+                "the data folder {} is missing ({e}): this test needs the shared BVH data (see shared/data/README.md)",
+                dir.display()
+            )
+        })
+        .map(|e| {
+            let path = e.expect("entry").path();
+            (std::fs::metadata(&path).expect("metadata").len(), path)
+        })
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .rev()
+        .take(count)
+        .map(|(_, path)| {
+            let bytes = std::fs::read(path).expect("read clip");
+            let clip = bvh::parse(&bytes, &bvh::ParseLimits::default()).expect("sample clip parses");
+            NewClip {
+                name: path.file_name().expect("file name").to_string_lossy().into_owned(),
+                sha256: sha2::Sha256::digest(&bytes).into(),
+                bytes: bytes.into(),
+                clip,
+            }
+        })
+        .collect()
+}
+
+fn copies(clips: &[NewClip]) -> Vec<NewClip> {
+    clips
+        .iter()
+        .map(|c| NewClip {
+            name: c.name.clone(),
+            bytes: c.bytes.clone(),
+            clip: c.clip.clone(),
+            sha256: c.sha256,
+        })
+        .collect()
+}
+
+#[tokio::test]
+async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_size_of_one_round() {
+    const ROUNDS: usize = 30;
+    let clips = largest_sample_clips(8);
+    let round_bytes: u64 = clips.iter().map(|c| c.bytes.len() as u64).sum();
+    assert!(
+        clips.iter().all(|c| c.bytes.len() > 128 << 10),
+        "every clip is above sled's blob threshold"
+    );
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let dir = tmp.path().join("data");
+    let store = Store::open(&dir).expect("store opens");
+    for round in 0..ROUNDS {
+        let inserted = store
+            .insert_clips("space", copies(&clips))
+            .await
+            .expect("insert");
+        let ids: Vec<u64> = inserted
+            .iter()
+            .map(|i| match i {
+                Inserted::Created(m) => m.id,
+                Inserted::Existing(m) => panic!("round {round}: clip {} was still stored", m.name),
+            })
+            .collect();
+        let rec = store
+            .collection("space")
+            .expect("read")
+            .expect("collection");
+        for (id, clip) in ids.iter().zip(&clips) {
+            let stored = store.clip_bvh(&rec, *id).expect("read bvh").expect("stored");
+            assert!(stored[..] == clip.bytes[..], "round {round}: clip {id} reads back");
+        }
+        // Half of the rounds delete clip by clip, half the whole collection.
+        if round % 2 == 0 {
+            for id in ids {
+                assert!(store.delete_clip("space", id).await.expect("delete clip"));
+            }
+        } else {
+            assert!(store.delete_collection("space").await.expect("delete collection"));
+        }
+    }
+    store.flush_now().expect("flush");
+    let bytes = folder_bytes(&dir);
+    let blobs = dir.join("blobs");
+    let blob_bytes = if blobs.is_dir() { folder_bytes(&blobs) } else { 0 };
+    println!(
+        "{ROUNDS} rounds of {} clips ({} KiB of BVH a round): data folder {} KiB, of which blobs/ {} KiB",
+        clips.len(),
+        round_bytes >> 10,
+        bytes >> 10,
+        blob_bytes >> 10
+    );
+    // With each clip value stored whole the folder held 274 MiB here, all
+    // but 0.5 of them in blob files; with 64 KiB chunks 78 MiB (62 in
+    // blobs, 96 after 60 rounds); with 4 KiB chunks about 30 and no blob
+    // file: log segments that sled's cleaner has not reclaimed yet.
+    assert_eq!(blob_bytes, 0, "no clip chunk, and no tree node holding them, is written as a blob");
+    assert!(
+        bytes < 64 << 20,
+        "the data folder holds {} MiB after {ROUNDS} rounds of {} KiB of clips uploaded and deleted",
+        bytes >> 20,
+        round_bytes >> 10
     );
 }

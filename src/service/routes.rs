@@ -232,7 +232,7 @@ pub async fn get_clip_bvh(State(state): State<AppState>, path: ClipPath) -> AppR
     let disposition = format!("attachment; filename=\"{}\"", file.replace(|c: char| !c.is_ascii() || c.is_ascii_control(), "_"));
     Ok((
         [(header::CONTENT_TYPE, "application/octet-stream".to_owned()), (header::CONTENT_DISPOSITION, disposition)],
-        Body::from(bytes.to_vec()),
+        Body::from(bytes),
     )
         .into_response())
 }

@@ -1,7 +1,6 @@
-//! The key layout (version 1; `migrations/0001_initial_layout.md` is its
-//! description). Ids are `u64` and every id in a key is written as 8
-//! big-endian bytes, so a prefix scan returns clips in id order, which is
-//! upload order.
+//! The key layout (version 3; `migrations/` describes each version). Ids
+//! are `u64` and every id in a key is written as 8 big-endian bytes, so a
+//! prefix scan returns clips in id order, which is upload order.
 
 pub const TREE_META: &str = "meta";
 pub const TREE_COLLECTIONS: &str = "collections";
@@ -19,13 +18,32 @@ pub const KEY_SCHEMA_VERSION: &[u8] = b"schema_version";
 pub const KEY_NEXT_COLLECTION_ID: &[u8] = b"next_collection_id";
 pub const KEY_NEXT_CLIP_ID: &[u8] = b"next_clip_id";
 
-/// `collection id (8) ++ clip id (8)`: the key of a clip in `clips`,
-/// `clip_bvh` and `clip_pose`.
+/// `collection id (8) ++ clip id (8)`: the key of a clip in `clips`, and
+/// the prefix of its chunks in `clip_bvh` and `clip_pose`.
 pub fn clip_key(collection: u64, clip: u64) -> [u8; 16] {
     let mut k = [0u8; 16];
     k[..8].copy_from_slice(&collection.to_be_bytes());
     k[8..].copy_from_slice(&clip.to_be_bytes());
     k
+}
+
+/// `clip key (16) ++ chunk number (4)`: one chunk of a clip's original
+/// bytes (`clip_bvh`) or pose data (`clip_pose`), schema version 3. A value
+/// is cut into chunks numbered 0, 1, 2, ... (every one full but the last;
+/// an empty value is one empty chunk), so a prefix scan of the clip key
+/// returns them in order, and nothing sled logs for them is large enough to
+/// go to a blob file (see `CLIP_CHUNK` in `store/mod.rs`).
+pub fn clip_chunk_key(clip: &[u8; 16], chunk: u32) -> [u8; 20] {
+    let mut k = [0u8; 20];
+    k[..16].copy_from_slice(clip);
+    k[16..].copy_from_slice(&chunk.to_be_bytes());
+    k
+}
+
+/// The chunk number inside a `clip_chunk_key`; `None` for a key of another
+/// length (a version-2 single value has a 16-byte key).
+pub fn chunk_of_clip_chunk_key(key: &[u8]) -> Option<u32> {
+    (key.len() == 20).then(|| u32::from_be_bytes([key[16], key[17], key[18], key[19]]))
 }
 
 /// `collection id (8) ++ sha256 (32)` -> clip id: finds a re-upload.
@@ -39,11 +57,9 @@ pub fn sha_key(collection: u64, sha: &[u8; 32]) -> [u8; 40] {
 /// `collection id (8) ++ generation (8) ++ chunk number (4)`: one chunk of
 /// a built index. Chunks keep single values small however large the index.
 pub fn index_chunk_key(collection: u64, generation: u64, chunk: u32) -> [u8; 20] {
-    let mut k = [0u8; 20];
-    k[..8].copy_from_slice(&collection.to_be_bytes());
-    k[8..16].copy_from_slice(&generation.to_be_bytes());
-    k[16..].copy_from_slice(&chunk.to_be_bytes());
-    k
+    // The same shape as a clip chunk's key, with the generation in the
+    // clip id's place.
+    clip_chunk_key(&clip_key(collection, generation), chunk)
 }
 
 /// The generation number inside an `index_chunk_key`.

@@ -3,18 +3,19 @@
 //! data folder from the previous version to that one. A test checks that
 //! both lists agree, so a layout change cannot ship without its description.
 
-use super::keys::{KEY_SCHEMA_VERSION, TREE_META};
+use super::keys::{KEY_SCHEMA_VERSION, TREE_CLIP_BVH, TREE_CLIP_POSE, TREE_META};
 
 pub struct Migration {
     pub version: u32,
     /// The file name in `migrations/`, without extension.
     pub name: &'static str,
-    apply: fn(&sled::Db) -> sled::Result<()>,
+    apply: fn(&sled::Db) -> Result<(), MigrationError>,
 }
 
 pub const MIGRATIONS: &[Migration] = &[
     Migration { version: 1, name: "0001_initial_layout", apply: initial_layout },
     Migration { version: 2, name: "0002_index_generations", apply: index_generations },
+    Migration { version: 3, name: "0003_clip_chunks", apply: clip_chunks },
 ];
 
 pub fn latest_version() -> u32 {
@@ -27,6 +28,8 @@ pub enum MigrationError {
     Newer { found: u32, supported: u32 },
     #[error("the schema_version key holds {0} bytes, not 4")]
     BadVersionKey(usize),
+    #[error("a stored clip cannot be migrated: {0}")]
+    Corrupt(String),
     #[error(transparent)]
     Sled(#[from] sled::Error),
 }
@@ -57,7 +60,7 @@ pub fn migrate(db: &sled::Db) -> Result<u32, MigrationError> {
 
 /// Version 1 needs no data moved: it only has to exist. Opening the trees
 /// makes them visible to tools that list a data folder's trees.
-fn initial_layout(db: &sled::Db) -> sled::Result<()> {
+fn initial_layout(db: &sled::Db) -> Result<(), MigrationError> {
     for name in super::keys::TREES_V1 {
         db.open_tree(name)?;
     }
@@ -67,9 +70,47 @@ fn initial_layout(db: &sled::Db) -> sled::Result<()> {
 /// Version 2 adds the tree of index chunks. Collection records gain an
 /// optional `index` pointer, which version-1 records lack and decode as
 /// "no index yet" (`#[serde(default)]`), so no record is rewritten.
-fn index_generations(db: &sled::Db) -> sled::Result<()> {
+fn index_generations(db: &sled::Db) -> Result<(), MigrationError> {
     db.open_tree(super::keys::TREE_INDEX)?;
     Ok(())
+}
+
+/// Version 3 cuts every clip's original bytes (`clip_bvh`) and pose data
+/// (`clip_pose`) into chunks (`keys::clip_chunk_key`). A version-2 value has
+/// the 16-byte clip key; each is rewritten as chunks and removed in one
+/// transaction, so a crash leaves every value whole in one layout or the
+/// other, and running again moves only what is left. The version moves to
+/// 3 only after this returns.
+///
+/// The blob files of the values moved stay on disk: sled never deletes
+/// them (see `CLIP_CHUNK`), and nothing but sled may touch its files.
+fn clip_chunks(db: &sled::Db) -> Result<(), MigrationError> {
+    for name in [TREE_CLIP_BVH, TREE_CLIP_POSE] {
+        let tree = db.open_tree(name)?;
+        let mut moved = 0usize;
+        // Chunk keys are 20 bytes, so a version-2 key (16) is never one.
+        for item in tree.iter().keys() {
+            let k = item?;
+            let Ok(key) = <[u8; 16]>::try_from(k.as_ref()) else { continue };
+            chunk_value(&tree, &key)?;
+            moved += 1;
+        }
+        tracing::info!(tree = name, values = moved, "clip values cut into chunks");
+    }
+    Ok(())
+}
+
+/// Replaces the version-2 value under `key` with its chunks, in one
+/// transaction; nothing when the value is not there (already moved).
+fn chunk_value(tree: &sled::Tree, key: &[u8; 16]) -> Result<(), MigrationError> {
+    tree.transaction(|t| {
+        let Some(value) = t.remove(&key[..])? else { return Ok(()) };
+        super::insert_chunks(t, key, &value)
+    })
+    .map_err(|e| match super::from_tx(e) {
+        super::StoreError::Sled(e) => MigrationError::Sled(e),
+        other => MigrationError::Corrupt(other.to_string()),
+    })
 }
 
 #[cfg(test)]
@@ -102,5 +143,166 @@ mod tests {
         assert_eq!(migrate(&db).unwrap(), latest_version(), "running again is a no-op");
         db.open_tree(TREE_META).unwrap().insert(KEY_SCHEMA_VERSION, &(latest_version() + 1).to_be_bytes()).unwrap();
         assert!(matches!(migrate(&db), Err(MigrationError::Newer { .. })));
+    }
+}
+
+#[cfg(test)]
+mod version_2_folders {
+    //! A data folder written by version 2 opens at version 3 and reads the
+    //! same bytes. The folder is written with raw sled calls in the version-2
+    //! layout (`migrations/0001_initial_layout.md`: one value per clip in
+    //! `clip_bvh` and `clip_pose`), the way `insert_clips_tx` wrote it.
+
+    use sha2::Digest;
+
+    use super::*;
+    use crate::core::bvh::{self, binary as codec};
+    use crate::store::keys::*;
+    use crate::store::{ClipMeta, CollectionRecord, Store, StoredSkeleton, CLIP_CHUNK};
+
+    /// What version 2 stored of one clip.
+    struct OldClip {
+        id: u64,
+        bvh: Vec<u8>,
+        pose: Vec<u8>,
+    }
+
+    /// The largest clip of the Bandai sample (about 600 KiB), a middle one
+    /// and one of the smallest (51 KiB).
+    const FILES: [&str; 3] = ["dataset-2_walk_elderly_004.bvh", "dataset-2_walk_masculine_005.bvh", "dataset-2_raise-up-left-hand_active_001.bvh"];
+
+    fn write_version_2_folder(path: &std::path::Path) -> Vec<OldClip> {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
+        let db = sled::Config::new().path(path).open().unwrap();
+        for m in &MIGRATIONS[..2] {
+            (m.apply)(&db).unwrap();
+        }
+        let meta = db.open_tree(TREE_META).unwrap();
+        meta.insert(KEY_SCHEMA_VERSION, &2u32.to_be_bytes()).unwrap();
+        let (colls, clips, bvh_tree, pose_tree, sha_tree) = (
+            db.open_tree(TREE_COLLECTIONS).unwrap(),
+            db.open_tree(TREE_CLIPS).unwrap(),
+            db.open_tree(TREE_CLIP_BVH).unwrap(),
+            db.open_tree(TREE_CLIP_POSE).unwrap(),
+            db.open_tree(TREE_CLIP_SHA).unwrap(),
+        );
+        let mut rec = CollectionRecord {
+            id: 1,
+            name: "old".into(),
+            created_at: "2026-12-01T00:00:00Z".into(),
+            settings: serde_json::json!({}),
+            skeleton: None,
+            clips: 0,
+            frames: 0,
+            revision: 0,
+            index: None,
+            last_generation: 0,
+        };
+        let mut out = Vec::new();
+        for (i, file) in FILES.iter().enumerate() {
+            let bytes = std::fs::read(dir.join(file)).unwrap_or_else(|e| panic!("{file}: {e}: this test needs the shared BVH data (see shared/data/README.md)"));
+            let clip = bvh::parse(&bytes, &bvh::ParseLimits::default()).unwrap();
+            let sha: [u8; 32] = sha2::Sha256::digest(&bytes).into();
+            let id = i as u64 + 1;
+            let m = ClipMeta {
+                id,
+                name: (*file).to_owned(),
+                frames: clip.frames as u64,
+                frame_time: clip.frame_time,
+                joints: clip.skeleton.joints.len() as u64,
+                duration_s: clip.duration_s(),
+                sha256: hex::encode(sha),
+                created_at: rec.created_at.clone(),
+                bytes: bytes.len() as u64,
+            };
+            let pose = codec::encode_clip(&clip);
+            let key = clip_key(rec.id, id);
+            clips.insert(key, serde_json::to_vec(&m).unwrap()).unwrap();
+            bvh_tree.insert(key, bytes.as_slice()).unwrap();
+            pose_tree.insert(key, pose.as_slice()).unwrap();
+            sha_tree.insert(&sha_key(rec.id, &sha)[..], &id.to_be_bytes()).unwrap();
+            rec.skeleton.get_or_insert_with(|| StoredSkeleton::from_skeleton(&clip.skeleton));
+            rec.clips += 1;
+            rec.frames += m.frames;
+            rec.revision += 1;
+            out.push(OldClip { id, bvh: bytes, pose });
+        }
+        colls.insert(b"old", serde_json::to_vec(&rec).unwrap()).unwrap();
+        meta.insert(KEY_NEXT_COLLECTION_ID, &2u64.to_be_bytes()).unwrap();
+        meta.insert(KEY_NEXT_CLIP_ID, &(out.len() as u64 + 1).to_be_bytes()).unwrap();
+        db.flush().unwrap();
+        out
+    }
+
+    /// Every value of `tree` is a chunk: a 20-byte key, at most `CLIP_CHUNK`
+    /// bytes. Answers how many there are.
+    fn all_chunked(tree: &sled::Tree) -> usize {
+        tree.iter()
+            .map(|item| {
+                let (k, v) = item.unwrap();
+                assert!(chunk_of_clip_chunk_key(&k).is_some(), "a key of {} bytes is left", k.len());
+                assert!(v.len() <= CLIP_CHUNK, "a chunk of {} bytes", v.len());
+            })
+            .count()
+    }
+
+    fn assert_reads_as_written(store: &Store, old: &[OldClip]) {
+        assert_eq!(store.schema_version().unwrap(), 3);
+        let rec = store.collection("old").unwrap().expect("collection");
+        for c in old {
+            let meta = store.clip_meta(&rec, c.id).unwrap().expect("metadata");
+            let bvh = store.clip_bvh(&rec, c.id).unwrap().expect("original bytes");
+            assert!(bvh == c.bvh, "clip {}: the original bytes read back unchanged", c.id);
+            assert_eq!(hex::encode(sha2::Sha256::digest(&bvh)), meta.sha256, "clip {}: the bytes match their SHA-256", c.id);
+            let stored = store.clip(&rec, c.id).unwrap().expect("pose data");
+            assert!(codec::encode_clip(&stored.clip) == c.pose, "clip {}: the pose data reads back unchanged", c.id);
+        }
+        let all = store.all_clips(&rec).unwrap();
+        assert_eq!(all.iter().map(|s| s.meta.id).collect::<Vec<_>>(), old.iter().map(|c| c.id).collect::<Vec<_>>());
+        for (s, c) in all.iter().zip(old) {
+            assert!(codec::encode_clip(&s.clip) == c.pose, "clip {}: all_clips reads the same pose data", c.id);
+        }
+        let expected = |f: fn(&OldClip) -> usize| old.iter().map(|c| f(c).div_ceil(CLIP_CHUNK)).sum::<usize>();
+        assert_eq!(all_chunked(&store.clip_bvh), expected(|c| c.bvh.len()));
+        assert_eq!(all_chunked(&store.clip_pose), expected(|c| c.pose.len()));
+    }
+
+    #[tokio::test]
+    async fn a_version_2_folder_opens_at_version_3_with_the_same_bytes_and_deletes_free_every_chunk() {
+        let tmp = tempfile::tempdir().unwrap();
+        let old = write_version_2_folder(tmp.path());
+        assert!(old.iter().all(|c| c.bvh.len() > CLIP_CHUNK && c.pose.len() > CLIP_CHUNK), "every value takes several chunks");
+        let store = Store::open(tmp.path()).unwrap();
+        assert_reads_as_written(&store, &old);
+        let rec = store.collection("old").unwrap().unwrap();
+
+        assert!(store.delete_clip("old", old[0].id).await.unwrap());
+        assert!(store.clip_bvh(&rec, old[0].id).unwrap().is_none() && store.clip(&rec, old[0].id).unwrap().is_none());
+        assert!(store.delete_collection("old").await.unwrap());
+        assert_eq!(store.clip_bvh.len() + store.clip_pose.len(), 0, "no chunk is left after the deletes");
+    }
+
+    #[test]
+    fn a_migration_cut_short_by_a_crash_finishes_on_the_next_open() {
+        let tmp = tempfile::tempdir().unwrap();
+        let old = write_version_2_folder(tmp.path());
+        {
+            // As if the process died during the migration: the first clip's
+            // bytes are in chunks, the rest in the version-2 layout, and the
+            // version still says 2.
+            let db = sled::Config::new().path(tmp.path()).open().unwrap();
+            chunk_value(&db.open_tree(TREE_CLIP_BVH).unwrap(), &clip_key(1, old[0].id)).unwrap();
+            db.flush().unwrap();
+        }
+        let store = Store::open(tmp.path()).unwrap();
+        assert_reads_as_written(&store, &old);
+        drop(store);
+        {
+            // Finished but not yet recorded: running the step again moves nothing.
+            let db = sled::Config::new().path(tmp.path()).open().unwrap();
+            db.open_tree(TREE_META).unwrap().insert(KEY_SCHEMA_VERSION, &2u32.to_be_bytes()).unwrap();
+            db.flush().unwrap();
+        }
+        assert_reads_as_written(&Store::open(tmp.path()).unwrap(), &old);
     }
 }

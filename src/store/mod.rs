@@ -5,6 +5,9 @@
 //! exactly as uploaded: the source of truth, everything else can be rebuilt
 //! from it), its metadata (`clips`) and its parsed pose data (`clip_pose`).
 //! `clip_sha` maps a content hash to the clip so a re-upload finds it.
+//! Original bytes and pose data are stored in chunks (`CLIP_CHUNK`), so
+//! that deleting a clip frees its space (sled keeps large values in blob
+//! files that it never deletes).
 //!
 //! Durability contract: every public write method returns only after
 //! `flush_async` has completed, so a caller that answers 2xx after it has
@@ -92,6 +95,18 @@ pub struct IndexPointer {
 /// log, whose segments sled reclaims. Generations stored with other chunk
 /// sizes still read: a pointer counts chunks, not bytes.
 const INDEX_CHUNK: usize = 64 << 10;
+
+/// Size of one stored chunk of a clip's original bytes or pose data (schema
+/// version 3, `keys::clip_chunk_key`). Until version 2 each was one value,
+/// and every deleted clip above the blob threshold (most sample clips) left
+/// its blob files on disk for good. The threshold applies to every message
+/// sled logs, and a rewritten tree node is logged whole: a leaf holds up to
+/// 17 entries before it splits (a few more just after a merge), so a full
+/// leaf of chunks must stay below about 128 KiB. With 64 KiB or 8 KiB
+/// chunks full leaves still went to blob files, more with every round of
+/// uploads and deletes (`tests/store_space.rs`); 4 KiB chunks (24 of them
+/// make 98 KiB) wrote none.
+const CLIP_CHUNK: usize = 4 << 10;
 
 /// The part of a skeleton that decides whether two clips are comparable:
 /// names, parents and channels (offsets differ between performers).
@@ -295,7 +310,12 @@ impl Store {
     pub async fn delete_collection(&self, name: &str) -> Result<bool, StoreError> {
         let Some(rec) = self.collection(name)? else { return Ok(false) };
         let prefix = collection_prefix(rec.id);
-        let clip_keys: Vec<sled::IVec> = self.clips.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
+        let clip_keys: Vec<[u8; 16]> = self
+            .clips
+            .scan_prefix(prefix)
+            .keys()
+            .map(|k| k?.as_ref().try_into().map_err(|_| StoreError::Corrupt("clip key length".into())))
+            .collect::<Result<_, StoreError>>()?;
         let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
         let chunk_keys: Vec<sled::IVec> = self.index.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
         (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha, &self.index)
@@ -305,9 +325,9 @@ impl Store {
                 }
                 colls.remove(name.as_bytes())?;
                 for k in &clip_keys {
-                    clips.remove(k)?;
-                    bvh.remove(k)?;
-                    pose.remove(k)?;
+                    clips.remove(&k[..])?;
+                    remove_chunks(bvh, k)?;
+                    remove_chunks(pose, k)?;
                 }
                 for k in &sha_keys {
                     sha.remove(k)?;
@@ -383,8 +403,8 @@ impl Store {
                     };
                     let key = clip_key(rec.id, id);
                     clips.insert(&key, serde_json::to_vec(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?)?;
-                    bvh.insert(&key, n.bytes.as_ref())?;
-                    pose.insert(&key, poses[i].as_slice())?;
+                    insert_chunks(bvh, &key, &n.bytes)?;
+                    insert_chunks(pose, &key, &poses[i])?;
                     sha.insert(&skey[..], &id.to_be_bytes())?;
                     rec.clips += 1;
                     rec.frames += m.frames;
@@ -441,15 +461,24 @@ impl Store {
         Ok(self.clips.contains_key(clip_key(rec.id, id))?)
     }
 
-    /// The original bytes, exactly as uploaded.
-    pub fn clip_bvh(&self, rec: &CollectionRecord, id: u64) -> Result<Option<sled::IVec>, StoreError> {
-        Ok(self.clip_bvh.get(clip_key(rec.id, id))?)
+    /// The original bytes, exactly as uploaded (their length checked
+    /// against the metadata).
+    pub fn clip_bvh(&self, rec: &CollectionRecord, id: u64) -> Result<Option<Vec<u8>>, StoreError> {
+        let Some(meta) = self.clip_meta(rec, id)? else { return Ok(None) };
+        let key = clip_key(rec.id, id);
+        self.read_clip_value(&self.clip_bvh, &key, |bytes| {
+            if bytes.len() as u64 == meta.bytes {
+                Ok(bytes)
+            } else {
+                Err(StoreError::Corrupt(format!("clip {id:016x} has {} bytes stored, its metadata says {}", bytes.len(), meta.bytes)))
+            }
+        })
     }
 
     pub fn clip(&self, rec: &CollectionRecord, id: u64) -> Result<Option<StoredClip>, StoreError> {
-        let key = clip_key(rec.id, id);
-        let (Some(m), Some(p)) = (self.clips.get(key)?, self.clip_pose.get(key)?) else { return Ok(None) };
-        Ok(Some(StoredClip { meta: serde_json::from_slice(&m)?, clip: codec::decode_clip(&p)? }))
+        let Some(meta) = self.clip_meta(rec, id)? else { return Ok(None) };
+        let clip = self.read_clip_value(&self.clip_pose, &clip_key(rec.id, id), |p| Ok(codec::decode_clip(&p)?))?;
+        Ok(clip.map(|clip| StoredClip { meta, clip }))
     }
 
     /// Every clip of the collection, in id order. sled has no snapshots: a
@@ -460,10 +489,23 @@ impl Store {
         let mut out = Vec::new();
         for item in self.clips.scan_prefix(prefix) {
             let (k, m) = item?;
-            let Some(p) = self.clip_pose.get(&k)? else { continue };
-            out.push(StoredClip { meta: serde_json::from_slice(&m)?, clip: codec::decode_clip(&p)? });
+            let key: [u8; 16] = k.as_ref().try_into().map_err(|_| StoreError::Corrupt("clip key length".into()))?;
+            let Some(clip) = self.read_clip_value(&self.clip_pose, &key, |p| Ok(codec::decode_clip(&p)?))? else { continue };
+            out.push(StoredClip { meta: serde_json::from_slice(&m)?, clip });
         }
         Ok(out)
+    }
+
+    /// Reads a clip's chunked value (`clip_bvh` or `clip_pose`) and checks
+    /// it. sled has no snapshots, so a clip deleted while it was read can
+    /// come back cut short: that reads as `None`, like a deleted clip (ids
+    /// are never reused, so a clip whose metadata is gone stays gone). A
+    /// value that fails its check while the clip is still there is damage.
+    fn read_clip_value<T>(&self, tree: &sled::Tree, key: &[u8; 16], check: impl FnOnce(Vec<u8>) -> Result<T, StoreError>) -> Result<Option<T>, StoreError> {
+        match read_chunks(tree, key).and_then(|value| value.map(check).transpose()) {
+            Err(StoreError::Corrupt(_)) if !self.clips.contains_key(key)? => Ok(None),
+            other => other,
+        }
     }
 
     /// Removes a clip. Answers false when it did not exist.
@@ -474,8 +516,8 @@ impl Store {
                 let key = clip_key(rec.id, id);
                 let Some(m) = clips.remove(&key)? else { return Ok(false) };
                 let m: ClipMeta = serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
-                bvh.remove(&key)?;
-                pose.remove(&key)?;
+                remove_chunks(bvh, &key)?;
+                remove_chunks(pose, &key)?;
                 let mut digest = [0u8; 32];
                 if hex::decode_to_slice(&m.sha256, &mut digest).is_ok() {
                     sha.remove(&sha_key(rec.id, &digest)[..])?;
@@ -637,6 +679,46 @@ fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRe
         index: None,
         last_generation: 0,
     })
+}
+
+/// Writes `value` as the chunks of `key` (`keys::clip_chunk_key`, at most
+/// `CLIP_CHUNK` bytes each), inside the caller's transaction. An empty value
+/// is one empty chunk, so that it reads back as stored.
+fn insert_chunks(tree: &TransactionalTree, key: &[u8; 16], value: &[u8]) -> TxResult<()> {
+    let mut chunks = value.chunks(CLIP_CHUNK);
+    let first = chunks.next().unwrap_or_default();
+    for (n, chunk) in std::iter::once(first).chain(chunks).enumerate() {
+        let n = u32::try_from(n).or_else(|_| abort(Abort::Corrupt("value too large to store".into())))?;
+        tree.insert(&clip_chunk_key(key, n)[..], chunk)?;
+    }
+    Ok(())
+}
+
+/// Removes every chunk of `key`, inside the caller's transaction. Chunks
+/// are numbered from 0 without gaps, so the first missing one is the end.
+fn remove_chunks(tree: &TransactionalTree, key: &[u8; 16]) -> TxResult<()> {
+    for n in 0..=u32::MAX {
+        if tree.remove(&clip_chunk_key(key, n)[..])?.is_none() {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// The chunks of `key` read back in order and put together; `None` when
+/// there are none. A gap in their numbers is damage.
+fn read_chunks(tree: &sled::Tree, key: &[u8; 16]) -> Result<Option<Vec<u8>>, StoreError> {
+    let mut value = Vec::new();
+    let mut count = 0u32;
+    for item in tree.scan_prefix(key) {
+        let (k, chunk) = item?;
+        if chunk_of_clip_chunk_key(&k) != Some(count) {
+            return Err(StoreError::Corrupt(format!("chunk {count} of a clip value is missing")));
+        }
+        value.extend_from_slice(&chunk);
+        count += 1;
+    }
+    Ok((count > 0).then_some(value))
 }
 
 /// Counters live in `meta` and move inside the transaction, so ids are

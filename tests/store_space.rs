@@ -23,6 +23,12 @@ fn folder_bytes(dir: &std::path::Path) -> u64 {
         .sum()
 }
 
+/// What sled keeps in blob files: the files it never deletes.
+fn blob_bytes(dir: &std::path::Path) -> u64 {
+    let blobs = dir.join("blobs");
+    if blobs.is_dir() { folder_bytes(&blobs) } else { 0 }
+}
+
 #[tokio::test]
 async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
     const GENERATION: usize = 4 << 20;
@@ -53,9 +59,13 @@ async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
         vec![39u8; GENERATION]
     );
     let bytes = folder_bytes(&dir);
+    let blob_bytes = blob_bytes(&dir);
+    println!("40 generations of 4 MiB: data folder {} KiB, of which blobs/ {} KiB", bytes >> 10, blob_bytes >> 10);
     // With 1 MiB chunks the folder held 329 MiB here; with 64 KiB chunks
-    // about 40: the current generation and log garbage that sled's segment
-    // cleaner has not reclaimed yet.
+    // about 42, 24 of them in blob files (32 after 120 generations); with
+    // 4 KiB chunks about 34 and no blob file: the current generation and
+    // log garbage that sled's segment cleaner has not reclaimed yet.
+    assert_eq!(blob_bytes, 0, "no index chunk, and no tree node holding them, is written as a blob");
     assert!(
         bytes < 80 << 20,
         "the data folder holds {} MiB after 40 generations of 4 MiB",
@@ -152,8 +162,7 @@ async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_s
     }
     store.flush_now().expect("flush");
     let bytes = folder_bytes(&dir);
-    let blobs = dir.join("blobs");
-    let blob_bytes = if blobs.is_dir() { folder_bytes(&blobs) } else { 0 };
+    let blob_bytes = blob_bytes(&dir);
     println!(
         "{ROUNDS} rounds of {} clips ({} KiB of BVH a round): data folder {} KiB, of which blobs/ {} KiB",
         clips.len(),

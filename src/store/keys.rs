@@ -32,7 +32,7 @@ pub fn clip_key(collection: u64, clip: u64) -> [u8; 16] {
 /// is cut into chunks numbered 0, 1, 2, ... (every one full but the last;
 /// an empty value is one empty chunk), so a prefix scan of the clip key
 /// returns them in order, and nothing sled logs for them is large enough to
-/// go to a blob file (see `CLIP_CHUNK` in `store/mod.rs`).
+/// go to a blob file (see `CHUNK` in `store/mod.rs`).
 pub fn clip_chunk_key(clip: &[u8; 16], chunk: u32) -> [u8; 20] {
     let mut k = [0u8; 20];
     k[..16].copy_from_slice(clip);

@@ -83,7 +83,7 @@ fn index_generations(db: &sled::Db) -> Result<(), MigrationError> {
 /// 3 only after this returns.
 ///
 /// The blob files of the values moved stay on disk: sled never deletes
-/// them (see `CLIP_CHUNK`), and nothing but sled may touch its files.
+/// them (see `CHUNK`), and nothing but sled may touch its files.
 fn clip_chunks(db: &sled::Db) -> Result<(), MigrationError> {
     for name in [TREE_CLIP_BVH, TREE_CLIP_POSE] {
         let tree = db.open_tree(name)?;
@@ -158,7 +158,7 @@ mod version_2_folders {
     use super::*;
     use crate::core::bvh::{self, binary as codec};
     use crate::store::keys::*;
-    use crate::store::{ClipMeta, CollectionRecord, Store, StoredSkeleton, CLIP_CHUNK};
+    use crate::store::{ClipMeta, CollectionRecord, Store, StoredSkeleton, CHUNK};
 
     /// What version 2 stored of one clip.
     struct OldClip {
@@ -234,14 +234,14 @@ mod version_2_folders {
         out
     }
 
-    /// Every value of `tree` is a chunk: a 20-byte key, at most `CLIP_CHUNK`
+    /// Every value of `tree` is a chunk: a 20-byte key, at most `CHUNK`
     /// bytes. Answers how many there are.
     fn all_chunked(tree: &sled::Tree) -> usize {
         tree.iter()
             .map(|item| {
                 let (k, v) = item.unwrap();
                 assert!(chunk_of_clip_chunk_key(&k).is_some(), "a key of {} bytes is left", k.len());
-                assert!(v.len() <= CLIP_CHUNK, "a chunk of {} bytes", v.len());
+                assert!(v.len() <= CHUNK, "a chunk of {} bytes", v.len());
             })
             .count()
     }
@@ -262,7 +262,7 @@ mod version_2_folders {
         for (s, c) in all.iter().zip(old) {
             assert!(codec::encode_clip(&s.clip) == c.pose, "clip {}: all_clips reads the same pose data", c.id);
         }
-        let expected = |f: fn(&OldClip) -> usize| old.iter().map(|c| f(c).div_ceil(CLIP_CHUNK)).sum::<usize>();
+        let expected = |f: fn(&OldClip) -> usize| old.iter().map(|c| f(c).div_ceil(CHUNK)).sum::<usize>();
         assert_eq!(all_chunked(&store.clip_bvh), expected(|c| c.bvh.len()));
         assert_eq!(all_chunked(&store.clip_pose), expected(|c| c.pose.len()));
     }
@@ -271,7 +271,7 @@ mod version_2_folders {
     async fn a_version_2_folder_opens_at_version_3_with_the_same_bytes_and_deletes_free_every_chunk() {
         let tmp = tempfile::tempdir().unwrap();
         let old = write_version_2_folder(tmp.path());
-        assert!(old.iter().all(|c| c.bvh.len() > CLIP_CHUNK && c.pose.len() > CLIP_CHUNK), "every value takes several chunks");
+        assert!(old.iter().all(|c| c.bvh.len() > CHUNK && c.pose.len() > CHUNK), "every value takes several chunks");
         let store = Store::open(tmp.path()).unwrap();
         assert_reads_as_written(&store, &old);
         let rec = store.collection("old").unwrap().unwrap();

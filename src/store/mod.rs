@@ -5,7 +5,7 @@
 //! exactly as uploaded: the source of truth, everything else can be rebuilt
 //! from it), its metadata (`clips`) and its parsed pose data (`clip_pose`).
 //! `clip_sha` maps a content hash to the clip so a re-upload finds it.
-//! Original bytes and pose data are stored in chunks (`CLIP_CHUNK`), so
+//! Original bytes and pose data are stored in chunks (`CHUNK`), so
 //! that deleting a clip frees its space (sled keeps large values in blob
 //! files that it never deletes).
 //!
@@ -87,26 +87,23 @@ pub struct IndexPointer {
     pub build_seconds: f64,
 }
 
-/// Size of one stored index chunk. sled 0.34 writes a value larger than
-/// about 128 KiB (segment size / 4) to its own file under `blobs/` and does
-/// not delete that file when the value is removed (sled issue #786), so
-/// 1 MiB chunks left every replaced generation on disk for good (7.8 GB
-/// after 300 generations of 8 MiB). Chunks below the threshold live in the
-/// log, whose segments sled reclaims. Generations stored with other chunk
-/// sizes still read: a pointer counts chunks, not bytes.
-const INDEX_CHUNK: usize = 64 << 10;
-
-/// Size of one stored chunk of a clip's original bytes or pose data (schema
-/// version 3, `keys::clip_chunk_key`). Until version 2 each was one value,
-/// and every deleted clip above the blob threshold (most sample clips) left
-/// its blob files on disk for good. The threshold applies to every message
-/// sled logs, and a rewritten tree node is logged whole: a leaf holds up to
-/// 17 entries before it splits (a few more just after a merge), so a full
-/// leaf of chunks must stay below about 128 KiB. With 64 KiB or 8 KiB
-/// chunks full leaves still went to blob files, more with every round of
-/// uploads and deletes (`tests/store_space.rs`); 4 KiB chunks (24 of them
-/// make 98 KiB) wrote none.
-const CLIP_CHUNK: usize = 4 << 10;
+/// Size of one stored chunk of an index generation, and of a clip's
+/// original bytes or pose data (schema version 3, `keys::clip_chunk_key`).
+/// sled 0.34 writes every log message larger than about 128 KiB (segment
+/// size / 4) to its own file under `blobs/` and does not delete that file
+/// when the value is removed (sled issue #786). A message is a value, or a
+/// tree node rewritten whole with all its values: a leaf holds up to 17
+/// entries before it splits (a few more just after a merge), so a full leaf
+/// of chunks must stay below the threshold. 1 MiB index chunks left every
+/// replaced generation on disk (7.8 GB after 300 generations of 8 MiB);
+/// 64 KiB and 8 KiB chunks still sent full leaves to blob files, more with
+/// every round of uploads and deletes (`tests/store_space.rs`); 4 KiB
+/// chunks (24 of them make 98 KiB) write none, and live in the log, whose
+/// segments sled reclaims. Until version 2 clip values were one value each,
+/// so every deleted clip above the threshold stayed on disk. Generations
+/// stored with other chunk sizes still read: a pointer counts chunks, not
+/// bytes; so do clip values, put together from all of their chunks.
+const CHUNK: usize = 4 << 10;
 
 /// The part of a skeleton that decides whether two clips are comparable:
 /// names, parents and channels (offsets differ between performers).
@@ -588,7 +585,7 @@ impl Store {
         let Some((id, generation)) = reserved else { return Ok(None) };
         let mut batch = sled::Batch::default();
         let mut chunks = 0u32;
-        for (i, chunk) in data.chunks(INDEX_CHUNK).enumerate() {
+        for (i, chunk) in data.chunks(CHUNK).enumerate() {
             let n = u32::try_from(i).map_err(|_| StoreError::Corrupt("index too large".into()))?;
             batch.insert(&index_chunk_key(id, generation, n)[..], chunk);
             chunks = n + 1;
@@ -682,10 +679,10 @@ fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRe
 }
 
 /// Writes `value` as the chunks of `key` (`keys::clip_chunk_key`, at most
-/// `CLIP_CHUNK` bytes each), inside the caller's transaction. An empty value
+/// `CHUNK` bytes each), inside the caller's transaction. An empty value
 /// is one empty chunk, so that it reads back as stored.
 fn insert_chunks(tree: &TransactionalTree, key: &[u8; 16], value: &[u8]) -> TxResult<()> {
-    let mut chunks = value.chunks(CLIP_CHUNK);
+    let mut chunks = value.chunks(CHUNK);
     let first = chunks.next().unwrap_or_default();
     for (n, chunk) in std::iter::once(first).chain(chunks).enumerate() {
         let n = u32::try_from(n).or_else(|_| abort(Abort::Corrupt("value too large to store".into())))?;

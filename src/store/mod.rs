@@ -305,33 +305,45 @@ impl Store {
     /// Deletes the collection and every clip in it. Answers false when it
     /// did not exist.
     pub async fn delete_collection(&self, name: &str) -> Result<bool, StoreError> {
-        let Some(rec) = self.collection(name)? else { return Ok(false) };
-        let prefix = collection_prefix(rec.id);
-        let clip_keys: Vec<[u8; 16]> = self
-            .clips
-            .scan_prefix(prefix)
-            .keys()
-            .map(|k| k?.as_ref().try_into().map_err(|_| StoreError::Corrupt("clip key length".into())))
-            .collect::<Result<_, StoreError>>()?;
-        let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
-        let chunk_keys: Vec<sled::IVec> = self.index.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
-        (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha, &self.index)
-            .transaction(|(colls, clips, bvh, pose, sha, index)| {
-                for k in &chunk_keys {
-                    index.remove(k)?;
-                }
-                colls.remove(name.as_bytes())?;
-                for k in &clip_keys {
-                    clips.remove(&k[..])?;
-                    remove_chunks(bvh, k)?;
-                    remove_chunks(pose, k)?;
-                }
-                for k in &sha_keys {
-                    sha.remove(k)?;
-                }
-                Ok(())
-            })
-            .map_err(from_tx)?;
+        // The keys are listed outside the transaction (it cannot scan); a
+        // clip stored meanwhile, or the collection made anew, would be left
+        // behind, so the transaction starts over when the record moved.
+        loop {
+            let Some(rec) = self.collection(name)? else { return Ok(false) };
+            let prefix = collection_prefix(rec.id);
+            let clip_keys: Vec<[u8; 16]> = self
+                .clips
+                .scan_prefix(prefix)
+                .keys()
+                .map(|k| k?.as_ref().try_into().map_err(|_| StoreError::Corrupt("clip key length".into())))
+                .collect::<Result<_, StoreError>>()?;
+            let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
+            let chunk_keys: Vec<sled::IVec> = self.index.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
+            let deleted = (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha, &self.index)
+                .transaction(|(colls, clips, bvh, pose, sha, index)| {
+                    let now = read_collection(colls, name)?;
+                    if now.as_ref().map(|r| (r.id, r.revision)) != Some((rec.id, rec.revision)) {
+                        return Ok(false);
+                    }
+                    for k in &chunk_keys {
+                        index.remove(k)?;
+                    }
+                    colls.remove(name.as_bytes())?;
+                    for k in &clip_keys {
+                        clips.remove(&k[..])?;
+                        remove_chunks(bvh, k)?;
+                        remove_chunks(pose, k)?;
+                    }
+                    for k in &sha_keys {
+                        sha.remove(k)?;
+                    }
+                    Ok(true)
+                })
+                .map_err(from_tx)?;
+            if deleted {
+                break;
+            }
+        }
         self.flush().await?;
         Ok(true)
     }

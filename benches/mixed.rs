@@ -21,9 +21,6 @@
 //! cargo bench --bench mixed [-- --seconds 300 --searchers 4]
 //! ```
 
-#[allow(dead_code)]
-#[path = "../tests/api/helpers.rs"]
-mod helpers;
 #[path = "../tests/support/mod.rs"]
 mod support;
 
@@ -36,7 +33,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 
-use support::ServerProcess;
+use support::process::ServerProcess;
 
 const COLLECTION: &str = "mixed";
 /// New clips the uploader keeps before it deletes its oldest.
@@ -167,7 +164,7 @@ async fn uploader(load: Arc<Load>, seed: u64, next_variant: Arc<AtomicU64>) -> (
     while !load.stop.load(Ordering::Relaxed) {
         for _ in 0..rng.gen_range(1..=4) {
             let k = next_variant.fetch_add(1, Ordering::Relaxed) as usize;
-            let bytes = support::variant(&load.clips[rng.gen_range(0..load.clips.len())], k + 1);
+            let bytes = support::process::variant(&load.clips[rng.gen_range(0..load.clips.len())], k + 1);
             let started = Instant::now();
             let r = load
                 .http
@@ -213,7 +210,7 @@ async fn status(load: &Load) -> Value {
 async fn main() {
     let seconds = arg("--seconds", 300);
     let searchers = arg("--searchers", 4);
-    let clips: Vec<Vec<u8>> = helpers::bandai(350).into_iter().map(|(_, b)| b).collect();
+    let clips: Vec<Vec<u8>> = support::data::bandai(350).into_iter().map(|(_, b)| b).collect();
     let tmp = tempfile::tempdir().expect("temp dir");
     let log = tmp.path().join("server.log");
     let server = ServerProcess::start(&tmp.path().join("data"), &log, 1000)

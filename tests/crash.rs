@@ -16,9 +16,6 @@
 //!
 //! `cargo test --test crash -- --nocapture` prints the figures.
 
-#[allow(dead_code)]
-#[path = "api/helpers.rs"]
-mod helpers;
 mod support;
 
 use std::collections::{HashMap, HashSet};
@@ -32,7 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use serde_json::Value;
 use sha2::{Digest, Sha256};
 
-use support::ServerProcess;
+use support::process::ServerProcess;
 
 const CLIPS: usize = 60;
 const KILLS: usize = 24;
@@ -520,7 +517,7 @@ async fn wait_ready(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn acknowledged_clips_survive_sigkill_at_random_moments() {
-    let sample = helpers::bandai(350);
+    let sample = support::data::bandai(350);
     let chosen: Vec<(String, Vec<u8>)> = sample
         .into_iter()
         .step_by(350 / CLIPS)

@@ -10,11 +10,9 @@ use motiondb::service::telemetry::log_subscriber;
 use tracing_subscriber::EnvFilter;
 use tracing_subscriber::fmt::MakeWriter;
 
-#[allow(dead_code)]
-#[path = "api/helpers.rs"]
-mod helpers;
+mod support;
 
-use helpers::*;
+use support::app::spawn_app;
 
 /// Log output captured in memory.
 #[derive(Clone, Default)]

@@ -9,15 +9,15 @@ use crate::helpers::*;
 const WRITE: &str = "write-key-0123456789abcdef";
 const READ: &str = "read-key-0123456789abcdef";
 
-async fn spawn_with_keys(write: Option<&str>, read: Option<&str>) -> (TestApp, tempfile::TempDir) {
-    let tmp = tempfile::tempdir().unwrap();
-    let mut config = Config::for_data_dir(tmp.path().join("data"));
-    config.keys = Keys {
-        write: write.map(|k| ApiKey::parse(k).unwrap()),
-        read: read.map(|k| ApiKey::parse(k).unwrap()),
-    };
-    config.cors = Cors::Any;
-    (spawn_app_with(config).await, tmp)
+async fn spawn_with_keys(write: Option<&str>, read: Option<&str>) -> TestApp {
+    spawn_app_configured(|c| {
+        c.keys = Keys {
+            write: write.map(|k| ApiKey::parse(k).unwrap()),
+            read: read.map(|k| ApiKey::parse(k).unwrap()),
+        };
+        c.cors = Cors::Any;
+    })
+    .await
 }
 
 fn clip() -> Vec<u8> {
@@ -115,7 +115,7 @@ async fn seed(app: &TestApp, key: Option<&str>) -> String {
 
 #[tokio::test]
 async fn with_a_write_key_writes_need_it_and_reads_stay_open() {
-    let (app, _tmp) = spawn_with_keys(Some(WRITE), None).await;
+    let app = spawn_with_keys(Some(WRITE), None).await;
     expect_401(
         send(
             &app,
@@ -214,7 +214,7 @@ async fn with_a_write_key_writes_need_it_and_reads_stay_open() {
 
 #[tokio::test]
 async fn a_malformed_authorization_header_answers_401() {
-    let (app, _tmp) = spawn_with_keys(Some(WRITE), None).await;
+    let app = spawn_with_keys(Some(WRITE), None).await;
     let path = "/collections/c/clips?name=a";
     for value in [
         "Basic d3JpdGU6a2V5",
@@ -265,7 +265,7 @@ async fn a_malformed_authorization_header_answers_401() {
 
 #[tokio::test]
 async fn with_a_read_key_reads_need_either_key_and_the_read_key_cannot_write() {
-    let (app, _tmp) = spawn_with_keys(Some(WRITE), Some(READ)).await;
+    let app = spawn_with_keys(Some(WRITE), Some(READ)).await;
     let id = seed(&app, Some(WRITE)).await;
 
     for (method, path) in reads(&id) {
@@ -367,7 +367,7 @@ async fn with_a_read_key_reads_need_either_key_and_the_read_key_cannot_write() {
 
 #[tokio::test]
 async fn a_cors_preflight_needs_no_key_and_may_send_one() {
-    let (app, _tmp) = spawn_with_keys(Some(WRITE), Some(READ)).await;
+    let app = spawn_with_keys(Some(WRITE), Some(READ)).await;
     let r = app
         .client
         .request(reqwest::Method::OPTIONS, app.url("/collections/c/clips"))

@@ -450,21 +450,9 @@ async fn each_hostile_request_answers_a_json_error_stores_nothing_and_the_server
 
 #[tokio::test]
 async fn bodies_past_the_limit_answer_413_as_json_and_store_nothing() {
-    let tmp = tempfile::tempdir().unwrap();
-    let mut config = motiondb::config::Config::for_data_dir(tmp.path().join("data"));
-    config.max_body_bytes = 4096;
-    let app = spawn_app_with(config).await;
+    let app = spawn_app_configured(|c| c.max_body_bytes = 4096).await;
     // The collection exists, so a search reaches its body.
-    assert_eq!(
-        app.client
-            .put(app.url("/collections/big"))
-            .send()
-            .await
-            .unwrap()
-            .status()
-            .as_u16(),
-        201
-    );
+    app.create_collection("big").await;
     let (_, big) = bandai(1).remove(0);
     assert!(big.len() > 4096);
     let text = String::from_utf8(big.clone()).unwrap();
@@ -503,20 +491,8 @@ async fn bodies_past_the_limit_answer_413_as_json_and_store_nothing() {
 
 #[tokio::test]
 async fn a_body_that_stops_arriving_answers_408_as_json() {
-    let tmp = tempfile::tempdir().unwrap();
-    let mut config = motiondb::config::Config::for_data_dir(tmp.path().join("data"));
-    config.body_idle_timeout = Duration::from_secs(1);
-    let app = spawn_app_with(config).await;
-    assert_eq!(
-        app.client
-            .put(app.url("/collections/slow"))
-            .send()
-            .await
-            .unwrap()
-            .status()
-            .as_u16(),
-        201
-    );
+    let app = spawn_app_configured(|c| c.body_idle_timeout = Duration::from_secs(1)).await;
+    app.create_collection("slow").await;
     let addr = app.base.trim_start_matches("http://").to_owned();
     let text = String::from_utf8(simple()).unwrap();
     let cases: [(&str, &str, &str, String); 4] = [

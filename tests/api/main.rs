@@ -1,6 +1,11 @@
 //! API tests against a real server on port 0 with a fresh data folder.
 //! One binary of topic modules (zero-to-production's layout).
 
+// A binary in a folder of its own finds its modules in that folder, so the
+// helpers shared with other test binaries are named by path.
+#[path = "../support/mod.rs"]
+mod support;
+
 mod helpers;
 
 mod auth;

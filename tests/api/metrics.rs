@@ -203,10 +203,7 @@ async fn request_counters_and_latency_histograms_move_with_requests() {
 #[tokio::test]
 async fn collection_and_index_figures_follow_uploads_and_builds() {
     // The worker waits an hour after a change: this test drives it.
-    let tmp = tempfile::tempdir().unwrap();
-    let mut config = motiondb::config::Config::for_data_dir(tmp.path().join("data"));
-    config.rebuild_debounce = Duration::from_secs(3600);
-    let app = spawn_app_with(config).await;
+    let app = spawn_app_configured(|c| c.rebuild_debounce = Duration::from_secs(3600)).await;
     let files = bandai(20);
     let parts: Vec<(&str, Vec<u8>)> = files.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
     assert_eq!(

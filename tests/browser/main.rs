@@ -5,9 +5,10 @@
 //! `cargo test --test browser -- --ignored` also rewrites the README's
 //! screenshot (docs/search.png) from the whole sample.
 
-#[allow(dead_code)]
-#[path = "../api/helpers.rs"]
-mod helpers;
+// A binary in a folder of its own finds its modules in that folder, so the
+// helpers shared with other test binaries are named by path.
+#[path = "../support/mod.rs"]
+mod support;
 mod webdriver;
 
 use std::path::{Path, PathBuf};
@@ -15,16 +16,14 @@ use std::time::Duration;
 
 use serde_json::json;
 
-use helpers::{TestApp, shared_data, spawn_app_with};
+use support::app::{TestApp, expect_error, spawn_app_configured};
+use support::data::{bandai, shared_data};
 use webdriver::Browser;
 
 const WAIT: Duration = Duration::from_secs(300);
 
-async fn app() -> (TestApp, tempfile::TempDir) {
-    let tmp = tempfile::tempdir().expect("temp dir");
-    let mut config = motiondb::config::Config::for_data_dir(tmp.path().join("data"));
-    config.rebuild_debounce = Duration::from_millis(50);
-    (spawn_app_with(config).await, tmp)
+async fn app() -> TestApp {
+    spawn_app_configured(|c| c.rebuild_debounce = Duration::from_millis(50)).await
 }
 
 fn sample(names: &[&str]) -> Vec<PathBuf> {
@@ -101,7 +100,7 @@ async fn page_errors(b: &Browser) -> serde_json::Value {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
-    let (app, _tmp) = app().await;
+    let app = app().await;
     let b = Browser::start(1440, 900).await;
     b.goto(&format!("{}/", app.base)).await;
     create_collection(&b, "web").await;
@@ -172,7 +171,7 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
     std::fs::write(&broken, &bytes).unwrap();
     let broken = broken.canonicalize().unwrap();
     let r = app.client.post(app.url("/collections/web/clips?name=broken.bvh")).body(bytes).send().await.unwrap();
-    let err = helpers::expect_error(r, 400, "invalid_bvh").await;
+    let err = expect_error(r, 400, "invalid_bvh").await;
     let message = err["message"].as_str().unwrap().to_owned();
     assert!(message.contains("line 5"), "{message}");
     b.send_keys(&b.find("#upload-input").await, &broken.display().to_string()).await;
@@ -191,9 +190,9 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 #[ignore = "rewrites docs/search.png; run by hand"]
 async fn readme_screenshot_of_a_search_over_the_sample() {
-    let (app, _tmp) = app().await;
+    let app = app().await;
     let query_name = "dataset-2_walk-turn-left_feminine_002.bvh";
-    let files: Vec<(String, Vec<u8>)> = helpers::bandai(350).into_iter().filter(|(n, _)| n != query_name).collect();
+    let files: Vec<(String, Vec<u8>)> = bandai(350).into_iter().filter(|(n, _)| n != query_name).collect();
     for chunk in files.chunks(50) {
         let parts: Vec<(&str, Vec<u8>)> = chunk.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
         assert_eq!(app.upload_multipart("bandai", &parts).await.status().as_u16(), 201);

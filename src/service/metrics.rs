@@ -184,6 +184,31 @@ fn family(out: &mut String, name: &str, kind: &str, help: &str) {
     let _ = writeln!(out, "# TYPE {name} {kind}");
 }
 
+/// A gauge family with samples per collection: `samples` answers a
+/// collection's samples, each an optional second label (name, value) after
+/// `collection` and its value; none leaves the collection out.
+fn per_collection<I>(
+    out: &mut String,
+    collections: &[CollectionFigures],
+    name: &str,
+    help: &str,
+    samples: impl Fn(&CollectionFigures) -> I,
+) where
+    I: IntoIterator<Item = (Option<(&'static str, &'static str)>, u64)>,
+{
+    family(out, name, "gauge", help);
+    for c in collections {
+        for (label, value) in samples(c) {
+            let extra = label.map_or(String::new(), |(k, v)| format!(",{k}=\"{v}\""));
+            let _ = writeln!(
+                out,
+                "{name}{{collection=\"{}\"{extra}}} {value}",
+                escape(&c.name)
+            );
+        }
+    }
+}
+
 /// A label value as the format wants it: `\`, `"` and newlines escaped.
 fn escape(v: &str) -> String {
     v.replace('\\', "\\\\")
@@ -218,65 +243,39 @@ pub fn render(
         "Collections stored.",
     );
     let _ = writeln!(out, "motiondb_collections {}", collections.len());
-    family(
+    per_collection(
         &mut out,
+        collections,
         "motiondb_collection_clips",
-        "gauge",
         "Clips stored per collection.",
+        |c| [(None, c.clips)],
     );
-    for c in collections {
-        let _ = writeln!(
-            out,
-            "motiondb_collection_clips{{collection=\"{}\"}} {}",
-            escape(&c.name),
-            c.clips
-        );
-    }
-    family(
+    per_collection(
         &mut out,
+        collections,
         "motiondb_collection_frames",
-        "gauge",
         "Frames stored per collection.",
+        |c| [(None, c.frames)],
     );
-    for c in collections {
-        let _ = writeln!(
-            out,
-            "motiondb_collection_frames{{collection=\"{}\"}} {}",
-            escape(&c.name),
-            c.frames
-        );
-    }
-    family(
+    per_collection(
         &mut out,
+        collections,
         "motiondb_index_generation",
-        "gauge",
         "The index generation each collection serves (absent while none is served).",
+        |c| c.generation.map(|g| (None, g)),
     );
-    for c in collections {
-        if let Some(g) = c.generation {
-            let _ = writeln!(
-                out,
-                "motiondb_index_generation{{collection=\"{}\"}} {g}",
-                escape(&c.name)
-            );
-        }
-    }
-    family(
+    per_collection(
         &mut out,
+        collections,
         "motiondb_index_state",
-        "gauge",
         "1 for each collection's current index state, 0 for the others.",
+        |c| {
+            let current = c.state;
+            STATES
+                .iter()
+                .map(move |(s, label)| (Some(("state", *label)), u64::from(current == *s)))
+        },
     );
-    for c in collections {
-        for (s, label) in STATES {
-            let _ = writeln!(
-                out,
-                "motiondb_index_state{{collection=\"{}\",state=\"{label}\"}} {}",
-                escape(&c.name),
-                u8::from(c.state == *s)
-            );
-        }
-    }
 
     family(
         &mut out,
@@ -346,6 +345,49 @@ mod tests {
         assert_eq!(lines[2], "x_bucket{a=\"b\",le=\"+Inf\"} 4");
         assert_eq!(lines[3], "x_sum{a=\"b\"} 6.25");
         assert_eq!(lines[4], "x_count{a=\"b\"} 4");
+    }
+
+    #[test]
+    fn collection_gauges_have_one_header_then_their_lines_per_collection() {
+        let figures = |name: &str, clips, state, generation| CollectionFigures {
+            name: name.to_owned(),
+            clips,
+            frames: clips * 100,
+            state,
+            generation,
+        };
+        let collections = [
+            figures("a\"b", 2, IndexState::Ready, Some(3)),
+            figures("c", 0, IndexState::Empty, None),
+        ];
+        let text = render(&Metrics::default(), &collections, &BuildTotals::default());
+        let start = text.find("# HELP motiondb_collection_clips").unwrap();
+        let end = text.find("# HELP motiondb_index_builds_total").unwrap();
+        let expected = r#"# HELP motiondb_collection_clips Clips stored per collection.
+# TYPE motiondb_collection_clips gauge
+motiondb_collection_clips{collection="a\"b"} 2
+motiondb_collection_clips{collection="c"} 0
+# HELP motiondb_collection_frames Frames stored per collection.
+# TYPE motiondb_collection_frames gauge
+motiondb_collection_frames{collection="a\"b"} 200
+motiondb_collection_frames{collection="c"} 0
+# HELP motiondb_index_generation The index generation each collection serves (absent while none is served).
+# TYPE motiondb_index_generation gauge
+motiondb_index_generation{collection="a\"b"} 3
+# HELP motiondb_index_state 1 for each collection's current index state, 0 for the others.
+# TYPE motiondb_index_state gauge
+motiondb_index_state{collection="a\"b",state="empty"} 0
+motiondb_index_state{collection="a\"b",state="queued"} 0
+motiondb_index_state{collection="a\"b",state="building"} 0
+motiondb_index_state{collection="a\"b",state="ready"} 1
+motiondb_index_state{collection="a\"b",state="failed"} 0
+motiondb_index_state{collection="c",state="empty"} 1
+motiondb_index_state{collection="c",state="queued"} 0
+motiondb_index_state{collection="c",state="building"} 0
+motiondb_index_state{collection="c",state="ready"} 0
+motiondb_index_state{collection="c",state="failed"} 0
+"#;
+        assert_eq!(&text[start..end], expected);
     }
 
     #[test]

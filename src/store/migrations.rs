@@ -186,18 +186,7 @@ mod version_2_folders {
             db.open_tree(TREE_CLIP_POSE).unwrap(),
             db.open_tree(TREE_CLIP_SHA).unwrap(),
         );
-        let mut rec = CollectionRecord {
-            id: 1,
-            name: "old".into(),
-            created_at: "2026-12-01T00:00:00Z".into(),
-            settings: serde_json::json!({}),
-            skeleton: None,
-            clips: 0,
-            frames: 0,
-            revision: 0,
-            index: None,
-            last_generation: 0,
-        };
+        let mut rec = CollectionRecord::empty(1, "old");
         let mut out = Vec::new();
         for (i, file) in FILES.iter().enumerate() {
             let bytes = std::fs::read(dir.join(file)).unwrap_or_else(|e| panic!("{file}: {e}: this test needs the shared BVH data (see shared/data/README.md)"));

@@ -676,18 +676,25 @@ fn write_collection(colls: &TransactionalTree, rec: &CollectionRecord) -> TxResu
 }
 
 fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRecord> {
-    Ok(CollectionRecord {
-        id: next_id(meta, KEY_NEXT_COLLECTION_ID)?,
-        name: name.to_owned(),
-        created_at: now_rfc3339(),
-        settings: serde_json::Value::Object(Default::default()),
-        skeleton: None,
-        clips: 0,
-        frames: 0,
-        revision: 0,
-        index: None,
-        last_generation: 0,
-    })
+    Ok(CollectionRecord::empty(next_id(meta, KEY_NEXT_COLLECTION_ID)?, name))
+}
+
+impl CollectionRecord {
+    /// A collection created now: default settings, no clips, no index.
+    fn empty(id: u64, name: &str) -> CollectionRecord {
+        CollectionRecord {
+            id,
+            name: name.to_owned(),
+            created_at: now_rfc3339(),
+            settings: serde_json::Value::Object(Default::default()),
+            skeleton: None,
+            clips: 0,
+            frames: 0,
+            revision: 0,
+            index: None,
+            last_generation: 0,
+        }
+    }
 }
 
 /// Writes `value` as the chunks of `key` (`keys::clip_chunk_key`, at most

@@ -5,6 +5,9 @@
 //! exactly as uploaded: the source of truth, everything else can be rebuilt
 //! from it), its metadata (`clips`) and its parsed pose data (`clip_pose`).
 //! `clip_sha` maps a content hash to the clip so a re-upload finds it.
+//! Original bytes and pose data are stored in chunks (`CHUNK`), so
+//! that deleting a clip frees its space (sled keeps large values in blob
+//! files that it never deletes).
 //!
 //! Durability contract: every public write method returns only after
 //! `flush_async` has completed, so a caller that answers 2xx after it has
@@ -84,14 +87,23 @@ pub struct IndexPointer {
     pub build_seconds: f64,
 }
 
-/// Size of one stored index chunk. sled 0.34 writes a value larger than
-/// about 128 KiB (segment size / 4) to its own file under `blobs/` and does
-/// not delete that file when the value is removed (sled issue #786), so
-/// 1 MiB chunks left every replaced generation on disk for good (7.8 GB
-/// after 300 generations of 8 MiB). Chunks below the threshold live in the
-/// log, whose segments sled reclaims. Generations stored with other chunk
-/// sizes still read: a pointer counts chunks, not bytes.
-const INDEX_CHUNK: usize = 64 << 10;
+/// Size of one stored chunk of an index generation, and of a clip's
+/// original bytes or pose data (schema version 3, `keys::clip_chunk_key`).
+/// sled 0.34 writes every log message larger than about 128 KiB (segment
+/// size / 4) to its own file under `blobs/` and does not delete that file
+/// when the value is removed (sled issue #786). A message is a value, or a
+/// tree node rewritten whole with all its values: a leaf holds up to 17
+/// entries before it splits (a few more just after a merge), so a full leaf
+/// of chunks must stay below the threshold. 1 MiB index chunks left every
+/// replaced generation on disk (7.8 GB after 300 generations of 8 MiB);
+/// 64 KiB and 8 KiB chunks still sent full leaves to blob files, more with
+/// every round of uploads and deletes (`tests/store_space.rs`); 4 KiB
+/// chunks (24 of them make 98 KiB) write none, and live in the log, whose
+/// segments sled reclaims. Until version 2 clip values were one value each,
+/// so every deleted clip above the threshold stayed on disk. Generations
+/// stored with other chunk sizes still read: a pointer counts chunks, not
+/// bytes; so do clip values, put together from all of their chunks.
+const CHUNK: usize = 4 << 10;
 
 /// The part of a skeleton that decides whether two clips are comparable:
 /// names, parents and channels (offsets differ between performers).
@@ -293,28 +305,45 @@ impl Store {
     /// Deletes the collection and every clip in it. Answers false when it
     /// did not exist.
     pub async fn delete_collection(&self, name: &str) -> Result<bool, StoreError> {
-        let Some(rec) = self.collection(name)? else { return Ok(false) };
-        let prefix = collection_prefix(rec.id);
-        let clip_keys: Vec<sled::IVec> = self.clips.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
-        let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
-        let chunk_keys: Vec<sled::IVec> = self.index.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
-        (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha, &self.index)
-            .transaction(|(colls, clips, bvh, pose, sha, index)| {
-                for k in &chunk_keys {
-                    index.remove(k)?;
-                }
-                colls.remove(name.as_bytes())?;
-                for k in &clip_keys {
-                    clips.remove(k)?;
-                    bvh.remove(k)?;
-                    pose.remove(k)?;
-                }
-                for k in &sha_keys {
-                    sha.remove(k)?;
-                }
-                Ok(())
-            })
-            .map_err(from_tx)?;
+        // The keys are listed outside the transaction (it cannot scan); a
+        // clip stored meanwhile, or the collection made anew, would be left
+        // behind, so the transaction starts over when the record moved.
+        loop {
+            let Some(rec) = self.collection(name)? else { return Ok(false) };
+            let prefix = collection_prefix(rec.id);
+            let clip_keys: Vec<[u8; 16]> = self
+                .clips
+                .scan_prefix(prefix)
+                .keys()
+                .map(|k| k?.as_ref().try_into().map_err(|_| StoreError::Corrupt("clip key length".into())))
+                .collect::<Result<_, StoreError>>()?;
+            let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
+            let chunk_keys: Vec<sled::IVec> = self.index.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
+            let deleted = (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha, &self.index)
+                .transaction(|(colls, clips, bvh, pose, sha, index)| {
+                    let now = read_collection(colls, name)?;
+                    if now.as_ref().map(|r| (r.id, r.revision)) != Some((rec.id, rec.revision)) {
+                        return Ok(false);
+                    }
+                    for k in &chunk_keys {
+                        index.remove(k)?;
+                    }
+                    colls.remove(name.as_bytes())?;
+                    for k in &clip_keys {
+                        clips.remove(&k[..])?;
+                        remove_chunks(bvh, k)?;
+                        remove_chunks(pose, k)?;
+                    }
+                    for k in &sha_keys {
+                        sha.remove(k)?;
+                    }
+                    Ok(true)
+                })
+                .map_err(from_tx)?;
+            if deleted {
+                break;
+            }
+        }
         self.flush().await?;
         Ok(true)
     }
@@ -383,8 +412,8 @@ impl Store {
                     };
                     let key = clip_key(rec.id, id);
                     clips.insert(&key, serde_json::to_vec(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?)?;
-                    bvh.insert(&key, n.bytes.as_ref())?;
-                    pose.insert(&key, poses[i].as_slice())?;
+                    insert_chunks(bvh, &key, &n.bytes)?;
+                    insert_chunks(pose, &key, &poses[i])?;
                     sha.insert(&skey[..], &id.to_be_bytes())?;
                     rec.clips += 1;
                     rec.frames += m.frames;
@@ -441,15 +470,24 @@ impl Store {
         Ok(self.clips.contains_key(clip_key(rec.id, id))?)
     }
 
-    /// The original bytes, exactly as uploaded.
-    pub fn clip_bvh(&self, rec: &CollectionRecord, id: u64) -> Result<Option<sled::IVec>, StoreError> {
-        Ok(self.clip_bvh.get(clip_key(rec.id, id))?)
+    /// The original bytes, exactly as uploaded (their length checked
+    /// against the metadata).
+    pub fn clip_bvh(&self, rec: &CollectionRecord, id: u64) -> Result<Option<Vec<u8>>, StoreError> {
+        let Some(meta) = self.clip_meta(rec, id)? else { return Ok(None) };
+        let key = clip_key(rec.id, id);
+        self.read_clip_value(&self.clip_bvh, &key, |bytes| {
+            if bytes.len() as u64 == meta.bytes {
+                Ok(bytes)
+            } else {
+                Err(StoreError::Corrupt(format!("clip {id:016x} has {} bytes stored, its metadata says {}", bytes.len(), meta.bytes)))
+            }
+        })
     }
 
     pub fn clip(&self, rec: &CollectionRecord, id: u64) -> Result<Option<StoredClip>, StoreError> {
-        let key = clip_key(rec.id, id);
-        let (Some(m), Some(p)) = (self.clips.get(key)?, self.clip_pose.get(key)?) else { return Ok(None) };
-        Ok(Some(StoredClip { meta: serde_json::from_slice(&m)?, clip: codec::decode_clip(&p)? }))
+        let Some(meta) = self.clip_meta(rec, id)? else { return Ok(None) };
+        let clip = self.read_clip_value(&self.clip_pose, &clip_key(rec.id, id), |p| Ok(codec::decode_clip(&p)?))?;
+        Ok(clip.map(|clip| StoredClip { meta, clip }))
     }
 
     /// Every clip of the collection, in id order. sled has no snapshots: a
@@ -460,10 +498,23 @@ impl Store {
         let mut out = Vec::new();
         for item in self.clips.scan_prefix(prefix) {
             let (k, m) = item?;
-            let Some(p) = self.clip_pose.get(&k)? else { continue };
-            out.push(StoredClip { meta: serde_json::from_slice(&m)?, clip: codec::decode_clip(&p)? });
+            let key: [u8; 16] = k.as_ref().try_into().map_err(|_| StoreError::Corrupt("clip key length".into()))?;
+            let Some(clip) = self.read_clip_value(&self.clip_pose, &key, |p| Ok(codec::decode_clip(&p)?))? else { continue };
+            out.push(StoredClip { meta: serde_json::from_slice(&m)?, clip });
         }
         Ok(out)
+    }
+
+    /// Reads a clip's chunked value (`clip_bvh` or `clip_pose`) and checks
+    /// it. sled has no snapshots, so a clip deleted while it was read can
+    /// come back cut short: that reads as `None`, like a deleted clip (ids
+    /// are never reused, so a clip whose metadata is gone stays gone). A
+    /// value that fails its check while the clip is still there is damage.
+    fn read_clip_value<T>(&self, tree: &sled::Tree, key: &[u8; 16], check: impl FnOnce(Vec<u8>) -> Result<T, StoreError>) -> Result<Option<T>, StoreError> {
+        match read_chunks(tree, key).and_then(|value| value.map(check).transpose()) {
+            Err(StoreError::Corrupt(_)) if !self.clips.contains_key(key)? => Ok(None),
+            other => other,
+        }
     }
 
     /// Removes a clip. Answers false when it did not exist.
@@ -474,8 +525,8 @@ impl Store {
                 let key = clip_key(rec.id, id);
                 let Some(m) = clips.remove(&key)? else { return Ok(false) };
                 let m: ClipMeta = serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
-                bvh.remove(&key)?;
-                pose.remove(&key)?;
+                remove_chunks(bvh, &key)?;
+                remove_chunks(pose, &key)?;
                 let mut digest = [0u8; 32];
                 if hex::decode_to_slice(&m.sha256, &mut digest).is_ok() {
                     sha.remove(&sha_key(rec.id, &digest)[..])?;
@@ -546,7 +597,7 @@ impl Store {
         let Some((id, generation)) = reserved else { return Ok(None) };
         let mut batch = sled::Batch::default();
         let mut chunks = 0u32;
-        for (i, chunk) in data.chunks(INDEX_CHUNK).enumerate() {
+        for (i, chunk) in data.chunks(CHUNK).enumerate() {
             let n = u32::try_from(i).map_err(|_| StoreError::Corrupt("index too large".into()))?;
             batch.insert(&index_chunk_key(id, generation, n)[..], chunk);
             chunks = n + 1;
@@ -625,18 +676,65 @@ fn write_collection(colls: &TransactionalTree, rec: &CollectionRecord) -> TxResu
 }
 
 fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRecord> {
-    Ok(CollectionRecord {
-        id: next_id(meta, KEY_NEXT_COLLECTION_ID)?,
-        name: name.to_owned(),
-        created_at: now_rfc3339(),
-        settings: serde_json::Value::Object(Default::default()),
-        skeleton: None,
-        clips: 0,
-        frames: 0,
-        revision: 0,
-        index: None,
-        last_generation: 0,
-    })
+    Ok(CollectionRecord::empty(next_id(meta, KEY_NEXT_COLLECTION_ID)?, name))
+}
+
+impl CollectionRecord {
+    /// A collection created now: default settings, no clips, no index.
+    fn empty(id: u64, name: &str) -> CollectionRecord {
+        CollectionRecord {
+            id,
+            name: name.to_owned(),
+            created_at: now_rfc3339(),
+            settings: serde_json::Value::Object(Default::default()),
+            skeleton: None,
+            clips: 0,
+            frames: 0,
+            revision: 0,
+            index: None,
+            last_generation: 0,
+        }
+    }
+}
+
+/// Writes `value` as the chunks of `key` (`keys::clip_chunk_key`, at most
+/// `CHUNK` bytes each), inside the caller's transaction. An empty value
+/// is one empty chunk, so that it reads back as stored.
+fn insert_chunks(tree: &TransactionalTree, key: &[u8; 16], value: &[u8]) -> TxResult<()> {
+    let mut chunks = value.chunks(CHUNK);
+    let first = chunks.next().unwrap_or_default();
+    for (n, chunk) in std::iter::once(first).chain(chunks).enumerate() {
+        let n = u32::try_from(n).or_else(|_| abort(Abort::Corrupt("value too large to store".into())))?;
+        tree.insert(&clip_chunk_key(key, n)[..], chunk)?;
+    }
+    Ok(())
+}
+
+/// Removes every chunk of `key`, inside the caller's transaction. Chunks
+/// are numbered from 0 without gaps, so the first missing one is the end.
+fn remove_chunks(tree: &TransactionalTree, key: &[u8; 16]) -> TxResult<()> {
+    for n in 0..=u32::MAX {
+        if tree.remove(&clip_chunk_key(key, n)[..])?.is_none() {
+            break;
+        }
+    }
+    Ok(())
+}
+
+/// The chunks of `key` read back in order and put together; `None` when
+/// there are none. A gap in their numbers is damage.
+fn read_chunks(tree: &sled::Tree, key: &[u8; 16]) -> Result<Option<Vec<u8>>, StoreError> {
+    let mut value = Vec::new();
+    let mut count = 0u32;
+    for item in tree.scan_prefix(key) {
+        let (k, chunk) = item?;
+        if chunk_of_clip_chunk_key(&k) != Some(count) {
+            return Err(StoreError::Corrupt(format!("chunk {count} of a clip value is missing")));
+        }
+        value.extend_from_slice(&chunk);
+        count += 1;
+    }
+    Ok((count > 0).then_some(value))
 }
 
 /// Counters live in `meta` and move inside the transaction, so ids are

@@ -104,9 +104,24 @@ impl fmt::Debug for Rows {
 }
 
 /// Squared Euclidean distance of two equal-length vectors.
+///
+/// Four independent sums, so the loop vectorises and is not bound by the
+/// latency of one chain of adds: a 130-dim pose distance was a 130-add
+/// chain, and the exact re-rank of nearest landmarks and the DTW's inner
+/// loop are this function.
 pub fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     debug_assert_eq!(a.len(), b.len());
-    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum()
+    let mut acc = [0.0; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            let d = x[l] - y[l];
+            acc[l] += d * d;
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| (x - y) * (x - y)).sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[cfg(test)]

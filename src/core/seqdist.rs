@@ -44,7 +44,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::core::matrix::Rows;
+use crate::core::matrix::{Rows, sq_dist};
 
 /// Unchecked sequence-distance options.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -141,22 +141,6 @@ pub fn mean_speed(x: &Rows) -> f64 {
     }
     let total: f64 = (1..n).map(|t| sq_dist(x.row(t), x.row(t - 1)).sqrt()).sum();
     total / (n - 1) as f64
-}
-
-/// Four independent sums, so the loop vectorises and is not bound by the
-/// latency of one chain of adds (the DTW's inner loop is this function).
-fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for l in 0..4 {
-            let d = x[l] - y[l];
-            acc[l] += d * d;
-        }
-    }
-    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| (x - y) * (x - y)).sum();
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 /// Plain banded DTW (no penalty, no tempo term): the practitioner's

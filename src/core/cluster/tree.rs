@@ -140,19 +140,15 @@ impl PointTree {
     }
 }
 
-/// Squared distance, with the dimension fixed at compile time when `D > 0`. Adds the terms in
-/// the same order as [`sq_dist`], so the value is bit-for-bit the same.
+/// Squared distance, with the dimension fixed at compile time when `D > 0`
+/// (so the inlined [`sq_dist`] is fully unrolled). It is `sq_dist` itself,
+/// so the value is bit-for-bit the same.
 #[inline(always)]
 fn sqd<const D: usize>(a: &[f64], b: &[f64]) -> f64 {
     if D > 0
         && let (Ok(a), Ok(b)) = (<&[f64; D]>::try_from(a), <&[f64; D]>::try_from(b))
     {
-        let mut s = 0.0;
-        for j in 0..D {
-            let t = a[j] - b[j];
-            s += t * t;
-        }
-        return s;
+        return sq_dist(a, b);
     }
     sq_dist(a, b)
 }

@@ -25,7 +25,10 @@ fn content(name: &str) -> &str {
 
 #[tokio::test]
 async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_kind() {
-    let app = spawn_app().await;
+    // The served default debounce (1 s), not the tests' 200 ms: the burst
+    // check is about the default, and a debug build's 50-clip batches can
+    // be more than 200 ms apart on a busy machine.
+    let app = spawn_app_configured(|c| c.rebuild_debounce = Duration::from_millis(1000)).await;
     let files = bandai(350);
     for chunk in files.chunks(50) {
         let parts: Vec<(&str, Vec<u8>)> = chunk.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();

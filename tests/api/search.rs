@@ -59,9 +59,10 @@ async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_k
         precision += hits as f64 / 10.0;
     }
     let p10 = precision / 350.0;
-    // `motiondb eval` measures P@10 0.882 for these settings (README), with
+    // `motiondb eval` measures P@10 0.884 for these settings (README), with
     // a fifth of the clips held out; a stored clip sees all the others.
-    assert!(p10 >= 0.862, "P@10 over all 350 similar queries is {p10:.3}");
+    eprintln!("P@10 over all 350 similar queries: {p10:.3}");
+    assert!(p10 >= 0.864, "P@10 over all 350 similar queries is {p10:.3}");
 
     // An uploaded (not stored) clip.
     let (_, query) = files[7].clone();

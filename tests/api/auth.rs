@@ -98,6 +98,12 @@ async fn expect_401(resp: reqwest::Response, reason: &str) {
     assert_eq!(err["reason"], reason, "{err}");
 }
 
+/// `method path` refused with 401 both without a key and with a wrong one.
+async fn expect_401_without_a_valid_key(app: &TestApp, method: &reqwest::Method, path: &str, body: &[u8]) {
+    expect_401(send(app, method.clone(), path, None, body.to_vec()).await, "missing_key").await;
+    expect_401(send(app, method.clone(), path, Some("wrong-key-0123456789abcdef"), body.to_vec()).await, "invalid_key").await;
+}
+
 /// Uploads one clip with `key` and answers its id.
 async fn seed(app: &TestApp, key: Option<&str>) -> String {
     let r = send(
@@ -131,23 +137,7 @@ async fn with_a_write_key_writes_need_it_and_reads_stay_open() {
     let id = seed(&app, Some(WRITE)).await;
 
     for (method, path, body) in writes(&id) {
-        expect_401(
-            send(&app, method.clone(), &path, None, body.clone()).await,
-            "missing_key",
-        )
-        .await;
-        expect_401(
-            send(
-                &app,
-                method.clone(),
-                &path,
-                Some("wrong-key-0123456789abcdef"),
-                body.clone(),
-            )
-            .await,
-            "invalid_key",
-        )
-        .await;
+        expect_401_without_a_valid_key(&app, &method, &path, &body).await;
     }
     let (_, c) = app.get_json("/collections/c").await;
     assert_eq!(
@@ -269,23 +259,7 @@ async fn with_a_read_key_reads_need_either_key_and_the_read_key_cannot_write() {
     let id = seed(&app, Some(WRITE)).await;
 
     for (method, path) in reads(&id) {
-        expect_401(
-            send(&app, method.clone(), &path, None, Vec::new()).await,
-            "missing_key",
-        )
-        .await;
-        expect_401(
-            send(
-                &app,
-                method.clone(),
-                &path,
-                Some("wrong-key-0123456789abcdef"),
-                Vec::new(),
-            )
-            .await,
-            "invalid_key",
-        )
-        .await;
+        expect_401_without_a_valid_key(&app, &method, &path, &[]).await;
         for key in [READ, WRITE] {
             let r = send(&app, method.clone(), &path, Some(key), Vec::new()).await;
             assert_eq!(r.status().as_u16(), 200, "{path} with a key");

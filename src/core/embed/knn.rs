@@ -447,9 +447,9 @@ impl LandmarkIndex {
     /// on entry and on return.
     #[allow(clippy::too_many_arguments)]
     fn complete(&self, qrow: &[f64], bounds: &[f32], slack: f64, skip: usize, checked: &[usize], seen: &mut [bool], orow: &mut [(usize, f64)]) {
+        // `orow` is full: the first pass checked at least `k` landmarks.
         let k = orow.len();
-        let worst = |orow: &[(usize, f64)]| if checked.len() < k { f64::INFINITY } else { orow[k - 1].1 };
-        let mut limit = worst(orow) + slack;
+        let mut limit = orow[k - 1].1 + slack;
         checked.iter().for_each(|&j| seen[j] = true);
         for (j, &b) in bounds.iter().enumerate() {
             if f64::from(b) > limit || seen[j] || j == skip {
@@ -464,7 +464,7 @@ impl LandmarkIndex {
                     pos -= 1;
                 }
                 orow[pos] = (j, dj);
-                limit = worst(orow) + slack;
+                limit = orow[k - 1].1 + slack;
             }
         }
         checked.iter().for_each(|&j| seen[j] = false);

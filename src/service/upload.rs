@@ -135,18 +135,23 @@ pub async fn read_one_clip(req: Request, what: &str, max_body_bytes: usize, limi
         return Err(AppError::bad_request("invalid_body", format!("{what} takes one clip, got {}", files.len())));
     }
     let UploadFile { name, bytes } = files.pop().ok_or_else(|| AppError::internal("read body", "one file counted, none there"))?;
-    tokio::task::spawn_blocking(move || match bvh::parse(&bytes, &limits) {
-        Ok(clip) => Ok(OneClip { name, bytes, clip }),
-        Err(e) => {
-            let err = AppError::invalid_bvh(&e);
-            Err(match name {
-                Some(n) => err.with_file(n),
-                None => err,
-            })
-        }
+    tokio::task::spawn_blocking(move || {
+        let clip = parse_file(&bytes, &limits, name.as_deref())?;
+        Ok(OneClip { name, bytes, clip })
     })
     .await
     .map_err(|e| AppError::internal("parse task", e))?
+}
+
+/// Parses one file; a failure names the file when it has a name.
+fn parse_file(bytes: &[u8], limits: &ParseLimits, name: Option<&str>) -> Result<Clip, AppError> {
+    bvh::parse(bytes, limits).map_err(|e| {
+        let err = AppError::invalid_bvh(&e);
+        match name {
+            Some(n) => err.with_file(n),
+            None => err,
+        }
+    })
 }
 
 /// A file that parsed.
@@ -165,7 +170,7 @@ pub async fn parse_files(files: Vec<UploadFile>, limits: ParseLimits) -> Result<
             .map(|f| {
                 let sha256: [u8; 32] = Sha256::digest(&f.bytes).into();
                 let name = f.name.unwrap_or_else(|| content_name(&sha256));
-                let clip = bvh::parse(&f.bytes, &limits).map_err(|e| AppError::invalid_bvh(&e).with_file(name.clone()))?;
+                let clip = parse_file(&f.bytes, &limits, Some(&name))?;
                 Ok(ParsedFile { name, bytes: f.bytes, clip, sha256 })
             })
             .collect()

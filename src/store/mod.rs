@@ -315,7 +315,7 @@ impl Store {
                 .clips
                 .scan_prefix(prefix)
                 .keys()
-                .map(|k| k?.as_ref().try_into().map_err(|_| StoreError::Corrupt("clip key length".into())))
+                .map(|k| stored_clip_key(&k?))
                 .collect::<Result<_, StoreError>>()?;
             let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
             let chunk_keys: Vec<sled::IVec> = self.index.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
@@ -498,7 +498,7 @@ impl Store {
         let mut out = Vec::new();
         for item in self.clips.scan_prefix(prefix) {
             let (k, m) = item?;
-            let key: [u8; 16] = k.as_ref().try_into().map_err(|_| StoreError::Corrupt("clip key length".into()))?;
+            let key = stored_clip_key(&k)?;
             let Some(clip) = self.read_clip_value(&self.clip_pose, &key, |p| Ok(codec::decode_clip(&p)?))? else { continue };
             out.push(StoredClip { meta: serde_json::from_slice(&m)?, clip });
         }
@@ -695,6 +695,11 @@ impl CollectionRecord {
             last_generation: 0,
         }
     }
+}
+
+/// A key read back from `clips`, which must be a `clip_key`.
+fn stored_clip_key(k: &[u8]) -> Result<[u8; 16], StoreError> {
+    k.try_into().map_err(|_| StoreError::Corrupt("clip key length".into()))
 }
 
 /// Writes `value` as the chunks of `key` (`keys::clip_chunk_key`, at most

@@ -19,9 +19,15 @@ use rand::{Rng, SeedableRng};
 fn load() -> Vec<Clip> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
     assert!(dir.is_dir(), "{} is missing", dir.display());
-    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     files.sort();
-    files.iter().map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap()).collect()
+    files
+        .iter()
+        .map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap())
+        .collect()
 }
 
 /// `times` copies of every clip; copies after the first get uniform noise
@@ -33,7 +39,12 @@ fn scaled(clips: &[Clip], times: usize) -> Vec<Clip> {
         for c in clips {
             let mut c = c.clone();
             if t > 0 {
-                let rot: Vec<bool> = c.skeleton.joints.iter().flat_map(|j| j.channels.iter().map(|ch| ch.is_rotation())).collect();
+                let rot: Vec<bool> = c
+                    .skeleton
+                    .joints
+                    .iter()
+                    .flat_map(|j| j.channels.iter().map(|ch| ch.is_rotation()))
+                    .collect();
                 for (i, v) in c.motion.iter_mut().enumerate() {
                     if rot[i % rot.len()] {
                         *v += rng.gen_range(-0.5f32..0.5);
@@ -60,7 +71,8 @@ fn peak_rss_mib() -> f64 {
 /// when set (to measure a change before making it the default).
 fn settings() -> IndexSettings {
     match std::env::var("MOTIONDB_BENCH_SETTINGS") {
-        Ok(json) => IndexSettings::from_json(&serde_json::from_str(&json).expect("settings JSON")).expect("valid settings"),
+        Ok(json) => IndexSettings::from_json(&serde_json::from_str(&json).expect("settings JSON"))
+            .expect("valid settings"),
         Err(_) => IndexSettings::preset(Preset::Default),
     }
 }
@@ -80,9 +92,14 @@ fn cpu_seconds() -> f64 {
     let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
     // Fields after the parenthesised command name; utime and stime are 14 and 15.
     let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let f: Vec<f64> = rest.split_whitespace().filter_map(|v| v.parse().ok()).collect();
+    let f: Vec<f64> = rest
+        .split_whitespace()
+        .filter_map(|v| v.parse().ok())
+        .collect();
     // `rest` starts at field 3 (state, not a number), so field 14 is f[10].
-    f.get(10).zip(f.get(11)).map_or(f64::NAN, |(u, s)| (u + s) / 100.0)
+    f.get(10)
+        .zip(f.get(11))
+        .map_or(f64::NAN, |(u, s)| (u + s) / 100.0)
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -102,14 +119,28 @@ fn main() {
     }
     let clips = load();
     let frames: usize = clips.iter().map(|c| c.frames).sum();
-    println!("index build, default settings, {} clips, {frames} frames, {} threads", clips.len(), rayon::current_num_threads());
+    println!(
+        "index build, default settings, {} clips, {frames} frames, {} threads",
+        clips.len(),
+        rayon::current_num_threads()
+    );
     let mut totals = Vec::new();
     let mut last = None;
     // `--builds N` (default 3): fewer builds when profiling queries.
-    let builds = args.iter().position(|a| a == "--builds").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(3usize);
+    let builds = args
+        .iter()
+        .position(|a| a == "--builds")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3usize);
     for run in 0..builds.max(1) {
         let (index, secs) = build_once(&clips);
-        let stages: Vec<String> = index.stats().seconds.iter().map(|(n, s)| format!("{n} {s:.2}")).collect();
+        let stages: Vec<String> = index
+            .stats()
+            .seconds
+            .iter()
+            .map(|(n, s)| format!("{n} {s:.2}"))
+            .collect();
         println!("  run {run}: {secs:.2} s  ({})", stages.join(", "));
         totals.push(secs);
         last = Some(index);
@@ -131,13 +162,23 @@ fn main() {
         t.sort_by(f64::total_cmp);
         t[t.len() * 9 / 10]
     };
-    println!("query ({} frames, {} sets): median {:.2} ms, p90 {p90:.2} ms", q.frames, index.sets().len(), median(&mut times));
+    println!(
+        "query ({} frames, {} sets): median {:.2} ms, p90 {p90:.2} ms",
+        q.frames,
+        index.sets().len(),
+        median(&mut times)
+    );
 
     // Every sample clip as a query, one after another: the per-query CPU
     // cost a loaded server pays (the load bench's clients send these).
     let mut times = Vec::new();
     let mut stages: Vec<(&str, f64)> = Vec::new();
-    let rounds = args.iter().position(|a| a == "--query-rounds").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(2usize);
+    let rounds = args
+        .iter()
+        .position(|a| a == "--query-rounds")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(2usize);
     let cpu0 = cpu_seconds();
     for _ in 0..rounds {
         for c in &clips {
@@ -155,14 +196,24 @@ fn main() {
     }
     let cpu = (cpu_seconds() - cpu0) * 1e3 / times.len() as f64;
     let mean = times.iter().sum::<f64>() / times.len() as f64;
-    let per: Vec<String> = stages.iter().map(|(n, s)| format!("{n} {:.2}", s * 1e3 / times.len() as f64)).collect();
-    println!("query, every sample clip: median {:.2} ms, mean {mean:.2} ms, CPU {cpu:.2} ms ({} ms)", median(&mut times), per.join(", "));
+    let per: Vec<String> = stages
+        .iter()
+        .map(|(n, s)| format!("{n} {:.2}", s * 1e3 / times.len() as f64))
+        .collect();
+    println!(
+        "query, every sample clip: median {:.2} ms, mean {mean:.2} ms, CPU {cpu:.2} ms ({} ms)",
+        median(&mut times),
+        per.join(", ")
+    );
 
     if args.iter().any(|a| a == "--scaling") {
         println!("scaling (child process per size): size\tframes\tbuild_s\tpeak_MiB");
         let exe = std::env::current_exe().unwrap();
         for times in [1, 2, 4, 8] {
-            let out = std::process::Command::new(&exe).args(["--child-scale", &times.to_string()]).output().unwrap();
+            let out = std::process::Command::new(&exe)
+                .args(["--child-scale", &times.to_string()])
+                .output()
+                .unwrap();
             print!("{}", String::from_utf8_lossy(&out.stdout));
             if !out.status.success() {
                 eprintln!("{}", String::from_utf8_lossy(&out.stderr));

@@ -26,7 +26,11 @@ use motiondb::service::Application;
 
 fn arg(name: &str, default: u64) -> u64 {
     let args: Vec<String> = std::env::args().collect();
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 struct Run {
@@ -39,7 +43,13 @@ impl Run {
     fn report(mut self, what: &str) {
         self.latencies_ms.sort_by(f64::total_cmp);
         let l = &self.latencies_ms;
-        let q = |p: f64| if l.is_empty() { f64::NAN } else { l[((l.len() as f64 - 1.0) * p) as usize] };
+        let q = |p: f64| {
+            if l.is_empty() {
+                f64::NAN
+            } else {
+                l[((l.len() as f64 - 1.0) * p) as usize]
+            }
+        };
         println!(
             "{what}: {} answered, {} errors, {:.0} per second; latency p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
             l.len(),
@@ -55,7 +65,14 @@ impl Run {
 
 /// `clients` tasks sending searches until `seconds` pass; with `rate`, each
 /// client sends on its own schedule of `rate / clients` per second.
-async fn searches(http: &reqwest::Client, url: &str, bodies: &[Bytes], clients: usize, seconds: u64, rate: Option<f64>) -> Run {
+async fn searches(
+    http: &reqwest::Client,
+    url: &str,
+    bodies: &[Bytes],
+    clients: usize,
+    seconds: u64,
+    rate: Option<f64>,
+) -> Run {
     let start = Instant::now();
     let deadline = start + Duration::from_secs(seconds);
     let mut tasks = Vec::new();
@@ -66,14 +83,24 @@ async fn searches(http: &reqwest::Client, url: &str, bodies: &[Bytes], clients: 
             let mut errors = 0usize;
             // Client c's k-th query is due at start + (k * clients + c) / rate.
             let period = rate.map(|r| Duration::from_secs_f64(clients as f64 / r));
-            let mut due = start + period.map_or(Duration::ZERO, |p| p.mul_f64(c as f64 / clients as f64));
+            let mut due =
+                start + period.map_or(Duration::ZERO, |p| p.mul_f64(c as f64 / clients as f64));
             let mut i = c;
             while due < deadline && Instant::now() < deadline {
                 if period.is_some() {
                     tokio::time::sleep_until(due.into()).await;
                 }
-                let sent = if period.is_some() { due } else { Instant::now() };
-                let ok = match http.post(&url).body(bodies[i % bodies.len()].clone()).send().await {
+                let sent = if period.is_some() {
+                    due
+                } else {
+                    Instant::now()
+                };
+                let ok = match http
+                    .post(&url)
+                    .body(bodies[i % bodies.len()].clone())
+                    .send()
+                    .await
+                {
                     Ok(r) => r.status().is_success() && r.bytes().await.is_ok(),
                     Err(_) => false,
                 };
@@ -90,7 +117,11 @@ async fn searches(http: &reqwest::Client, url: &str, bodies: &[Bytes], clients: 
             (lat, errors)
         }));
     }
-    let mut run = Run { latencies_ms: Vec::new(), errors: 0, seconds: 0.0 };
+    let mut run = Run {
+        latencies_ms: Vec::new(),
+        errors: 0,
+        seconds: 0.0,
+    };
     for t in tasks {
         let (l, e) = t.await.unwrap();
         run.latencies_ms.extend(l);
@@ -101,7 +132,13 @@ async fn searches(http: &reqwest::Client, url: &str, bodies: &[Bytes], clients: 
 }
 
 async fn status(http: &reqwest::Client, base: &str) -> serde_json::Value {
-    http.get(format!("{base}/collections/load/index")).send().await.unwrap().json().await.unwrap()
+    http.get(format!("{base}/collections/load/index"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
 }
 
 #[tokio::main]
@@ -110,22 +147,37 @@ async fn main() {
     let clients = arg("--clients", 8) as usize;
     let rate = arg("--rate", 300) as f64;
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
-    let mut files: Vec<_> = std::fs::read_dir(&dir).expect("bandai-sample").map(|e| e.unwrap().path()).collect();
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .expect("bandai-sample")
+        .map(|e| e.unwrap().path())
+        .collect();
     files.sort();
     // `Bytes`, so each request shares its body instead of copying 200 KB.
-    let bodies: Vec<Bytes> = files.iter().map(|f| Bytes::from(std::fs::read(f).unwrap())).collect();
+    let bodies: Vec<Bytes> = files
+        .iter()
+        .map(|f| Bytes::from(std::fs::read(f).unwrap()))
+        .collect();
 
     let tmp = tempfile::tempdir().unwrap();
-    let app = Application::build(Config::for_data_dir(tmp.path().join("data"))).await.unwrap();
+    let app = Application::build(Config::for_data_dir(tmp.path().join("data")))
+        .await
+        .unwrap();
     let base = format!("http://{}", app.local_addr());
     tokio::spawn(app.run_until(std::future::pending()));
     let http = reqwest::Client::new();
     for (i, chunk) in bodies.chunks(50).enumerate() {
         let mut form = reqwest::multipart::Form::new();
         for (j, b) in chunk.iter().enumerate() {
-            form = form.part("file", reqwest::multipart::Part::bytes(b.to_vec()).file_name(format!("{i}-{j}.bvh")));
+            form = form.part(
+                "file",
+                reqwest::multipart::Part::bytes(b.to_vec()).file_name(format!("{i}-{j}.bvh")),
+            );
         }
-        http.post(format!("{base}/collections/load/clips")).multipart(form).send().await.unwrap();
+        http.post(format!("{base}/collections/load/clips"))
+            .multipart(form)
+            .send()
+            .await
+            .unwrap();
     }
     loop {
         let s = status(&http, &base).await;
@@ -134,32 +186,57 @@ async fn main() {
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    println!("{} clips indexed; {clients} clients, {seconds} s per run, {} threads", bodies.len(), rayon::current_num_threads());
+    println!(
+        "{} clips indexed; {clients} clients, {seconds} s per run, {} threads",
+        bodies.len(),
+        rayon::current_num_threads()
+    );
 
     let url = format!("{base}/collections/load/search");
     // A short warm-up, so the first run does not pay for cold caches.
     searches(&http, &url, &bodies, clients, 2, None).await;
-    searches(&http, &url, &bodies, clients, seconds, None).await.report("closed loop");
-    searches(&http, &url, &bodies, clients, seconds, Some(rate)).await.report(&format!("open loop at {rate:.0}/s"));
+    searches(&http, &url, &bodies, clients, seconds, None)
+        .await
+        .report("closed loop");
+    searches(&http, &url, &bodies, clients, seconds, Some(rate))
+        .await
+        .report(&format!("open loop at {rate:.0}/s"));
 
     // Uploads during a rebuild: each new clip (a sample clip with k + 1 blank lines
     // appended, so its bytes are new) must be answered while the
     // status still says `building`.
-    http.post(format!("{base}/collections/load/index/rebuild")).send().await.unwrap();
+    http.post(format!("{base}/collections/load/index/rebuild"))
+        .send()
+        .await
+        .unwrap();
     let wait = Instant::now();
     while status(&http, &base).await["state"] != "building" {
-        assert!(wait.elapsed() < Duration::from_secs(60), "the forced rebuild never started");
+        assert!(
+            wait.elapsed() < Duration::from_secs(60),
+            "the forced rebuild never started"
+        );
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
-    let mut uploads = Run { latencies_ms: Vec::new(), errors: 0, seconds: 0.0 };
+    let mut uploads = Run {
+        latencies_ms: Vec::new(),
+        errors: 0,
+        seconds: 0.0,
+    };
     let (start, mut during) = (Instant::now(), 0usize);
     for (k, body) in bodies.iter().enumerate() {
         let before = status(&http, &base).await["state"] == "building";
         let mut b = body.to_vec();
         b.extend(std::iter::repeat_n(b'\n', k + 1));
         let t = Instant::now();
-        match http.post(format!("{base}/collections/load/clips?name=extra-{k}")).body(b).send().await {
-            Ok(r) if r.status().is_success() => uploads.latencies_ms.push(t.elapsed().as_secs_f64() * 1e3),
+        match http
+            .post(format!("{base}/collections/load/clips?name=extra-{k}"))
+            .body(b)
+            .send()
+            .await
+        {
+            Ok(r) if r.status().is_success() => {
+                uploads.latencies_ms.push(t.elapsed().as_secs_f64() * 1e3)
+            }
             _ => uploads.errors += 1,
         }
         let after = status(&http, &base).await["state"] == "building";
@@ -171,5 +248,7 @@ async fn main() {
         }
     }
     uploads.seconds = start.elapsed().as_secs_f64();
-    uploads.report(&format!("uploads while rebuilding ({during} answered with the build running before and after)"));
+    uploads.report(&format!(
+        "uploads while rebuilding ({during} answered with the build running before and after)"
+    ));
 }

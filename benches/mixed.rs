@@ -164,7 +164,8 @@ async fn uploader(load: Arc<Load>, seed: u64, next_variant: Arc<AtomicU64>) -> (
     while !load.stop.load(Ordering::Relaxed) {
         for _ in 0..rng.gen_range(1..=4) {
             let k = next_variant.fetch_add(1, Ordering::Relaxed) as usize;
-            let bytes = support::process::variant(&load.clips[rng.gen_range(0..load.clips.len())], k + 1);
+            let bytes =
+                support::process::variant(&load.clips[rng.gen_range(0..load.clips.len())], k + 1);
             let started = Instant::now();
             let r = load
                 .http
@@ -210,7 +211,10 @@ async fn status(load: &Load) -> Value {
 async fn main() {
     let seconds = arg("--seconds", 300);
     let searchers = arg("--searchers", 4);
-    let clips: Vec<Vec<u8>> = support::data::bandai(350).into_iter().map(|(_, b)| b).collect();
+    let clips: Vec<Vec<u8>> = support::data::bandai(350)
+        .into_iter()
+        .map(|(_, b)| b)
+        .collect();
     let tmp = tempfile::tempdir().expect("temp dir");
     let log = tmp.path().join("server.log");
     let server = ServerProcess::start(&tmp.path().join("data"), &log, 1000)

@@ -21,7 +21,12 @@ pub struct ServeArgs {
     #[arg(long, env = "MOTIONDB_MAX_BODY_BYTES", default_value_t = 64 * 1024 * 1024)]
     pub max_body_bytes: usize,
     /// Origins allowed by CORS, comma separated; `*` allows any. Empty: no CORS headers.
-    #[arg(long, env = "MOTIONDB_CORS_ORIGINS", value_delimiter = ',', default_value = "")]
+    #[arg(
+        long,
+        env = "MOTIONDB_CORS_ORIGINS",
+        value_delimiter = ',',
+        default_value = ""
+    )]
     pub cors_origins: Vec<String>,
     /// Seconds a request may go without sending body data before it is dropped (an idle timeout, so a large upload that keeps sending is never cut off).
     #[arg(long, env = "MOTIONDB_BODY_IDLE_TIMEOUT_S", default_value_t = 30)]
@@ -106,32 +111,56 @@ pub enum ConfigError {
     #[error("{0} and {0}_FILE are both set; set one")]
     KeyTwice(&'static str),
     #[error("cannot read {name}_FILE {path}: {source}")]
-    KeyFile { name: &'static str, path: String, source: std::io::Error },
+    KeyFile {
+        name: &'static str,
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{name} {source}")]
-    BadKey { name: &'static str, source: KeyError },
-    #[error("MOTIONDB_READ_KEY is set without MOTIONDB_API_KEY: writes would stay open while reads need a key")]
+    BadKey {
+        name: &'static str,
+        source: KeyError,
+    },
+    #[error(
+        "MOTIONDB_READ_KEY is set without MOTIONDB_API_KEY: writes would stay open while reads need a key"
+    )]
     ReadKeyWithoutWriteKey,
     #[error("MOTIONDB_READ_KEY equals MOTIONDB_API_KEY: the read key would also write")]
     SameKeys,
 }
 
 /// A key from its variable or its file (`name` is the variable's name).
-fn key(name: &'static str, value: Option<Secret>, file: Option<PathBuf>) -> Result<Option<ApiKey>, ConfigError> {
+fn key(
+    name: &'static str,
+    value: Option<Secret>,
+    file: Option<PathBuf>,
+) -> Result<Option<ApiKey>, ConfigError> {
     let secret = match (value, file) {
         (Some(_), Some(_)) => return Err(ConfigError::KeyTwice(name)),
         (Some(Secret(s)), None) => s,
         (None, Some(path)) => {
-            let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::KeyFile { name, path: path.display().to_string(), source })?;
+            let text = std::fs::read_to_string(&path).map_err(|source| ConfigError::KeyFile {
+                name,
+                path: path.display().to_string(),
+                source,
+            })?;
             text.trim_end_matches(['\n', '\r']).to_owned()
         }
         (None, None) => return Ok(None),
     };
-    ApiKey::parse(&secret).map(Some).map_err(|source| ConfigError::BadKey { name, source })
+    ApiKey::parse(&secret)
+        .map(Some)
+        .map_err(|source| ConfigError::BadKey { name, source })
 }
 
 impl ServeArgs {
     pub fn check(self) -> Result<Config, ConfigError> {
-        let origins: Vec<&str> = self.cors_origins.iter().map(|s| s.trim()).filter(|s| !s.is_empty()).collect();
+        let origins: Vec<&str> = self
+            .cors_origins
+            .iter()
+            .map(|s| s.trim())
+            .filter(|s| !s.is_empty())
+            .collect();
         let cors = if origins.is_empty() {
             Cors::Off
         } else if origins.contains(&"*") {
@@ -140,7 +169,10 @@ impl ServeArgs {
             Cors::Origins(
                 origins
                     .iter()
-                    .map(|o| axum::http::HeaderValue::from_str(o).map_err(|_| ConfigError::BadOrigin((*o).to_owned())))
+                    .map(|o| {
+                        axum::http::HeaderValue::from_str(o)
+                            .map_err(|_| ConfigError::BadOrigin((*o).to_owned()))
+                    })
                     .collect::<Result<_, _>>()?,
             )
         };

@@ -15,11 +15,11 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::core::bvh::{Clip, ParseError, ParseLimits, parse};
-use crate::core::index::IndexSettings;
 use crate::core::eval::{
     Classifier, Dataset, Descriptor, DescriptorParams, Dtw, DtwParams, EvalError, EvalParams,
     LabelError, LabelRule, Labelled, Plan, RecognitionOutcome, Report, RetrievalOutcome, Retriever,
 };
+use crate::core::index::IndexSettings;
 
 /// What the `eval` command was asked to do.
 #[derive(Debug, Clone, PartialEq)]
@@ -193,9 +193,18 @@ pub fn registry(default_settings: &IndexSettings) -> MethodRegistry {
     for m in PipelineRetriever::standard(default_settings) {
         r.add_retriever(Box::new(m));
     }
-    r.add_classifiers("le", HmmClassifier::family("le", default_settings, EmbeddingMethod::Laplacian));
-    r.add_classifiers("pca", HmmClassifier::family("pca", default_settings, EmbeddingMethod::Pca));
-    r.add_classifiers("mds", HmmClassifier::family("mds", default_settings, EmbeddingMethod::Mds));
+    r.add_classifiers(
+        "le",
+        HmmClassifier::family("le", default_settings, EmbeddingMethod::Laplacian),
+    );
+    r.add_classifiers(
+        "pca",
+        HmmClassifier::family("pca", default_settings, EmbeddingMethod::Pca),
+    );
+    r.add_classifiers(
+        "mds",
+        HmmClassifier::family("mds", default_settings, EmbeddingMethod::Mds),
+    );
     r
 }
 
@@ -205,7 +214,9 @@ pub fn run(opts: &EvalOptions) -> Result<Report, EvaluateError> {
     let mut out = stdout.lock();
     let settings = match &opts.settings {
         None => IndexSettings::default(),
-        Some(v) => IndexSettings::from_json(v).map_err(|e| EvaluateError::Settings(e.to_string()))?,
+        Some(v) => {
+            IndexSettings::from_json(v).map_err(|e| EvaluateError::Settings(e.to_string()))?
+        }
     };
     run_with(opts, &registry(&settings), &mut out)
 }

@@ -9,7 +9,11 @@ use motiondb::service::{Application, shutdown_signal, telemetry};
 use tracing_subscriber::util::SubscriberInitExt;
 
 #[derive(Parser)]
-#[command(name = "motiondb", version, about = "A motion-capture database that finds BVH clips by what they look like")]
+#[command(
+    name = "motiondb",
+    version,
+    about = "A motion-capture database that finds BVH clips by what they look like"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -68,7 +72,12 @@ fn main() -> std::process::ExitCode {
         Command::Import(args) => motiondb::client::run_import(args),
         Command::Export(args) => motiondb::client::run_export(args),
         Command::Eval(a) => {
-            let settings = match a.settings.as_deref().map(serde_json::from_str::<serde_json::Value>).transpose() {
+            let settings = match a
+                .settings
+                .as_deref()
+                .map(serde_json::from_str::<serde_json::Value>)
+                .transpose()
+            {
                 Ok(s) => s,
                 Err(e) => {
                     eprintln!("motiondb eval: --settings is not JSON: {e}");
@@ -105,7 +114,10 @@ fn main() -> std::process::ExitCode {
                     return std::process::ExitCode::from(2);
                 }
             };
-            let rt = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
+            let rt = match tokio::runtime::Builder::new_multi_thread()
+                .enable_all()
+                .build()
+            {
                 Ok(rt) => rt,
                 Err(e) => {
                     eprintln!("motiondb: cannot start the runtime: {e}");

@@ -9,8 +9,15 @@ use motiondb::core::index::{Index, IndexSettings, Preset, build};
 /// with their content labels.
 fn sample() -> (Vec<Clip>, Vec<String>) {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
-    assert!(dir.is_dir(), "test data folder {} is missing", dir.display());
-    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).collect();
+    assert!(
+        dir.is_dir(),
+        "test data folder {} is missing",
+        dir.display()
+    );
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
     files.sort();
     let mut clips = Vec::new();
     let mut labels = Vec::new();
@@ -29,7 +36,12 @@ fn sample() -> (Vec<Clip>, Vec<String>) {
 
 fn build_with(clips: &[Clip], preset: Preset) -> Index {
     let refs: Vec<&Clip> = clips.iter().collect();
-    build(&refs, &IndexSettings::preset(preset).check().unwrap(), &|_, _| {}).expect("index builds")
+    build(
+        &refs,
+        &IndexSettings::preset(preset).check().unwrap(),
+        &|_, _| {},
+    )
+    .expect("index builds")
 }
 
 #[test]
@@ -60,11 +72,20 @@ fn clips_of_the_same_content_share_motion_sets_more_often_than_clips_of_differen
             }
         }
     }
-    let (p_same, p_diff) = (same as f64 / same_pairs as f64, diff as f64 / diff_pairs as f64);
-    assert!(p_same > 3.0 * p_diff, "same content shares a set {p_same:.3} of the time, different content {p_diff:.3}");
+    let (p_same, p_diff) = (
+        same as f64 / same_pairs as f64,
+        diff as f64 / diff_pairs as f64,
+    );
+    assert!(
+        p_same > 3.0 * p_diff,
+        "same content shares a set {p_same:.3} of the time, different content {p_diff:.3}"
+    );
     // Every clip is in some set.
     for c in 0..n {
-        assert!(index.sets().iter().any(|s| s.members.contains(&c)), "clip {c} is in no set");
+        assert!(
+            index.sets().iter().any(|s| s.members.contains(&c)),
+            "clip {c} is in no set"
+        );
     }
 }
 
@@ -78,15 +99,29 @@ fn an_answer_ranks_every_set_and_every_clip_once_with_finite_numbers() {
         assert_eq!(a.frames, query.frames);
         assert!(!a.string.is_empty());
         assert_eq!(a.sets.len(), index.sets().len());
-        assert!(a.sets.windows(2).all(|w| w[0].score >= w[1].score), "{preset:?}: sets by score");
+        assert!(
+            a.sets.windows(2).all(|w| w[0].score >= w[1].score),
+            "{preset:?}: sets by score"
+        );
         for s in &a.sets {
             assert!(s.score.is_finite());
-            assert!(s.members.windows(2).all(|w| w[0].1 <= w[1].1), "members by distance");
-            assert!(s.members.iter().all(|m| m.1.is_finite() && (0.0..=1.0).contains(&m.1)));
+            assert!(
+                s.members.windows(2).all(|w| w[0].1 <= w[1].1),
+                "members by distance"
+            );
+            assert!(
+                s.members
+                    .iter()
+                    .all(|m| m.1.is_finite() && (0.0..=1.0).contains(&m.1))
+            );
         }
         let mut seen: Vec<usize> = a.clips.iter().map(|c| c.clip).collect();
         seen.sort();
-        assert_eq!(seen, (0..index.clips()).collect::<Vec<_>>(), "{preset:?}: every clip once");
+        assert_eq!(
+            seen,
+            (0..index.clips()).collect::<Vec<_>>(),
+            "{preset:?}: every clip once"
+        );
         // Leaving a clip out removes it and nothing else.
         let b = index.query(query, Some(3)).unwrap();
         assert_eq!(b.clips.len(), index.clips() - 1);
@@ -102,18 +137,31 @@ fn the_same_clips_and_settings_give_the_same_index_and_a_stored_index_answers_th
     // Deterministic for a seed (the stored build timings aside).
     assert!(a.sets() == b.sets(), "same motion sets");
     for c in 0..a.clips() {
-        assert!(a.string(c) == b.string(c) && a.clip_coords(c) == b.clip_coords(c), "clip {c} differs between builds");
+        assert!(
+            a.string(c) == b.string(c) && a.clip_coords(c) == b.clip_coords(c),
+            "clip {c} differs between builds"
+        );
     }
     let bytes = a.to_bytes();
     let loaded = Index::from_bytes(&bytes).unwrap();
-    assert!(loaded.to_bytes() == bytes, "a loaded index stores back to the same bytes");
+    assert!(
+        loaded.to_bytes() == bytes,
+        "a loaded index stores back to the same bytes"
+    );
     for q in [0, 57, 139] {
-        let (x, y, z) = (a.query(&clips[q], Some(q)).unwrap(), b.query(&clips[q], Some(q)).unwrap(), loaded.query(&clips[q], Some(q)).unwrap());
+        let (x, y, z) = (
+            a.query(&clips[q], Some(q)).unwrap(),
+            b.query(&clips[q], Some(q)).unwrap(),
+            loaded.query(&clips[q], Some(q)).unwrap(),
+        );
         assert!(x == y && x == z, "query {q} answers differ");
     }
     // A damaged index is an error, never a panic.
     for cut in [0, 3, 5, 100, bytes.len() / 2, bytes.len() - 1] {
-        assert!(Index::from_bytes(&bytes[..cut]).is_err(), "prefix of {cut} bytes loaded");
+        assert!(
+            Index::from_bytes(&bytes[..cut]).is_err(),
+            "prefix of {cut} bytes loaded"
+        );
     }
 }
 
@@ -121,7 +169,8 @@ fn the_same_clips_and_settings_give_the_same_index_and_a_stored_index_answers_th
 fn a_query_with_another_skeleton_is_an_error() {
     let (clips, _) = sample();
     let index = build_with(&clips[..20], Preset::Default);
-    let other = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bvh-corpus/bvh11__131_01.bvh");
+    let other =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bvh-corpus/bvh11__131_01.bvh");
     let other = parse(&std::fs::read(other).unwrap(), &ParseLimits::default()).unwrap();
     assert!(index.query(&other, None).is_err());
 }

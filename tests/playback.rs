@@ -8,9 +8,19 @@ use motiondb::core::bvh::{Clip, ParseLimits, all_end_site_positions, all_positio
 use motiondb::core::playback::{MAX_FPS, playback, stride_for};
 
 fn files(sub: &str) -> Vec<PathBuf> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(sub);
-    assert!(dir.is_dir(), "test data folder {} is missing: these tests need ../shared/data next to the project", dir.display());
-    let mut out: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.extension().is_some_and(|e| e == "bvh")).collect();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(sub);
+    assert!(
+        dir.is_dir(),
+        "test data folder {} is missing: these tests need ../shared/data next to the project",
+        dir.display()
+    );
+    let mut out: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "bvh"))
+        .collect();
     out.sort();
     out
 }
@@ -22,7 +32,8 @@ fn clips() -> Vec<(String, Clip)> {
         .iter()
         .map(|p| {
             let name = p.file_name().unwrap().to_string_lossy().into_owned();
-            let clip = parse(&std::fs::read(p).unwrap(), &ParseLimits::default()).unwrap_or_else(|e| panic!("{name}: {e}"));
+            let clip = parse(&std::fs::read(p).unwrap(), &ParseLimits::default())
+                .unwrap_or_else(|e| panic!("{name}: {e}"));
             (name, clip)
         })
         .collect()
@@ -35,7 +46,11 @@ fn norm(v: [f64; 3]) -> f64 {
 /// Row `f`'s point `i` of a row-major `(frames, width)` buffer.
 fn at(values: &[f32], width: usize, f: usize, i: usize) -> [f64; 3] {
     let o = f * width + 3 * i;
-    [f64::from(values[o]), f64::from(values[o + 1]), f64::from(values[o + 2])]
+    [
+        f64::from(values[o]),
+        f64::from(values[o + 1]),
+        f64::from(values[o + 2]),
+    ]
 }
 
 #[test]
@@ -49,15 +64,24 @@ fn the_shown_frames_are_every_strideth_frame_of_forward_kinematics() {
             let p = playback(&clip, fps);
             let stride = stride_for(clip.frame_time, fps);
             assert_eq!(p.stride, stride);
-            assert!(1.0 / p.frame_time <= f64::from(fps) * 1.001, "{name} at {fps}: {} fps", 1.0 / p.frame_time);
+            assert!(
+                1.0 / p.frame_time <= f64::from(fps) * 1.001,
+                "{name} at {fps}: {} fps",
+                1.0 / p.frame_time
+            );
             assert_eq!(p.frames(), clip.frames.div_ceil(stride), "{name} at {fps}");
             for k in 0..p.frames() {
                 let f = k * stride;
-                for (served, exact, width) in [(&p.positions, &all, n), (&p.end_sites, &ends, sites)] {
+                for (served, exact, width) in
+                    [(&p.positions, &all, n), (&p.end_sites, &ends, sites)]
+                {
                     for c in 0..width {
                         let want = exact[f * width + c];
                         let got = f64::from(served[k * width + c]);
-                        assert!((got - want).abs() <= 1e-6 * want.abs().max(1.0), "{name} at {fps} fps, frame {f}: {got} vs {want}");
+                        assert!(
+                            (got - want).abs() <= 1e-6 * want.abs().max(1.0),
+                            "{name} at {fps} fps, frame {f}: {got} vs {want}"
+                        );
                     }
                 }
             }
@@ -73,7 +97,9 @@ fn served_bones_keep_their_lengths_in_every_shown_frame() {
         let w = p.end_site_parents.len() * 3;
         for k in 0..p.frames() {
             let f = k * p.stride;
-            let scale = (0..p.joints.len()).map(|j| norm(at(&p.positions, n, k, j))).fold(1.0, f64::max);
+            let scale = (0..p.joints.len())
+                .map(|j| norm(at(&p.positions, n, k, j)))
+                .fold(1.0, f64::max);
             let tol = 1e-5 * scale;
             for (j, joint) in clip.skeleton.joints.iter().enumerate() {
                 let Some(parent) = p.parents[j] else { continue };
@@ -87,13 +113,22 @@ fn served_bones_keep_their_lengths_in_every_shown_frame() {
                 }
                 let (a, b) = (at(&p.positions, n, k, j), at(&p.positions, n, k, parent));
                 let got = norm([a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
-                assert!((got - norm(t)).abs() <= tol, "{name} frame {f} {}: {got} vs {}", joint.name, norm(t));
+                assert!(
+                    (got - norm(t)).abs() <= tol,
+                    "{name} frame {f} {}: {got} vs {}",
+                    joint.name,
+                    norm(t)
+                );
             }
             let site_offsets = clip.skeleton.joints.iter().flat_map(|j| j.end_sites.iter());
             for (s, (offset, &parent)) in site_offsets.zip(&p.end_site_parents).enumerate() {
                 let (a, b) = (at(&p.end_sites, w, k, s), at(&p.positions, n, k, parent));
                 let got = norm([a[0] - b[0], a[1] - b[1], a[2] - b[2]]);
-                assert!((got - norm(*offset)).abs() <= tol, "{name} frame {f} End Site {s}: {got} vs {}", norm(*offset));
+                assert!(
+                    (got - norm(*offset)).abs() <= tol,
+                    "{name} frame {f} End Site {s}: {got} vs {}",
+                    norm(*offset)
+                );
             }
         }
     }

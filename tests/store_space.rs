@@ -26,7 +26,11 @@ fn folder_bytes(dir: &std::path::Path) -> u64 {
 /// What sled keeps in blob files: the files it never deletes.
 fn blob_bytes(dir: &std::path::Path) -> u64 {
     let blobs = dir.join("blobs");
-    if blobs.is_dir() { folder_bytes(&blobs) } else { 0 }
+    if blobs.is_dir() {
+        folder_bytes(&blobs)
+    } else {
+        0
+    }
 }
 
 #[tokio::test]
@@ -60,12 +64,19 @@ async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
     );
     let bytes = folder_bytes(&dir);
     let blob_bytes = blob_bytes(&dir);
-    println!("40 generations of 4 MiB: data folder {} KiB, of which blobs/ {} KiB", bytes >> 10, blob_bytes >> 10);
+    println!(
+        "40 generations of 4 MiB: data folder {} KiB, of which blobs/ {} KiB",
+        bytes >> 10,
+        blob_bytes >> 10
+    );
     // With 1 MiB chunks the folder held 329 MiB here; with 64 KiB chunks
     // about 42, 24 of them in blob files (32 after 120 generations); with
     // 4 KiB chunks about 34 and no blob file: the current generation and
     // log garbage that sled's segment cleaner has not reclaimed yet.
-    assert_eq!(blob_bytes, 0, "no index chunk, and no tree node holding them, is written as a blob");
+    assert_eq!(
+        blob_bytes, 0,
+        "no index chunk, and no tree node holding them, is written as a blob"
+    );
     assert!(
         bytes < 80 << 20,
         "the data folder holds {} MiB after 40 generations of 4 MiB",
@@ -96,9 +107,14 @@ fn largest_sample_clips(count: usize) -> Vec<NewClip> {
         .take(count)
         .map(|(_, path)| {
             let bytes = std::fs::read(path).expect("read clip");
-            let clip = bvh::parse(&bytes, &bvh::ParseLimits::default()).expect("sample clip parses");
+            let clip =
+                bvh::parse(&bytes, &bvh::ParseLimits::default()).expect("sample clip parses");
             NewClip {
-                name: path.file_name().expect("file name").to_string_lossy().into_owned(),
+                name: path
+                    .file_name()
+                    .expect("file name")
+                    .to_string_lossy()
+                    .into_owned(),
                 sha256: sha2::Sha256::digest(&bytes).into(),
                 bytes: bytes.into(),
                 clip,
@@ -148,8 +164,14 @@ async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_s
             .expect("read")
             .expect("collection");
         for (id, clip) in ids.iter().zip(&clips) {
-            let stored = store.clip_bvh(&rec, *id).expect("read bvh").expect("stored");
-            assert!(stored[..] == clip.bytes[..], "round {round}: clip {id} reads back");
+            let stored = store
+                .clip_bvh(&rec, *id)
+                .expect("read bvh")
+                .expect("stored");
+            assert!(
+                stored[..] == clip.bytes[..],
+                "round {round}: clip {id} reads back"
+            );
         }
         // Half of the rounds delete clip by clip, half the whole collection.
         if round % 2 == 0 {
@@ -157,7 +179,12 @@ async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_s
                 assert!(store.delete_clip("space", id).await.expect("delete clip"));
             }
         } else {
-            assert!(store.delete_collection("space").await.expect("delete collection"));
+            assert!(
+                store
+                    .delete_collection("space")
+                    .await
+                    .expect("delete collection")
+            );
         }
     }
     store.flush_now().expect("flush");
@@ -174,7 +201,10 @@ async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_s
     // but 0.5 of them in blob files; with 64 KiB chunks 78 MiB (62 in
     // blobs, 96 after 60 rounds); with 4 KiB chunks about 30 and no blob
     // file: log segments that sled's cleaner has not reclaimed yet.
-    assert_eq!(blob_bytes, 0, "no clip chunk, and no tree node holding them, is written as a blob");
+    assert_eq!(
+        blob_bytes, 0,
+        "no clip chunk, and no tree node holding them, is written as a blob"
+    );
     assert!(
         bytes < 64 << 20,
         "the data folder holds {} MiB after {ROUNDS} rounds of {} KiB of clips uploaded and deleted",

@@ -24,7 +24,10 @@ impl Rows {
     /// Wraps a row-major buffer of `len / cols` rows.
     pub fn new(data: Vec<f64>, cols: usize) -> Result<Self, ShapeError> {
         if cols == 0 || data.len() % cols != 0 {
-            return Err(ShapeError { len: data.len(), cols });
+            return Err(ShapeError {
+                len: data.len(),
+                cols,
+            });
         }
         Ok(Self { data, cols })
     }
@@ -78,7 +81,11 @@ impl Rows {
 
     /// Appends one row; panics when its length is not `cols()`.
     pub fn push_row(&mut self, row: &[f64]) {
-        assert_eq!(row.len(), self.cols, "row length must equal the column count");
+        assert_eq!(
+            row.len(),
+            self.cols,
+            "row length must equal the column count"
+        );
         self.data.extend_from_slice(row);
     }
 
@@ -88,12 +95,18 @@ impl Rows {
         for &i in indices {
             data.extend_from_slice(self.row(i));
         }
-        Rows { data, cols: self.cols }
+        Rows {
+            data,
+            cols: self.cols,
+        }
     }
 
     /// Rows `start..end` as a new matrix.
     pub fn slice_rows(&self, start: usize, end: usize) -> Rows {
-        Rows { data: self.data[start * self.cols..end * self.cols].to_vec(), cols: self.cols }
+        Rows {
+            data: self.data[start * self.cols..end * self.cols].to_vec(),
+            cols: self.cols,
+        }
     }
 }
 

@@ -838,12 +838,19 @@ mod tests {
         let d = distances_to(&q, &strings, &m).unwrap();
         assert_eq!(d.len(), strings.len());
         for (s, &got) in strings.iter().zip(&d) {
-            assert_eq!(got.to_bits(), weighted_levenshtein(&q, s, &m).unwrap().to_bits());
+            assert_eq!(
+                got.to_bits(),
+                weighted_levenshtein(&q, s, &m).unwrap().to_bits()
+            );
         }
         assert!(distances_to(&q, &[], &m).unwrap().is_empty());
         assert!(matches!(
             distances_to(&q, &[s(&[0, 9])], &m),
-            Err(StringError::SymbolOutOfRange { string: 1, symbol: 9, .. })
+            Err(StringError::SymbolOutOfRange {
+                string: 1,
+                symbol: 9,
+                ..
+            })
         ));
     }
 

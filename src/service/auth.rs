@@ -265,7 +265,9 @@ mod tests {
             let expected = match (method, path) {
                 ("GET", "/healthz" | "/") => Access::Open,
                 ("GET", p) if p.starts_with("/assets/") => Access::Open,
-                ("GET", _) | ("POST", "/collections/{collection}/search" | "/positions") => Access::Read,
+                ("GET", _) | ("POST", "/collections/{collection}/search" | "/positions") => {
+                    Access::Read
+                }
                 _ => Access::Write,
             };
             assert_eq!(classify(&m, path), expected, "{method} {path}");

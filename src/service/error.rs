@@ -40,7 +40,16 @@ impl AppError {
     pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> AppError {
         AppError {
             status,
-            body: ErrorBody { code, message: message.into(), line: None, column: None, joint: None, file: None, field: None, reason: None },
+            body: ErrorBody {
+                code,
+                message: message.into(),
+                line: None,
+                column: None,
+                joint: None,
+                file: None,
+                field: None,
+                reason: None,
+            },
         }
     }
 
@@ -60,7 +69,11 @@ impl AppError {
 
     pub fn internal(context: &str, err: impl std::fmt::Display) -> AppError {
         tracing::error!(%err, context, "internal error");
-        AppError::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", "internal error; the server log has the details")
+        AppError::new(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            "internal",
+            "internal error; the server log has the details",
+        )
     }
 
     pub fn with_file(mut self, file: impl Into<String>) -> AppError {
@@ -95,7 +108,10 @@ impl From<StoreError> for AppError {
             StoreError::SkeletonMismatch { difference, .. } => AppError::new(
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "skeleton_mismatch",
-                format!("the clip's skeleton differs from the collection's at joint {}: {}", difference.joint, difference.reason),
+                format!(
+                    "the clip's skeleton differs from the collection's at joint {}: {}",
+                    difference.joint, difference.reason
+                ),
             )
             .with_joint(difference.joint),
             other => AppError::internal("store", other),
@@ -105,7 +121,11 @@ impl From<StoreError> for AppError {
 
 impl IntoResponse for AppError {
     fn into_response(self) -> Response {
-        (self.status, axum::Json(serde_json::json!({ "error": self.body }))).into_response()
+        (
+            self.status,
+            axum::Json(serde_json::json!({ "error": self.body })),
+        )
+            .into_response()
     }
 }
 

@@ -19,13 +19,17 @@ impl CollectionName {
     pub fn parse(s: &str) -> Result<CollectionName, AppError> {
         let ok_len = !s.is_empty() && s.len() <= Self::MAX_LEN;
         let ok_first = s.bytes().next().is_some_and(|b| b.is_ascii_alphanumeric());
-        let ok_chars = s.bytes().all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'));
+        let ok_chars = s
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'));
         if ok_len && ok_first && ok_chars {
             Ok(CollectionName(s.to_owned()))
         } else {
             let mut e = AppError::bad_request(
                 "invalid_name",
-                format!("collection name {s:?} is not 1-64 ASCII letters, digits, '-', '_' or '.' starting with a letter or digit"),
+                format!(
+                    "collection name {s:?} is not 1-64 ASCII letters, digits, '-', '_' or '.' starting with a letter or digit"
+                ),
             );
             e.body.field = Some("collection".into());
             Err(e)
@@ -43,11 +47,16 @@ pub struct ClipId(pub u64);
 
 impl ClipId {
     pub fn parse(s: &str) -> Result<ClipId, AppError> {
-        let ok = s.len() == 16 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
+        let ok = s.len() == 16
+            && s.bytes()
+                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
         match ok.then(|| u64::from_str_radix(s, 16).ok()).flatten() {
             Some(v) => Ok(ClipId(v)),
             None => {
-                let mut e = AppError::bad_request("invalid_id", format!("clip id {s:?} is not 16 lowercase hex digits"));
+                let mut e = AppError::bad_request(
+                    "invalid_id",
+                    format!("clip id {s:?} is not 16 lowercase hex digits"),
+                );
                 e.body.field = Some("id".into());
                 Err(e)
             }
@@ -71,7 +80,10 @@ async fn raw_params(parts: &mut Parts) -> Result<Vec<(String, String)>, AppError
     let raw = axum::extract::RawPathParams::from_request_parts(parts, &())
         .await
         .map_err(|e| AppError::bad_request("invalid_path", e.body_text()))?;
-    Ok(raw.iter().map(|(k, v)| (k.to_owned(), v.to_owned())).collect())
+    Ok(raw
+        .iter()
+        .map(|(k, v)| (k.to_owned(), v.to_owned()))
+        .collect())
 }
 
 fn param<'a>(params: &'a [(String, String)], name: &str) -> Result<&'a str, AppError> {
@@ -94,7 +106,10 @@ impl<S: Send + Sync> FromRequestParts<S> for ClipPath {
     type Rejection = AppError;
     async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, AppError> {
         let params = raw_params(parts).await?;
-        Ok(ClipPath { collection: CollectionName::parse(param(&params, "collection")?)?, id: ClipId::parse(param(&params, "id")?)? })
+        Ok(ClipPath {
+            collection: CollectionName::parse(param(&params, "collection")?)?,
+            id: ClipId::parse(param(&params, "id")?)?,
+        })
     }
 }
 

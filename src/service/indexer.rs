@@ -45,7 +45,13 @@ pub struct Status {
 
 impl Default for Status {
     fn default() -> Self {
-        Status { state: State::Empty, stage: None, progress: 0.0, last_error: None, builds: 0 }
+        Status {
+            state: State::Empty,
+            stage: None,
+            progress: 0.0,
+            last_error: None,
+            builds: 0,
+        }
     }
 }
 
@@ -83,9 +89,13 @@ fn encode_generation(ids: &[u64], names: &[String], index: &Index) -> Vec<u8> {
 
 fn decode_generation(bytes: &[u8]) -> Result<(Vec<u64>, Vec<String>, Index), String> {
     let n = bytes.get(..8).ok_or("truncated generation")?;
-    let n = usize::try_from(u64::from_le_bytes(n.try_into().map_err(|_| "header")?)).map_err(|_| "header")?;
-    let header = bytes.get(8..8usize.saturating_add(n)).ok_or("truncated generation header")?;
-    let (ids, names): (Vec<u64>, Vec<String>) = serde_json::from_slice(header).map_err(|e| e.to_string())?;
+    let n = usize::try_from(u64::from_le_bytes(n.try_into().map_err(|_| "header")?))
+        .map_err(|_| "header")?;
+    let header = bytes
+        .get(8..8usize.saturating_add(n))
+        .ok_or("truncated generation header")?;
+    let (ids, names): (Vec<u64>, Vec<String>) =
+        serde_json::from_slice(header).map_err(|e| e.to_string())?;
     let index = Index::from_bytes(&bytes[8 + n..]).map_err(|e| e.to_string())?;
     if ids.len() != index.clips() || names.len() != ids.len() {
         return Err("generation header does not match its index".into());
@@ -107,12 +117,22 @@ pub struct Indexer {
 /// What one worker step did.
 #[derive(Debug, PartialEq)]
 pub enum Outcome {
-    Built { collection: String, generation: u64 },
-    Failed { collection: String, error: String },
+    Built {
+        collection: String,
+        generation: u64,
+    },
+    Failed {
+        collection: String,
+        error: String,
+    },
     /// Too few clips to index, or the collection is gone.
-    Skipped { collection: String },
+    Skipped {
+        collection: String,
+    },
     /// Clips changed while they were read: queued again.
-    Requeued { collection: String },
+    Requeued {
+        collection: String,
+    },
 }
 
 impl Indexer {
@@ -137,14 +157,33 @@ impl Indexer {
         for rec in records {
             let mut stale = rec.clips >= index::MIN_CLIPS as u64;
             if let Some(p) = &rec.index {
-                match ix.store.read_generation(&rec).map_err(|e| e.to_string()).and_then(|b| b.ok_or_else(|| "missing".to_owned())).and_then(|b| decode_generation(&b)) {
+                match ix
+                    .store
+                    .read_generation(&rec)
+                    .map_err(|e| e.to_string())
+                    .and_then(|b| b.ok_or_else(|| "missing".to_owned()))
+                    .and_then(|b| decode_generation(&b))
+                {
                     Ok((clip_ids, names, index)) => {
                         stale = p.revision != rec.revision;
-                        let served = Served { generation: p.generation, revision: p.revision, built_at: p.built_at.clone(), build_seconds: p.build_seconds, clip_ids, names, index };
-                        ix.served.write().unwrap_or_else(|e| e.into_inner()).insert(rec.name.clone(), Arc::new(served));
+                        let served = Served {
+                            generation: p.generation,
+                            revision: p.revision,
+                            built_at: p.built_at.clone(),
+                            build_seconds: p.build_seconds,
+                            clip_ids,
+                            names,
+                            index,
+                        };
+                        ix.served
+                            .write()
+                            .unwrap_or_else(|e| e.into_inner())
+                            .insert(rec.name.clone(), Arc::new(served));
                         ix.set_status(&rec.name, |s| s.state = State::Ready);
                     }
-                    Err(e) => tracing::warn!(collection = %rec.name, %e, "stored index does not load; rebuilding"),
+                    Err(e) => {
+                        tracing::warn!(collection = %rec.name, %e, "stored index does not load; rebuilding")
+                    }
                 }
             }
             if stale {
@@ -160,15 +199,27 @@ impl Indexer {
     }
 
     pub fn status(&self, name: &str) -> Status {
-        self.status.lock().unwrap_or_else(|e| e.into_inner()).get(name).cloned().unwrap_or_default()
+        self.status
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(name)
+            .cloned()
+            .unwrap_or_default()
     }
 
     pub fn build_totals(&self) -> BuildTotals {
-        self.totals.lock().unwrap_or_else(|e| e.into_inner()).clone()
+        self.totals
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
     }
 
     pub fn current(&self, name: &str) -> Option<Arc<Served>> {
-        self.served.read().unwrap_or_else(|e| e.into_inner()).get(name).cloned()
+        self.served
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(name)
+            .cloned()
     }
 
     /// Queues a rebuild of `name` (once, however often it is called) and
@@ -191,20 +242,38 @@ impl Indexer {
 
     /// Forgets a deleted collection.
     pub fn forget(&self, name: &str) {
-        self.queue.lock().unwrap_or_else(|e| e.into_inner()).retain(|n| n != name);
-        self.served.write().unwrap_or_else(|e| e.into_inner()).remove(name);
-        self.status.lock().unwrap_or_else(|e| e.into_inner()).remove(name);
+        self.queue
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .retain(|n| n != name);
+        self.served
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(name);
+        self.status
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(name);
     }
 
     /// The worker: waits for work, lets a burst of changes settle, builds.
     pub async fn run(self: Arc<Self>) {
         loop {
-            if self.queue.lock().unwrap_or_else(|e| e.into_inner()).is_empty() {
+            if self
+                .queue
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .is_empty()
+            {
                 self.wake.notified().await;
             }
             // Debounce: wait until no change arrived for `debounce`.
             loop {
-                let since = self.last_change.lock().unwrap_or_else(|e| e.into_inner()).elapsed();
+                let since = self
+                    .last_change
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .elapsed();
                 if since >= self.debounce {
                     break;
                 }
@@ -219,13 +288,21 @@ impl Indexer {
     /// Builds the first queued collection, if any: one step of the worker,
     /// callable from tests.
     pub async fn try_execute_task(self: &Arc<Self>) -> Option<Outcome> {
-        let name = self.queue.lock().unwrap_or_else(|e| e.into_inner()).pop_front()?;
+        let name = self
+            .queue
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop_front()?;
         Some(self.build(&name).await)
     }
 
     async fn build(self: &Arc<Self>, name: &str) -> Outcome {
-        let skipped = Outcome::Skipped { collection: name.to_owned() };
-        let Ok(Some(rec)) = self.store.collection(name) else { return skipped };
+        let skipped = Outcome::Skipped {
+            collection: name.to_owned(),
+        };
+        let Ok(Some(rec)) = self.store.collection(name) else {
+            return skipped;
+        };
         let clips = match self.store.all_clips(&rec) {
             Ok(c) => c,
             Err(e) => return self.fail(name, e.to_string()),
@@ -236,13 +313,19 @@ impl Indexer {
             Ok(Some(after)) if after.revision == rec.revision => {}
             Ok(Some(_)) => {
                 self.mark_stale(name);
-                return Outcome::Requeued { collection: name.to_owned() };
+                return Outcome::Requeued {
+                    collection: name.to_owned(),
+                };
             }
             _ => return skipped,
         }
         if clips.len() < index::MIN_CLIPS {
             self.set_status(name, |s| {
-                s.state = if self.current(name).is_some() { State::Ready } else { State::Empty };
+                s.state = if self.current(name).is_some() {
+                    State::Ready
+                } else {
+                    State::Empty
+                };
             });
             return skipped;
         }
@@ -268,7 +351,9 @@ impl Indexer {
                     s.progress = p;
                 })
             };
-            std::panic::catch_unwind(AssertUnwindSafe(|| index::build(&refs, &settings, &progress)))
+            std::panic::catch_unwind(AssertUnwindSafe(|| {
+                index::build(&refs, &settings, &progress)
+            }))
         })
         .await;
         let index = match built {
@@ -279,16 +364,40 @@ impl Indexer {
         };
         let seconds = started.elapsed().as_secs_f64();
         let bytes = encode_generation(&ids, &names, &index);
-        let pointer = match self.store.write_generation(name, rec.revision, seconds, bytes).await {
+        let pointer = match self
+            .store
+            .write_generation(name, rec.revision, seconds, bytes)
+            .await
+        {
             Ok(Some(p)) => p,
             Ok(None) => return skipped,
             Err(e) => return self.fail(name, e.to_string()),
         };
-        let served = Served { generation: pointer.generation, revision: pointer.revision, built_at: pointer.built_at, build_seconds: seconds, clip_ids: ids, names, index };
-        self.served.write().unwrap_or_else(|e| e.into_inner()).insert(name.to_owned(), Arc::new(served));
-        let queued_again = self.queue.lock().unwrap_or_else(|e| e.into_inner()).iter().any(|n| n == name);
+        let served = Served {
+            generation: pointer.generation,
+            revision: pointer.revision,
+            built_at: pointer.built_at,
+            build_seconds: seconds,
+            clip_ids: ids,
+            names,
+            index,
+        };
+        self.served
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(name.to_owned(), Arc::new(served));
+        let queued_again = self
+            .queue
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .any(|n| n == name);
         self.set_status(name, |s| {
-            s.state = if queued_again { State::Queued } else { State::Ready };
+            s.state = if queued_again {
+                State::Queued
+            } else {
+                State::Ready
+            };
             s.stage = None;
             s.progress = 1.0;
             s.last_error = None;
@@ -299,7 +408,10 @@ impl Indexer {
             t.succeeded += 1;
             t.seconds.observe(seconds);
         }
-        Outcome::Built { collection: name.to_owned(), generation: pointer.generation }
+        Outcome::Built {
+            collection: name.to_owned(),
+            generation: pointer.generation,
+        }
     }
 
     fn fail(&self, name: &str, error: String) -> Outcome {
@@ -310,6 +422,9 @@ impl Indexer {
             s.last_error = Some(error.clone());
         });
         self.totals.lock().unwrap_or_else(|e| e.into_inner()).failed += 1;
-        Outcome::Failed { collection: name.to_owned(), error }
+        Outcome::Failed {
+            collection: name.to_owned(),
+            error,
+        }
     }
 }

@@ -49,7 +49,9 @@ pub struct AppState {
 
 impl AppState {
     pub fn collection(&self, name: &CollectionName) -> Result<CollectionRecord, AppError> {
-        self.store.collection(name.as_str())?.ok_or_else(|| routes::collection_not_found(name))
+        self.store
+            .collection(name.as_str())?
+            .ok_or_else(|| routes::collection_not_found(name))
     }
 }
 
@@ -63,7 +65,10 @@ pub struct RouteTable {
 
 impl RouteTable {
     fn new() -> Self {
-        RouteTable { router: Router::new(), entries: Vec::new() }
+        RouteTable {
+            router: Router::new(),
+            entries: Vec::new(),
+        }
     }
 
     fn add<H, T>(mut self, method: &'static str, path: &'static str, handler: H) -> Self
@@ -96,18 +101,58 @@ pub fn route_table() -> (RouteTable, RouteTable) {
         .add("GET", "/collections", routes::list_collections)
         .add("GET", "/collections/{collection}", routes::get_collection)
         .add("PUT", "/collections/{collection}", routes::put_collection)
-        .add("DELETE", "/collections/{collection}", routes::delete_collection)
+        .add(
+            "DELETE",
+            "/collections/{collection}",
+            routes::delete_collection,
+        )
         .add("GET", "/collections/{collection}/clips", routes::list_clips)
-        .add("GET", "/collections/{collection}/clips/{id}", routes::get_clip)
-        .add("GET", "/collections/{collection}/clips/{id}/bvh", routes::get_clip_bvh)
-        .add("GET", "/collections/{collection}/clips/{id}/positions", playback::clip_positions)
-        .add("DELETE", "/collections/{collection}/clips/{id}", routes::delete_clip)
-        .add("GET", "/collections/{collection}/clips/{id}/similar", search::similar)
-        .add("GET", "/collections/{collection}/index", search::index_status)
-        .add("POST", "/collections/{collection}/index/rebuild", search::rebuild)
-        .add("GET", "/collections/{collection}/index/embedding", search::embedding);
+        .add(
+            "GET",
+            "/collections/{collection}/clips/{id}",
+            routes::get_clip,
+        )
+        .add(
+            "GET",
+            "/collections/{collection}/clips/{id}/bvh",
+            routes::get_clip_bvh,
+        )
+        .add(
+            "GET",
+            "/collections/{collection}/clips/{id}/positions",
+            playback::clip_positions,
+        )
+        .add(
+            "DELETE",
+            "/collections/{collection}/clips/{id}",
+            routes::delete_clip,
+        )
+        .add(
+            "GET",
+            "/collections/{collection}/clips/{id}/similar",
+            search::similar,
+        )
+        .add(
+            "GET",
+            "/collections/{collection}/index",
+            search::index_status,
+        )
+        .add(
+            "POST",
+            "/collections/{collection}/index/rebuild",
+            search::rebuild,
+        )
+        .add(
+            "GET",
+            "/collections/{collection}/index/embedding",
+            search::embedding,
+        );
     let large = RouteTable::new()
-        .add("POST", "/collections/{collection}/clips", routes::upload_clips)
+        .add(
+            "POST",
+            "/collections/{collection}/clips",
+            routes::upload_clips,
+        )
         .add("POST", "/collections/{collection}/search", search::search)
         .add("POST", "/positions", playback::body_positions);
     (small, large)
@@ -122,9 +167,17 @@ pub fn routes() -> Vec<(&'static str, &'static str)> {
 pub fn router(state: AppState) -> Router {
     let config = state.config.clone();
     let (small, large) = route_table();
-    let served: Vec<_> = small.entries.iter().chain(&large.entries).copied().collect();
+    let served: Vec<_> = small
+        .entries
+        .iter()
+        .chain(&large.entries)
+        .copied()
+        .collect();
     let policy = Arc::new(auth::Policy::new(config.keys.clone(), &served));
-    let small = small.router.layer(TimeoutLayer::with_status_code(StatusCode::REQUEST_TIMEOUT, config.request_timeout));
+    let small = small.router.layer(TimeoutLayer::with_status_code(
+        StatusCode::REQUEST_TIMEOUT,
+        config.request_timeout,
+    ));
     let app = small
         .merge(large.router)
         .fallback(unknown_route)
@@ -140,14 +193,22 @@ pub fn router(state: AppState) -> Router {
         Cors::Origins(list) => app.layer(cors_layer(AllowOrigin::list(list.clone()))),
     };
     // Outermost, so CORS answers and every error carry the request id too.
-    app.layer(middleware::from_fn_with_state(state.metrics.clone(), telemetry::track)).with_state(state)
+    app.layer(middleware::from_fn_with_state(
+        state.metrics.clone(),
+        telemetry::track,
+    ))
+    .with_state(state)
 }
 
 fn cors_layer(origin: AllowOrigin) -> CorsLayer {
     CorsLayer::new()
         .allow_origin(origin)
         .allow_methods([Method::GET, Method::PUT, Method::POST, Method::DELETE])
-        .allow_headers([header::CONTENT_TYPE, header::AUTHORIZATION, telemetry::REQUEST_ID])
+        .allow_headers([
+            header::CONTENT_TYPE,
+            header::AUTHORIZATION,
+            telemetry::REQUEST_ID,
+        ])
         .expose_headers([header::LOCATION, telemetry::REQUEST_ID])
 }
 
@@ -156,7 +217,11 @@ async fn unknown_route(uri: axum::http::Uri) -> AppError {
 }
 
 async fn method_not_allowed(method: Method, uri: axum::http::Uri) -> AppError {
-    AppError::new(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", format!("{method} is not allowed on {}", uri.path()))
+    AppError::new(
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+        format!("{method} is not allowed on {}", uri.path()),
+    )
 }
 
 /// Layers below the handlers (body limit, timeouts) answer in plain text;
@@ -173,9 +238,18 @@ async fn json_errors(req: axum::extract::Request, next: Next) -> Response {
         return resp;
     }
     let (code, message) = match status {
-        StatusCode::PAYLOAD_TOO_LARGE => ("payload_too_large", "request body is larger than the server's limit".to_owned()),
-        StatusCode::REQUEST_TIMEOUT => ("timeout", "the request took too long or its body stopped arriving".to_owned()),
-        s => ("http_error", s.canonical_reason().unwrap_or("error").to_owned()),
+        StatusCode::PAYLOAD_TOO_LARGE => (
+            "payload_too_large",
+            "request body is larger than the server's limit".to_owned(),
+        ),
+        StatusCode::REQUEST_TIMEOUT => (
+            "timeout",
+            "the request took too long or its body stopped arriving".to_owned(),
+        ),
+        s => (
+            "http_error",
+            s.canonical_reason().unwrap_or("error").to_owned(),
+        ),
     };
     let mut out = AppError::new(status, code, message).into_response();
     // Keep headers such as `Allow` that the lower layer set.
@@ -197,11 +271,20 @@ pub struct Application {
 #[derive(Debug, thiserror::Error)]
 pub enum StartError {
     #[error("cannot open the data folder {path}: {source}")]
-    Store { path: String, source: crate::store::StoreError },
+    Store {
+        path: String,
+        source: crate::store::StoreError,
+    },
     #[error("cannot listen on {addr}: {source}")]
-    Bind { addr: std::net::SocketAddr, source: std::io::Error },
+    Bind {
+        addr: std::net::SocketAddr,
+        source: std::io::Error,
+    },
     #[error("cannot write the address file {path}: {source}")]
-    AddrFile { path: String, source: std::io::Error },
+    AddrFile {
+        path: String,
+        source: std::io::Error,
+    },
 }
 
 /// Writes `addr` to a sibling temporary file and renames it into place, so
@@ -216,16 +299,35 @@ fn write_addr_file(path: &std::path::Path, addr: std::net::SocketAddr) -> std::i
 
 impl Application {
     pub async fn build(config: Config) -> Result<Application, StartError> {
-        std::fs::create_dir_all(&config.data_dir)
-            .map_err(|e| StartError::Store { path: config.data_dir.display().to_string(), source: crate::store::StoreError::Task(e.to_string()) })?;
-        let store = Store::open(&config.data_dir).map_err(|source| StartError::Store { path: config.data_dir.display().to_string(), source })?;
-        let listener = TcpListener::bind(config.addr).await.map_err(|source| StartError::Bind { addr: config.addr, source })?;
+        std::fs::create_dir_all(&config.data_dir).map_err(|e| StartError::Store {
+            path: config.data_dir.display().to_string(),
+            source: crate::store::StoreError::Task(e.to_string()),
+        })?;
+        let store = Store::open(&config.data_dir).map_err(|source| StartError::Store {
+            path: config.data_dir.display().to_string(),
+            source,
+        })?;
+        let listener = TcpListener::bind(config.addr)
+            .await
+            .map_err(|source| StartError::Bind {
+                addr: config.addr,
+                source,
+            })?;
         auth::announce(&config.keys, listener.local_addr().unwrap_or(config.addr));
         let indexer = indexer::Indexer::start(store.clone(), config.rebuild_debounce);
-        let state = AppState { store, indexer, config: Arc::new(config), parse_limits: ParseLimits::default(), metrics: Arc::default() };
+        let state = AppState {
+            store,
+            indexer,
+            config: Arc::new(config),
+            parse_limits: ParseLimits::default(),
+            metrics: Arc::default(),
+        };
         let app = Application { listener, state };
         if let Some(path) = &app.state.config.addr_file {
-            write_addr_file(path, app.local_addr()).map_err(|source| StartError::AddrFile { path: path.display().to_string(), source })?;
+            write_addr_file(path, app.local_addr()).map_err(|source| StartError::AddrFile {
+                path: path.display().to_string(),
+                source,
+            })?;
         }
         Ok(app)
     }
@@ -245,10 +347,15 @@ impl Application {
     }
 
     /// Serves until `shutdown` resolves, then finishes in-flight requests.
-    pub async fn run_until(self, shutdown: impl std::future::Future<Output = ()> + Send + 'static) -> std::io::Result<()> {
+    pub async fn run_until(
+        self,
+        shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+    ) -> std::io::Result<()> {
         let app = router(self.state.clone());
         let worker = tokio::spawn(self.state.indexer.clone().run());
-        axum::serve(self.listener, app).with_graceful_shutdown(shutdown).await?;
+        axum::serve(self.listener, app)
+            .with_graceful_shutdown(shutdown)
+            .await?;
         // A build in flight is abandoned: its generation was not switched in,
         // and the collection is still stale, so the next start queues it.
         worker.abort();

@@ -24,10 +24,15 @@ pub struct PlaybackParams {
 
 impl PlaybackParams {
     fn fps(&self) -> AppResult<u32> {
-        let Some(raw) = &self.fps else { return Ok(DEFAULT_FPS) };
+        let Some(raw) = &self.fps else {
+            return Ok(DEFAULT_FPS);
+        };
         match raw.trim().parse::<u32>() {
             Ok(v) if (MIN_FPS..=MAX_FPS).contains(&v) => Ok(v),
-            _ => Err(AppError::invalid_parameter("fps", format!("fps must be a whole number from {MIN_FPS} to {MAX_FPS}, got {raw:?}"))),
+            _ => Err(AppError::invalid_parameter(
+                "fps",
+                format!("fps must be a whole number from {MIN_FPS} to {MAX_FPS}, got {raw:?}"),
+            )),
         }
     }
 }
@@ -78,8 +83,16 @@ impl PositionsView {
             stride: p.stride,
             frame_time: p.frame_time,
             frames,
-            positions: Frames { values: p.positions, width: p.joints.len() * 3, frames },
-            end_site_positions: Frames { values: p.end_sites, width: p.end_site_parents.len() * 3, frames },
+            positions: Frames {
+                values: p.positions,
+                width: p.joints.len() * 3,
+                frames,
+            },
+            end_site_positions: Frames {
+                values: p.end_sites,
+                width: p.end_site_parents.len() * 3,
+                frames,
+            },
             joints: p.joints,
             parents: p.parents,
             end_sites: p.end_site_parents,
@@ -90,22 +103,47 @@ impl PositionsView {
 /// Forward kinematics over a long clip is milliseconds of arithmetic: the
 /// blocking pool, like parsing.
 async fn pose(clip: Clip, fps: u32) -> AppResult<Playback> {
-    tokio::task::spawn_blocking(move || playback::playback(&clip, fps)).await.map_err(|e| AppError::internal("playback task", e))
+    tokio::task::spawn_blocking(move || playback::playback(&clip, fps))
+        .await
+        .map_err(|e| AppError::internal("playback task", e))
 }
 
-pub async fn clip_positions(State(state): State<AppState>, path: ClipPath, Query(q): Query<PlaybackParams>) -> AppResult<Json<PositionsView>> {
+pub async fn clip_positions(
+    State(state): State<AppState>,
+    path: ClipPath,
+    Query(q): Query<PlaybackParams>,
+) -> AppResult<Json<PositionsView>> {
     let fps = q.fps()?;
     let rec = state.collection(&path.collection)?;
-    let stored = state.store.clip(&rec, path.id.0)?.ok_or_else(|| super::routes::clip_not_found(&path))?;
+    let stored = state
+        .store
+        .clip(&rec, path.id.0)?
+        .ok_or_else(|| super::routes::clip_not_found(&path))?;
     let posed = pose(stored.clip, fps).await?;
-    Ok(Json(PositionsView::new(Some(stored.meta.id), stored.meta.name, posed)))
+    Ok(Json(PositionsView::new(
+        Some(stored.meta.id),
+        stored.meta.name,
+        posed,
+    )))
 }
 
 /// `POST /positions`: the same for a clip in the body, which is not stored.
-pub async fn body_positions(State(state): State<AppState>, Query(q): Query<PlaybackParams>, req: Request) -> AppResult<Json<PositionsView>> {
+pub async fn body_positions(
+    State(state): State<AppState>,
+    Query(q): Query<PlaybackParams>,
+    req: Request,
+) -> AppResult<Json<PositionsView>> {
     let fps = q.fps()?;
-    let parsed = upload::read_one_clip(req, "a playback request", state.config.max_body_bytes, state.parse_limits.clone()).await?;
+    let parsed = upload::read_one_clip(
+        req,
+        "a playback request",
+        state.config.max_body_bytes,
+        state.parse_limits.clone(),
+    )
+    .await?;
     let posed = pose(parsed.clip, fps).await?;
-    let name = parsed.name.unwrap_or_else(|| upload::content_name(&Sha256::digest(&parsed.bytes).into()));
+    let name = parsed
+        .name
+        .unwrap_or_else(|| upload::content_name(&Sha256::digest(&parsed.bytes).into()));
     Ok(Json(PositionsView::new(None, name, posed)))
 }

@@ -85,7 +85,9 @@ impl From<&CollectionRecord> for CollectionView {
                 names: s.joints.iter().map(|j| j.name.clone()).collect(),
                 fingerprint: s.fingerprint.clone(),
             }),
-            settings: IndexSettings::from_json(&r.settings).map(|s| s.to_json()).unwrap_or_else(|_| r.settings.clone()),
+            settings: IndexSettings::from_json(&r.settings)
+                .map(|s| s.to_json())
+                .unwrap_or_else(|_| r.settings.clone()),
         }
     }
 }
@@ -102,23 +104,34 @@ pub async fn list_collections(State(state): State<AppState>) -> AppResult<Json<s
     Ok(Json(serde_json::json!({ "collections": views })))
 }
 
-pub async fn get_collection(State(state): State<AppState>, name: CollectionName) -> AppResult<Json<CollectionView>> {
+pub async fn get_collection(
+    State(state): State<AppState>,
+    name: CollectionName,
+) -> AppResult<Json<CollectionView>> {
     let rec = state.collection(&name)?;
     Ok(Json(CollectionView::from(&rec)))
 }
 
-pub async fn put_collection(State(state): State<AppState>, name: CollectionName, WholeBody(body): WholeBody) -> AppResult<Response> {
+pub async fn put_collection(
+    State(state): State<AppState>,
+    name: CollectionName,
+    WholeBody(body): WholeBody,
+) -> AppResult<Response> {
     let settings = if body.iter().all(u8::is_ascii_whitespace) {
         None
     } else {
         let v: serde_json::Value = serde_json::from_slice(&body).map_err(|e| {
-            let mut err = AppError::bad_request("invalid_json", format!("settings are not valid JSON: {e}"));
+            let mut err =
+                AppError::bad_request("invalid_json", format!("settings are not valid JSON: {e}"));
             err.body.line = Some(e.line());
             err.body.column = Some(e.column());
             err
         })?;
         if !v.is_object() {
-            return Err(AppError::bad_request("invalid_settings", "settings must be a JSON object"));
+            return Err(AppError::bad_request(
+                "invalid_settings",
+                "settings must be a JSON object",
+            ));
         }
         // Validate now (400 naming the field), store what the client sent:
         // the overrides of a preset, so a later default still reaches the
@@ -135,11 +148,18 @@ pub async fn put_collection(State(state): State<AppState>, name: CollectionName,
     if changed && rec.clips > 0 {
         state.indexer.mark_stale(name.as_str());
     }
-    let status = if created { StatusCode::CREATED } else { StatusCode::OK };
+    let status = if created {
+        StatusCode::CREATED
+    } else {
+        StatusCode::OK
+    };
     Ok((status, Json(CollectionView::from(&rec))).into_response())
 }
 
-pub async fn delete_collection(State(state): State<AppState>, name: CollectionName) -> AppResult<StatusCode> {
+pub async fn delete_collection(
+    State(state): State<AppState>,
+    name: CollectionName,
+) -> AppResult<StatusCode> {
     if state.store.delete_collection(name.as_str()).await? {
         state.indexer.forget(name.as_str());
         Ok(StatusCode::NO_CONTENT)
@@ -154,26 +174,55 @@ pub struct UploadQuery {
     name: Option<String>,
 }
 
-pub async fn upload_clips(State(state): State<AppState>, name: CollectionName, Query(q): Query<UploadQuery>, req: Request) -> AppResult<Response> {
-    let (kind, files) = upload::read_upload(req, q.name.as_deref(), state.config.max_body_bytes).await?;
+pub async fn upload_clips(
+    State(state): State<AppState>,
+    name: CollectionName,
+    Query(q): Query<UploadQuery>,
+    req: Request,
+) -> AppResult<Response> {
+    let (kind, files) =
+        upload::read_upload(req, q.name.as_deref(), state.config.max_body_bytes).await?;
     let parsed = upload::parse_files(files, state.parse_limits.clone()).await?;
     let names: Vec<String> = parsed.iter().map(|p| p.name.clone()).collect();
-    let new: Vec<NewClip> = parsed.into_iter().map(|p| NewClip { name: p.name, bytes: p.bytes, clip: p.clip, sha256: p.sha256 }).collect();
-    let inserted = state.store.insert_clips(name.as_str(), new).await.map_err(|e| match e {
-        crate::store::StoreError::SkeletonMismatch { index, .. } => {
-            let file = names.get(index).cloned().unwrap_or_default();
-            AppError::from(e).with_file(file)
-        }
-        other => AppError::from(other),
-    })?;
+    let new: Vec<NewClip> = parsed
+        .into_iter()
+        .map(|p| NewClip {
+            name: p.name,
+            bytes: p.bytes,
+            clip: p.clip,
+            sha256: p.sha256,
+        })
+        .collect();
+    let inserted = state
+        .store
+        .insert_clips(name.as_str(), new)
+        .await
+        .map_err(|e| match e {
+            crate::store::StoreError::SkeletonMismatch { index, .. } => {
+                let file = names.get(index).cloned().unwrap_or_default();
+                AppError::from(e).with_file(file)
+            }
+            other => AppError::from(other),
+        })?;
     let any_created = inserted.iter().any(|i| matches!(i, Inserted::Created(_)));
     if any_created {
         state.indexer.mark_stale(name.as_str());
     }
-    let status = if any_created { StatusCode::CREATED } else { StatusCode::OK };
+    let status = if any_created {
+        StatusCode::CREATED
+    } else {
+        StatusCode::OK
+    };
     let views: Vec<UploadedClip> = inserted
         .iter()
-        .map(|i| UploadedClip { clip: ClipView::from(i.meta()), status: if matches!(i, Inserted::Created(_)) { "created" } else { "existing" } })
+        .map(|i| UploadedClip {
+            clip: ClipView::from(i.meta()),
+            status: if matches!(i, Inserted::Created(_)) {
+                "created"
+            } else {
+                "existing"
+            },
+        })
         .collect();
     let body = match (kind, views.len()) {
         (UploadKind::Raw, 1) => serde_json::to_value(&views[0]),
@@ -182,7 +231,11 @@ pub async fn upload_clips(State(state): State<AppState>, name: CollectionName, Q
     .map_err(|e| AppError::internal("serialise", e))?;
     let mut resp = (status, Json(body)).into_response();
     if let (UploadKind::Raw, Some(first)) = (kind, inserted.first()) {
-        let location = format!("/collections/{}/clips/{}", name.as_str(), ClipId::render(first.meta().id));
+        let location = format!(
+            "/collections/{}/clips/{}",
+            name.as_str(),
+            ClipId::render(first.meta().id)
+        );
         if let Ok(v) = header::HeaderValue::from_str(&location) {
             resp.headers_mut().insert(header::LOCATION, v);
         }
@@ -202,43 +255,80 @@ pub struct Page {
 pub const DEFAULT_PAGE: usize = 50;
 pub const MAX_PAGE: usize = 1000;
 
-pub async fn list_clips(State(state): State<AppState>, name: CollectionName, Query(page): Query<Page>) -> AppResult<Json<serde_json::Value>> {
+pub async fn list_clips(
+    State(state): State<AppState>,
+    name: CollectionName,
+    Query(page): Query<Page>,
+) -> AppResult<Json<serde_json::Value>> {
     let limit = page.limit.unwrap_or(DEFAULT_PAGE);
     if limit == 0 || limit > MAX_PAGE {
-        return Err(AppError::invalid_parameter("limit", format!("limit must be between 1 and {MAX_PAGE}")));
+        return Err(AppError::invalid_parameter(
+            "limit",
+            format!("limit must be between 1 and {MAX_PAGE}"),
+        ));
     }
     let offset = page.offset.unwrap_or(0);
     let rec = state.collection(&name)?;
-    let (clips, total) = match page.name.as_deref().map(str::trim).filter(|n| !n.is_empty()) {
+    let (clips, total) = match page
+        .name
+        .as_deref()
+        .map(str::trim)
+        .filter(|n| !n.is_empty())
+    {
         None => (state.store.list_clips(&rec, limit, offset)?, rec.clips),
         Some(needle) => state.store.find_clips(&rec, needle, limit, offset)?,
     };
     let views: Vec<ClipView> = clips.iter().map(ClipView::from).collect();
-    Ok(Json(serde_json::json!({ "clips": views, "total": total, "limit": limit, "offset": offset })))
+    Ok(Json(
+        serde_json::json!({ "clips": views, "total": total, "limit": limit, "offset": offset }),
+    ))
 }
 
 pub async fn get_clip(State(state): State<AppState>, path: ClipPath) -> AppResult<Json<ClipView>> {
     let rec = state.collection(&path.collection)?;
-    let meta = state.store.clip_meta(&rec, path.id.0)?.ok_or_else(|| clip_not_found(&path))?;
+    let meta = state
+        .store
+        .clip_meta(&rec, path.id.0)?
+        .ok_or_else(|| clip_not_found(&path))?;
     Ok(Json(ClipView::from(&meta)))
 }
 
 pub async fn get_clip_bvh(State(state): State<AppState>, path: ClipPath) -> AppResult<Response> {
     let rec = state.collection(&path.collection)?;
-    let meta = state.store.clip_meta(&rec, path.id.0)?.ok_or_else(|| clip_not_found(&path))?;
-    let bytes = state.store.clip_bvh(&rec, path.id.0)?.ok_or_else(|| clip_not_found(&path))?;
+    let meta = state
+        .store
+        .clip_meta(&rec, path.id.0)?
+        .ok_or_else(|| clip_not_found(&path))?;
+    let bytes = state
+        .store
+        .clip_bvh(&rec, path.id.0)?
+        .ok_or_else(|| clip_not_found(&path))?;
     let file = meta.name.replace(['"', '\\'], "_");
-    let file = if file.to_ascii_lowercase().ends_with(".bvh") { file } else { format!("{file}.bvh") };
-    let disposition = format!("attachment; filename=\"{}\"", file.replace(|c: char| !c.is_ascii() || c.is_ascii_control(), "_"));
+    let file = if file.to_ascii_lowercase().ends_with(".bvh") {
+        file
+    } else {
+        format!("{file}.bvh")
+    };
+    let disposition = format!(
+        "attachment; filename=\"{}\"",
+        file.replace(|c: char| !c.is_ascii() || c.is_ascii_control(), "_")
+    );
     Ok((
-        [(header::CONTENT_TYPE, "application/octet-stream".to_owned()), (header::CONTENT_DISPOSITION, disposition)],
+        [
+            (header::CONTENT_TYPE, "application/octet-stream".to_owned()),
+            (header::CONTENT_DISPOSITION, disposition),
+        ],
         Body::from(bytes),
     )
         .into_response())
 }
 
 pub async fn delete_clip(State(state): State<AppState>, path: ClipPath) -> AppResult<StatusCode> {
-    if state.store.delete_clip(path.collection.as_str(), path.id.0).await? {
+    if state
+        .store
+        .delete_clip(path.collection.as_str(), path.id.0)
+        .await?
+    {
         state.indexer.mark_stale(path.collection.as_str());
         Ok(StatusCode::NO_CONTENT)
     } else {
@@ -247,12 +337,19 @@ pub async fn delete_clip(State(state): State<AppState>, path: ClipPath) -> AppRe
 }
 
 pub fn collection_not_found(name: &CollectionName) -> AppError {
-    AppError::not_found("collection_not_found", format!("no collection named {:?}", name.as_str()))
+    AppError::not_found(
+        "collection_not_found",
+        format!("no collection named {:?}", name.as_str()),
+    )
 }
 
 pub fn clip_not_found(path: &ClipPath) -> AppError {
     AppError::not_found(
         "clip_not_found",
-        format!("no clip {} in collection {:?}", ClipId::render(path.id.0), path.collection.as_str()),
+        format!(
+            "no clip {} in collection {:?}",
+            ClipId::render(path.id.0),
+            path.collection.as_str()
+        ),
     )
 }

@@ -41,16 +41,31 @@ impl SearchParams {
     fn check(&self) -> AppResult<Checked> {
         let limit = self.limit.unwrap_or(10);
         if limit == 0 || limit > MAX_SETS {
-            return Err(AppError::invalid_parameter("limit", format!("limit must be between 1 and {MAX_SETS}")));
+            return Err(AppError::invalid_parameter(
+                "limit",
+                format!("limit must be between 1 and {MAX_SETS}"),
+            ));
         }
         let members = self.members.unwrap_or(10);
         if members == 0 || members > MAX_MEMBERS {
-            return Err(AppError::invalid_parameter("members", format!("members must be between 1 and {MAX_MEMBERS}")));
+            return Err(AppError::invalid_parameter(
+                "members",
+                format!("members must be between 1 and {MAX_MEMBERS}"),
+            ));
         }
         if self.min_score.is_some_and(|m| !m.is_finite()) {
-            return Err(AppError::invalid_parameter("min_score", "min_score must be a finite number"));
+            return Err(AppError::invalid_parameter(
+                "min_score",
+                "min_score must be a finite number",
+            ));
         }
-        Ok(Checked { limit, offset: self.offset.unwrap_or(0), members, min_score: self.min_score, path: self.path.unwrap_or(false) })
+        Ok(Checked {
+            limit,
+            offset: self.offset.unwrap_or(0),
+            members,
+            min_score: self.min_score,
+            path: self.path.unwrap_or(false),
+        })
     }
 }
 
@@ -58,20 +73,40 @@ impl SearchParams {
 fn served(state: &AppState, name: &CollectionName) -> AppResult<std::sync::Arc<Served>> {
     state.indexer.current(name.as_str()).ok_or_else(|| {
         let s = state.indexer.status(name.as_str());
-        let state_name = serde_json::to_value(s.state).ok().and_then(|v| v.as_str().map(str::to_owned)).unwrap_or_default();
-        AppError::new(StatusCode::CONFLICT, "index_not_ready", format!("collection {:?} has no ready index (state {state_name})", name.as_str()))
+        let state_name = serde_json::to_value(s.state)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_owned))
+            .unwrap_or_default();
+        AppError::new(
+            StatusCode::CONFLICT,
+            "index_not_ready",
+            format!(
+                "collection {:?} has no ready index (state {state_name})",
+                name.as_str()
+            ),
+        )
     })
 }
 
 fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
-    let Some(s) = &rec.skeleton else { return Ok(()) };
+    let Some(s) = &rec.skeleton else {
+        return Ok(());
+    };
     if s.fingerprint == clip.skeleton.fingerprint() {
         return Ok(());
     }
     let theirs = s.to_skeleton()?;
     let diff = theirs.first_difference(&clip.skeleton);
-    let (joint, reason) = diff.map_or_else(|| (String::new(), "skeleton fingerprints differ".to_owned()), |d| (d.joint, d.reason));
-    Err(AppError::new(StatusCode::UNPROCESSABLE_ENTITY, "skeleton_mismatch", format!("the query's skeleton differs from the collection's at joint {joint}: {reason}")).with_joint(joint))
+    let (joint, reason) = diff.map_or_else(
+        || (String::new(), "skeleton fingerprints differ".to_owned()),
+        |d| (d.joint, d.reason),
+    );
+    Err(AppError::new(
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "skeleton_mismatch",
+        format!("the query's skeleton differs from the collection's at joint {joint}: {reason}"),
+    )
+    .with_joint(joint))
 }
 
 /// The search answer (see `openapi.yaml`, `SearchAnswer`). Typed and
@@ -124,7 +159,14 @@ struct ClipView<'a> {
 }
 
 /// Runs the query on the blocking pool and shapes the answer.
-async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc<Served>, clip: Clip, exclude: Option<u64>, p: Checked) -> AppResult<Response> {
+async fn answer(
+    state: &AppState,
+    rec: &CollectionRecord,
+    served: std::sync::Arc<Served>,
+    clip: Clip,
+    exclude: Option<u64>,
+    p: Checked,
+) -> AppResult<Response> {
     let s = served.clone();
     let result = tokio::task::spawn_blocking(move || {
         let skip = exclude.and_then(|id| s.clip_ids.iter().position(|&c| c == id));
@@ -132,12 +174,28 @@ async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc
     })
     .await
     .map_err(|e| AppError::internal("query task", e))?
-    .map_err(|e| AppError::new(StatusCode::UNPROCESSABLE_ENTITY, "query_failed", e.to_string()))?;
+    .map_err(|e| {
+        AppError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "query_failed",
+            e.to_string(),
+        )
+    })?;
     // Clips deleted since the build are left out of the answer. Every
     // change bumps the revision, so an unchanged collection needs no lookups.
     let unchanged = rec.revision == served.revision;
-    let alive = |i: usize| unchanged || state.store.clip_exists(rec, served.clip_ids[i]).unwrap_or(false);
-    let member = |c: usize, distance: f64| MemberView { id: ClipId::render(served.clip_ids[c]), name: &served.names[c], distance };
+    let alive = |i: usize| {
+        unchanged
+            || state
+                .store
+                .clip_exists(rec, served.clip_ids[i])
+                .unwrap_or(false)
+    };
+    let member = |c: usize, distance: f64| MemberView {
+        id: ClipId::render(served.clip_ids[c]),
+        name: &served.names[c],
+        distance,
+    };
     let sets = result
         .sets
         .iter()
@@ -150,7 +208,13 @@ async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc
             rank: p.offset + rank + 1,
             score: hit.score,
             size: hit.members.len(),
-            members: hit.members.iter().filter(|(c, _)| alive(*c)).take(p.members).map(|&(c, d)| member(c, d)).collect(),
+            members: hit
+                .members
+                .iter()
+                .filter(|(c, _)| alive(*c))
+                .take(p.members)
+                .map(|&(c, d)| member(c, d))
+                .collect(),
         })
         .collect();
     let clips = result
@@ -173,34 +237,66 @@ async fn answer(state: &AppState, rec: &CollectionRecord, served: std::sync::Arc
         path: p.path.then(|| result.coords.iter().collect()),
         path_stride: p.path.then_some(result.stride),
     };
-    Ok(Json(SearchAnswer { generation: served.generation, query, sets, clips }).into_response())
+    Ok(Json(SearchAnswer {
+        generation: served.generation,
+        query,
+        sets,
+        clips,
+    })
+    .into_response())
 }
 
-pub async fn search(State(state): State<AppState>, name: CollectionName, Query(q): Query<SearchParams>, req: Request) -> AppResult<Response> {
+pub async fn search(
+    State(state): State<AppState>,
+    name: CollectionName,
+    Query(q): Query<SearchParams>,
+    req: Request,
+) -> AppResult<Response> {
     let p = q.check()?;
     let rec = state.collection(&name)?;
-    let parsed = upload::read_one_clip(req, "a search", state.config.max_body_bytes, state.parse_limits.clone()).await?;
+    let parsed = upload::read_one_clip(
+        req,
+        "a search",
+        state.config.max_body_bytes,
+        state.parse_limits.clone(),
+    )
+    .await?;
     check_skeleton(&rec, &parsed.clip)?;
     let served = served(&state, &name)?;
     answer(&state, &rec, served, parsed.clip, None, p).await
 }
 
-pub async fn similar(State(state): State<AppState>, path: ClipPath, Query(q): Query<SearchParams>) -> AppResult<Response> {
+pub async fn similar(
+    State(state): State<AppState>,
+    path: ClipPath,
+    Query(q): Query<SearchParams>,
+) -> AppResult<Response> {
     let p = q.check()?;
     let rec = state.collection(&path.collection)?;
-    let stored = state
-        .store
-        .clip(&rec, path.id.0)?
-        .ok_or_else(|| AppError::not_found("clip_not_found", format!("no clip {} in collection {:?}", ClipId::render(path.id.0), path.collection.as_str())))?;
+    let stored = state.store.clip(&rec, path.id.0)?.ok_or_else(|| {
+        AppError::not_found(
+            "clip_not_found",
+            format!(
+                "no clip {} in collection {:?}",
+                ClipId::render(path.id.0),
+                path.collection.as_str()
+            ),
+        )
+    })?;
     let served = served(&state, &path.collection)?;
     answer(&state, &rec, served, stored.clip, Some(path.id.0), p).await
 }
 
-pub async fn index_status(State(state): State<AppState>, name: CollectionName) -> AppResult<Json<serde_json::Value>> {
+pub async fn index_status(
+    State(state): State<AppState>,
+    name: CollectionName,
+) -> AppResult<Json<serde_json::Value>> {
     let rec = state.collection(&name)?;
     let status = state.indexer.status(name.as_str());
     let served = state.indexer.current(name.as_str());
-    let stale = served.as_ref().map_or(rec.clips > 0, |s| s.revision != rec.revision);
+    let stale = served
+        .as_ref()
+        .map_or(rec.clips > 0, |s| s.revision != rec.revision);
     let stats = served.as_ref().map(|s| s.index.stats().clone());
     Ok(Json(serde_json::json!({
         "state": status.state,
@@ -220,10 +316,16 @@ pub async fn index_status(State(state): State<AppState>, name: CollectionName) -
     })))
 }
 
-pub async fn rebuild(State(state): State<AppState>, name: CollectionName) -> AppResult<(StatusCode, Json<serde_json::Value>)> {
+pub async fn rebuild(
+    State(state): State<AppState>,
+    name: CollectionName,
+) -> AppResult<(StatusCode, Json<serde_json::Value>)> {
     state.collection(&name)?;
     state.indexer.mark_stale(name.as_str());
-    Ok((StatusCode::ACCEPTED, Json(serde_json::json!({"state": state.indexer.status(name.as_str()).state}))))
+    Ok((
+        StatusCode::ACCEPTED,
+        Json(serde_json::json!({"state": state.indexer.status(name.as_str()).state})),
+    ))
 }
 
 #[derive(Deserialize)]
@@ -234,10 +336,17 @@ pub struct EmbeddingParams {
 
 pub const MAX_SAMPLE: usize = 20_000;
 
-pub async fn embedding(State(state): State<AppState>, name: CollectionName, Query(q): Query<EmbeddingParams>) -> AppResult<Json<serde_json::Value>> {
+pub async fn embedding(
+    State(state): State<AppState>,
+    name: CollectionName,
+    Query(q): Query<EmbeddingParams>,
+) -> AppResult<Json<serde_json::Value>> {
     let sample = q.sample.unwrap_or(2000);
     if sample == 0 || sample > MAX_SAMPLE {
-        return Err(AppError::invalid_parameter("sample", format!("sample must be between 1 and {MAX_SAMPLE}")));
+        return Err(AppError::invalid_parameter(
+            "sample",
+            format!("sample must be between 1 and {MAX_SAMPLE}"),
+        ));
     }
     state.collection(&name)?;
     let served = served(&state, &name)?;
@@ -254,5 +363,7 @@ pub async fn embedding(State(state): State<AppState>, name: CollectionName, Quer
             serde_json::json!({"x": c.first(), "y": c.get(1), "coords": c, "cluster": ix.frame_cluster(r), "clip": ClipId::render(served.clip_ids[clip])})
         })
         .collect();
-    Ok(Json(serde_json::json!({"generation": served.generation, "dims": ix.dims(), "points": points})))
+    Ok(Json(
+        serde_json::json!({"generation": served.generation, "dims": ix.dims(), "points": points}),
+    ))
 }

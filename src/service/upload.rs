@@ -35,8 +35,13 @@ pub enum UploadKind {
 
 /// Content types accepted as a raw BVH body. curl's `--data-binary` without
 /// `-H` sends `application/x-www-form-urlencoded`, so that is accepted too.
-const RAW_TYPES: &[&str] =
-    &["application/octet-stream", "text/plain", "application/x-bvh", "text/x-bvh", "application/x-www-form-urlencoded"];
+const RAW_TYPES: &[&str] = &[
+    "application/octet-stream",
+    "text/plain",
+    "application/x-bvh",
+    "text/x-bvh",
+    "application/x-www-form-urlencoded",
+];
 
 pub const MAX_NAME_LEN: usize = 255;
 
@@ -45,29 +50,61 @@ pub const MAX_NAME_LEN: usize = 255;
 pub fn clip_name(raw: &str, field: &str) -> Result<String, AppError> {
     let base = raw.rsplit(['/', '\\']).next().unwrap_or(raw).trim();
     if base.is_empty() || base == "." || base == ".." {
-        return Err(AppError::invalid_parameter(field, format!("clip name {raw:?} is empty")));
+        return Err(AppError::invalid_parameter(
+            field,
+            format!("clip name {raw:?} is empty"),
+        ));
     }
     if base.len() > MAX_NAME_LEN {
-        return Err(AppError::invalid_parameter(field, format!("clip name is {} bytes long; the limit is {MAX_NAME_LEN}", base.len())));
+        return Err(AppError::invalid_parameter(
+            field,
+            format!(
+                "clip name is {} bytes long; the limit is {MAX_NAME_LEN}",
+                base.len()
+            ),
+        ));
     }
     if base.chars().any(char::is_control) {
-        return Err(AppError::invalid_parameter(field, "clip name contains control characters"));
+        return Err(AppError::invalid_parameter(
+            field,
+            "clip name contains control characters",
+        ));
     }
     Ok(base.to_owned())
 }
 
 /// Reads the files of an upload. `name` (the query parameter) names a raw
 /// upload, or the single file of a multipart one.
-pub async fn read_upload(req: Request, name: Option<&str>, limit: usize) -> Result<(UploadKind, Vec<UploadFile>), AppError> {
-    let content_type = req.headers().get(header::CONTENT_TYPE).and_then(|v| v.to_str().ok()).unwrap_or("").to_owned();
-    let mime = content_type.split(';').next().unwrap_or("").trim().to_ascii_lowercase();
+pub async fn read_upload(
+    req: Request,
+    name: Option<&str>,
+    limit: usize,
+) -> Result<(UploadKind, Vec<UploadFile>), AppError> {
+    let content_type = req
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_owned();
+    let mime = content_type
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
     body::check_declared_length(req.headers(), limit)?;
     if mime == "multipart/form-data" {
         let files = read_multipart(req, limit).await?;
         let files = match (name, files.len()) {
             (Some(n), 1) => {
                 let n = clip_name(n, "name")?;
-                files.into_iter().map(|f| UploadFile { name: Some(n.clone()), bytes: f.bytes }).collect()
+                files
+                    .into_iter()
+                    .map(|f| UploadFile {
+                        name: Some(n.clone()),
+                        bytes: f.bytes,
+                    })
+                    .collect()
             }
             _ => files,
         };
@@ -77,18 +114,24 @@ pub async fn read_upload(req: Request, name: Option<&str>, limit: usize) -> Resu
         return Err(AppError::new(
             StatusCode::UNSUPPORTED_MEDIA_TYPE,
             "unsupported_media_type",
-            format!("content type {mime:?} is not accepted: send the BVH file as application/octet-stream or as multipart/form-data"),
+            format!(
+                "content type {mime:?} is not accepted: send the BVH file as application/octet-stream or as multipart/form-data"
+            ),
         ));
     }
-    let bytes = Bytes::from_request(req, &())
-        .await
-        .map_err(|e| body::read_error(&e, e.status(), limit, || AppError::bad_request("invalid_body", e.body_text())))?;
+    let bytes = Bytes::from_request(req, &()).await.map_err(|e| {
+        body::read_error(&e, e.status(), limit, || {
+            AppError::bad_request("invalid_body", e.body_text())
+        })
+    })?;
     let name = name.map(|n| clip_name(n, "name")).transpose()?;
     Ok((UploadKind::Raw, vec![UploadFile { name, bytes }]))
 }
 
 async fn read_multipart(req: Request, limit: usize) -> Result<Vec<UploadFile>, AppError> {
-    let mut mp = Multipart::from_request(req, &()).await.map_err(|e| AppError::bad_request("invalid_multipart", e.body_text()))?;
+    let mut mp = Multipart::from_request(req, &())
+        .await
+        .map_err(|e| AppError::bad_request("invalid_multipart", e.body_text()))?;
     let mut files = Vec::new();
     loop {
         let field = match mp.next_field().await {
@@ -102,21 +145,32 @@ async fn read_multipart(req: Request, limit: usize) -> Result<Vec<UploadFile>, A
             continue;
         }
         let index = files.len() + 1;
-        let bytes = field.bytes().await.map_err(|e| multipart_error(&e, limit))?;
+        let bytes = field
+            .bytes()
+            .await
+            .map_err(|e| multipart_error(&e, limit))?;
         let name = match file_name {
             Some(f) => clip_name(&f, "filename").map_err(|e| e.with_file(f.clone()))?,
             None => format!("file-{index}"),
         };
-        files.push(UploadFile { name: Some(name), bytes });
+        files.push(UploadFile {
+            name: Some(name),
+            bytes,
+        });
     }
     if files.is_empty() {
-        return Err(AppError::bad_request("invalid_multipart", "the multipart body holds no file field (send files as -F file=@clip.bvh)"));
+        return Err(AppError::bad_request(
+            "invalid_multipart",
+            "the multipart body holds no file field (send files as -F file=@clip.bvh)",
+        ));
     }
     Ok(files)
 }
 
 fn multipart_error(e: &MultipartError, limit: usize) -> AppError {
-    body::read_error(e, e.status(), limit, || AppError::bad_request("invalid_multipart", e.body_text()))
+    body::read_error(e, e.status(), limit, || {
+        AppError::bad_request("invalid_multipart", e.body_text())
+    })
 }
 
 /// A clip sent with a request that does not store it (a search, a
@@ -129,12 +183,22 @@ pub struct OneClip {
 
 /// Reads and parses a body that must hold exactly one clip (a search or a
 /// playback query); `what` names the request in the error.
-pub async fn read_one_clip(req: Request, what: &str, max_body_bytes: usize, limits: ParseLimits) -> Result<OneClip, AppError> {
+pub async fn read_one_clip(
+    req: Request,
+    what: &str,
+    max_body_bytes: usize,
+    limits: ParseLimits,
+) -> Result<OneClip, AppError> {
     let (_, mut files) = read_upload(req, None, max_body_bytes).await?;
     if files.len() != 1 {
-        return Err(AppError::bad_request("invalid_body", format!("{what} takes one clip, got {}", files.len())));
+        return Err(AppError::bad_request(
+            "invalid_body",
+            format!("{what} takes one clip, got {}", files.len()),
+        ));
     }
-    let UploadFile { name, bytes } = files.pop().ok_or_else(|| AppError::internal("read body", "one file counted, none there"))?;
+    let UploadFile { name, bytes } = files
+        .pop()
+        .ok_or_else(|| AppError::internal("read body", "one file counted, none there"))?;
     tokio::task::spawn_blocking(move || {
         let clip = parse_file(&bytes, &limits, name.as_deref())?;
         Ok(OneClip { name, bytes, clip })
@@ -163,7 +227,10 @@ pub struct ParsedFile {
 }
 
 /// Parses every file on the blocking pool; the first failure names its file.
-pub async fn parse_files(files: Vec<UploadFile>, limits: ParseLimits) -> Result<Vec<ParsedFile>, AppError> {
+pub async fn parse_files(
+    files: Vec<UploadFile>,
+    limits: ParseLimits,
+) -> Result<Vec<ParsedFile>, AppError> {
     tokio::task::spawn_blocking(move || {
         files
             .into_iter()
@@ -171,7 +238,12 @@ pub async fn parse_files(files: Vec<UploadFile>, limits: ParseLimits) -> Result<
                 let sha256: [u8; 32] = Sha256::digest(&f.bytes).into();
                 let name = f.name.unwrap_or_else(|| content_name(&sha256));
                 let clip = parse_file(&f.bytes, &limits, Some(&name))?;
-                Ok(ParsedFile { name, bytes: f.bytes, clip, sha256 })
+                Ok(ParsedFile {
+                    name,
+                    bytes: f.bytes,
+                    clip,
+                    sha256,
+                })
             })
             .collect()
     })

@@ -29,7 +29,11 @@ struct Asset {
 
 macro_rules! asset {
     ($name:literal, $type:expr) => {
-        Asset { name: $name, content_type: $type, body: include_bytes!(concat!("../../web/", $name)) }
+        Asset {
+            name: $name,
+            content_type: $type,
+            body: include_bytes!(concat!("../../web/", $name)),
+        }
     };
 }
 
@@ -65,10 +69,17 @@ fn site() -> &'static Site {
         let hashes: Vec<String> = ASSETS.iter().map(|a| short_hash(a.body)).collect();
         let mut index = INDEX_HTML.to_owned();
         for (a, h) in ASSETS.iter().zip(&hashes) {
-            index = index.replace(&format!("\"assets/{}\"", a.name), &format!("\"assets/{}?v={h}\"", a.name));
+            index = index.replace(
+                &format!("\"assets/{}\"", a.name),
+                &format!("\"assets/{}?v={h}\"", a.name),
+            );
         }
         let index_etag = format!("W/\"{}\"", short_hash(index.as_bytes()));
-        Site { index, index_etag, hashes }
+        Site {
+            index,
+            index_etag,
+            hashes,
+        }
     })
 }
 
@@ -77,12 +88,27 @@ const FOREVER: &str = "public, max-age=31536000, immutable";
 
 /// The body, or 304 when the client holds this version already. ETags are
 /// weak: the compression layer may send the same version gzipped.
-fn respond(request: &HeaderMap, etag: &str, cache: &'static str, content_type: &'static str, body: Body) -> Response {
+fn respond(
+    request: &HeaderMap,
+    etag: &str,
+    cache: &'static str,
+    content_type: &'static str,
+    body: Body,
+) -> Response {
     let matches = request
         .get(header::IF_NONE_MATCH)
         .and_then(|v| v.to_str().ok())
-        .is_some_and(|v| v.split(',').any(|t| t.trim().trim_start_matches("W/") == etag.trim_start_matches("W/") || t.trim() == "*"));
-    let mut resp = if matches { StatusCode::NOT_MODIFIED.into_response() } else { (StatusCode::OK, body).into_response() };
+        .is_some_and(|v| {
+            v.split(',').any(|t| {
+                t.trim().trim_start_matches("W/") == etag.trim_start_matches("W/")
+                    || t.trim() == "*"
+            })
+        });
+    let mut resp = if matches {
+        StatusCode::NOT_MODIFIED.into_response()
+    } else {
+        (StatusCode::OK, body).into_response()
+    };
     let h = resp.headers_mut();
     if !matches {
         h.insert(header::CONTENT_TYPE, HeaderValue::from_static(content_type));
@@ -91,20 +117,50 @@ fn respond(request: &HeaderMap, etag: &str, cache: &'static str, content_type: &
     if let Ok(v) = HeaderValue::from_str(etag) {
         h.insert(header::ETAG, v);
     }
-    h.insert(header::X_CONTENT_TYPE_OPTIONS, HeaderValue::from_static("nosniff"));
+    h.insert(
+        header::X_CONTENT_TYPE_OPTIONS,
+        HeaderValue::from_static("nosniff"),
+    );
     resp
 }
 
 pub async fn index(headers: HeaderMap) -> Response {
     let s = site();
-    respond(&headers, &s.index_etag, REVALIDATE, "text/html; charset=utf-8", Body::from(s.index.clone()))
+    respond(
+        &headers,
+        &s.index_etag,
+        REVALIDATE,
+        "text/html; charset=utf-8",
+        Body::from(s.index.clone()),
+    )
 }
 
-pub async fn asset(Path(file): Path<String>, RawQuery(query): RawQuery, headers: HeaderMap) -> AppResult<Response> {
+pub async fn asset(
+    Path(file): Path<String>,
+    RawQuery(query): RawQuery,
+    headers: HeaderMap,
+) -> AppResult<Response> {
     let s = site();
-    let (asset, hash) =
-        ASSETS.iter().zip(&s.hashes).find(|(a, _)| a.name == file).ok_or_else(|| AppError::not_found("not_found", format!("no asset named {file:?}")))?;
-    let asked = query.as_deref().unwrap_or("").split('&').find_map(|kv| kv.strip_prefix("v="));
-    let cache = if asked == Some(hash.as_str()) { FOREVER } else { REVALIDATE };
-    Ok(respond(&headers, &format!("W/\"{hash}\""), cache, asset.content_type, Body::from(asset.body)))
+    let (asset, hash) = ASSETS
+        .iter()
+        .zip(&s.hashes)
+        .find(|(a, _)| a.name == file)
+        .ok_or_else(|| AppError::not_found("not_found", format!("no asset named {file:?}")))?;
+    let asked = query
+        .as_deref()
+        .unwrap_or("")
+        .split('&')
+        .find_map(|kv| kv.strip_prefix("v="));
+    let cache = if asked == Some(hash.as_str()) {
+        FOREVER
+    } else {
+        REVALIDATE
+    };
+    Ok(respond(
+        &headers,
+        &format!("W/\"{hash}\""),
+        cache,
+        asset.content_type,
+        Body::from(asset.body),
+    ))
 }

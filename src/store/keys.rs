@@ -9,7 +9,14 @@ pub const TREE_CLIP_BVH: &str = "clip_bvh";
 pub const TREE_CLIP_POSE: &str = "clip_pose";
 pub const TREE_CLIP_SHA: &str = "clip_sha";
 
-pub const TREES_V1: [&str; 6] = [TREE_META, TREE_COLLECTIONS, TREE_CLIPS, TREE_CLIP_BVH, TREE_CLIP_POSE, TREE_CLIP_SHA];
+pub const TREES_V1: [&str; 6] = [
+    TREE_META,
+    TREE_COLLECTIONS,
+    TREE_CLIPS,
+    TREE_CLIP_BVH,
+    TREE_CLIP_POSE,
+    TREE_CLIP_SHA,
+];
 
 /// Version 2: index generations, stored in chunks.
 pub const TREE_INDEX: &str = "index_chunks";

@@ -13,9 +13,21 @@ pub struct Migration {
 }
 
 pub const MIGRATIONS: &[Migration] = &[
-    Migration { version: 1, name: "0001_initial_layout", apply: initial_layout },
-    Migration { version: 2, name: "0002_index_generations", apply: index_generations },
-    Migration { version: 3, name: "0003_clip_chunks", apply: clip_chunks },
+    Migration {
+        version: 1,
+        name: "0001_initial_layout",
+        apply: initial_layout,
+    },
+    Migration {
+        version: 2,
+        name: "0002_index_generations",
+        apply: index_generations,
+    },
+    Migration {
+        version: 3,
+        name: "0003_clip_chunks",
+        apply: clip_chunks,
+    },
 ];
 
 pub fn latest_version() -> u32 {
@@ -24,7 +36,9 @@ pub fn latest_version() -> u32 {
 
 #[derive(Debug, thiserror::Error)]
 pub enum MigrationError {
-    #[error("the data folder has schema version {found}, newer than this build's {supported}: run a newer motiondb")]
+    #[error(
+        "the data folder has schema version {found}, newer than this build's {supported}: run a newer motiondb"
+    )]
     Newer { found: u32, supported: u32 },
     #[error("the schema_version key holds {0} bytes, not 4")]
     BadVersionKey(usize),
@@ -41,15 +55,26 @@ pub fn migrate(db: &sled::Db) -> Result<u32, MigrationError> {
     let meta = db.open_tree(TREE_META)?;
     let mut current = match meta.get(KEY_SCHEMA_VERSION)? {
         None => 0,
-        Some(v) => u32::from_be_bytes(v.as_ref().try_into().map_err(|_| MigrationError::BadVersionKey(v.len()))?),
+        Some(v) => u32::from_be_bytes(
+            v.as_ref()
+                .try_into()
+                .map_err(|_| MigrationError::BadVersionKey(v.len()))?,
+        ),
     };
     let supported = latest_version();
     if current > supported {
-        return Err(MigrationError::Newer { found: current, supported });
+        return Err(MigrationError::Newer {
+            found: current,
+            supported,
+        });
     }
     let pending: Vec<&Migration> = MIGRATIONS.iter().filter(|m| m.version > current).collect();
     for m in pending {
-        tracing::info!(version = m.version, name = m.name, "applying store migration");
+        tracing::info!(
+            version = m.version,
+            name = m.name,
+            "applying store migration"
+        );
         (m.apply)(db)?;
         meta.insert(KEY_SCHEMA_VERSION, &m.version.to_be_bytes())?;
         db.flush()?;
@@ -91,7 +116,9 @@ fn clip_chunks(db: &sled::Db) -> Result<(), MigrationError> {
         // Chunk keys are 20 bytes, so a version-2 key (16) is never one.
         for item in tree.iter().keys() {
             let k = item?;
-            let Ok(key) = <[u8; 16]>::try_from(k.as_ref()) else { continue };
+            let Ok(key) = <[u8; 16]>::try_from(k.as_ref()) else {
+                continue;
+            };
             chunk_value(&tree, &key)?;
             moved += 1;
         }
@@ -104,7 +131,9 @@ fn clip_chunks(db: &sled::Db) -> Result<(), MigrationError> {
 /// transaction; nothing when the value is not there (already moved).
 fn chunk_value(tree: &sled::Tree, key: &[u8; 16]) -> Result<(), MigrationError> {
     tree.transaction(|t| {
-        let Some(value) = t.remove(&key[..])? else { return Ok(()) };
+        let Some(value) = t.remove(&key[..])? else {
+            return Ok(());
+        };
         super::insert_chunks(t, key, &value)
     })
     .map_err(|e| match super::from_tx(e) {
@@ -128,20 +157,42 @@ mod tests {
             .collect();
         files.sort();
         let code: Vec<String> = MIGRATIONS.iter().map(|m| m.name.to_owned()).collect();
-        assert_eq!(files, code, "one file in migrations/ per step in MIGRATIONS, same names, same order");
+        assert_eq!(
+            files, code,
+            "one file in migrations/ per step in MIGRATIONS, same names, same order"
+        );
         for (i, m) in MIGRATIONS.iter().enumerate() {
-            assert_eq!(m.version as usize, i + 1, "versions are 1, 2, 3, ... in order");
-            assert!(m.name.starts_with(&format!("{:04}_", m.version)), "{} is numbered by its version", m.name);
+            assert_eq!(
+                m.version as usize,
+                i + 1,
+                "versions are 1, 2, 3, ... in order"
+            );
+            assert!(
+                m.name.starts_with(&format!("{:04}_", m.version)),
+                "{} is numbered by its version",
+                m.name
+            );
         }
     }
 
     #[test]
     fn a_fresh_folder_is_brought_to_the_latest_version_and_a_newer_one_is_refused() {
         let tmp = tempfile::tempdir().unwrap();
-        let db = sled::Config::new().path(tmp.path()).temporary(true).open().unwrap();
+        let db = sled::Config::new()
+            .path(tmp.path())
+            .temporary(true)
+            .open()
+            .unwrap();
         assert_eq!(migrate(&db).unwrap(), latest_version());
-        assert_eq!(migrate(&db).unwrap(), latest_version(), "running again is a no-op");
-        db.open_tree(TREE_META).unwrap().insert(KEY_SCHEMA_VERSION, &(latest_version() + 1).to_be_bytes()).unwrap();
+        assert_eq!(
+            migrate(&db).unwrap(),
+            latest_version(),
+            "running again is a no-op"
+        );
+        db.open_tree(TREE_META)
+            .unwrap()
+            .insert(KEY_SCHEMA_VERSION, &(latest_version() + 1).to_be_bytes())
+            .unwrap();
         assert!(matches!(migrate(&db), Err(MigrationError::Newer { .. })));
     }
 }
@@ -158,7 +209,7 @@ mod version_2_folders {
     use super::*;
     use crate::core::bvh::{self, binary as codec};
     use crate::store::keys::*;
-    use crate::store::{ClipMeta, CollectionRecord, Store, StoredSkeleton, CHUNK};
+    use crate::store::{CHUNK, ClipMeta, CollectionRecord, Store, StoredSkeleton};
 
     /// What version 2 stored of one clip.
     struct OldClip {
@@ -169,16 +220,22 @@ mod version_2_folders {
 
     /// The largest clip of the Bandai sample (about 600 KiB), a middle one
     /// and one of the smallest (51 KiB).
-    const FILES: [&str; 3] = ["dataset-2_walk_elderly_004.bvh", "dataset-2_walk_masculine_005.bvh", "dataset-2_raise-up-left-hand_active_001.bvh"];
+    const FILES: [&str; 3] = [
+        "dataset-2_walk_elderly_004.bvh",
+        "dataset-2_walk_masculine_005.bvh",
+        "dataset-2_raise-up-left-hand_active_001.bvh",
+    ];
 
     fn write_version_2_folder(path: &std::path::Path) -> Vec<OldClip> {
-        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
         let db = sled::Config::new().path(path).open().unwrap();
         for m in &MIGRATIONS[..2] {
             (m.apply)(&db).unwrap();
         }
         let meta = db.open_tree(TREE_META).unwrap();
-        meta.insert(KEY_SCHEMA_VERSION, &2u32.to_be_bytes()).unwrap();
+        meta.insert(KEY_SCHEMA_VERSION, &2u32.to_be_bytes())
+            .unwrap();
         let (colls, clips, bvh_tree, pose_tree, sha_tree) = (
             db.open_tree(TREE_COLLECTIONS).unwrap(),
             db.open_tree(TREE_CLIPS).unwrap(),
@@ -189,7 +246,11 @@ mod version_2_folders {
         let mut rec = CollectionRecord::empty(1, "old");
         let mut out = Vec::new();
         for (i, file) in FILES.iter().enumerate() {
-            let bytes = std::fs::read(dir.join(file)).unwrap_or_else(|e| panic!("{file}: {e}: this test needs the shared BVH data (see shared/data/README.md)"));
+            let bytes = std::fs::read(dir.join(file)).unwrap_or_else(|e| {
+                panic!(
+                    "{file}: {e}: this test needs the shared BVH data (see shared/data/README.md)"
+                )
+            });
             let clip = bvh::parse(&bytes, &bvh::ParseLimits::default()).unwrap();
             let sha: [u8; 32] = sha2::Sha256::digest(&bytes).into();
             let id = i as u64 + 1;
@@ -209,16 +270,27 @@ mod version_2_folders {
             clips.insert(key, serde_json::to_vec(&m).unwrap()).unwrap();
             bvh_tree.insert(key, bytes.as_slice()).unwrap();
             pose_tree.insert(key, pose.as_slice()).unwrap();
-            sha_tree.insert(&sha_key(rec.id, &sha)[..], &id.to_be_bytes()).unwrap();
-            rec.skeleton.get_or_insert_with(|| StoredSkeleton::from_skeleton(&clip.skeleton));
+            sha_tree
+                .insert(&sha_key(rec.id, &sha)[..], &id.to_be_bytes())
+                .unwrap();
+            rec.skeleton
+                .get_or_insert_with(|| StoredSkeleton::from_skeleton(&clip.skeleton));
             rec.clips += 1;
             rec.frames += m.frames;
             rec.revision += 1;
-            out.push(OldClip { id, bvh: bytes, pose });
+            out.push(OldClip {
+                id,
+                bvh: bytes,
+                pose,
+            });
         }
-        colls.insert(b"old", serde_json::to_vec(&rec).unwrap()).unwrap();
-        meta.insert(KEY_NEXT_COLLECTION_ID, &2u64.to_be_bytes()).unwrap();
-        meta.insert(KEY_NEXT_CLIP_ID, &(out.len() as u64 + 1).to_be_bytes()).unwrap();
+        colls
+            .insert(b"old", serde_json::to_vec(&rec).unwrap())
+            .unwrap();
+        meta.insert(KEY_NEXT_COLLECTION_ID, &2u64.to_be_bytes())
+            .unwrap();
+        meta.insert(KEY_NEXT_CLIP_ID, &(out.len() as u64 + 1).to_be_bytes())
+            .unwrap();
         db.flush().unwrap();
         out
     }
@@ -229,7 +301,11 @@ mod version_2_folders {
         tree.iter()
             .map(|item| {
                 let (k, v) = item.unwrap();
-                assert!(chunk_of_clip_chunk_key(&k).is_some(), "a key of {} bytes is left", k.len());
+                assert!(
+                    chunk_of_clip_chunk_key(&k).is_some(),
+                    "a key of {} bytes is left",
+                    k.len()
+                );
                 assert!(v.len() <= CHUNK, "a chunk of {} bytes", v.len());
             })
             .count()
@@ -241,34 +317,67 @@ mod version_2_folders {
         for c in old {
             let meta = store.clip_meta(&rec, c.id).unwrap().expect("metadata");
             let bvh = store.clip_bvh(&rec, c.id).unwrap().expect("original bytes");
-            assert!(bvh == c.bvh, "clip {}: the original bytes read back unchanged", c.id);
-            assert_eq!(hex::encode(sha2::Sha256::digest(&bvh)), meta.sha256, "clip {}: the bytes match their SHA-256", c.id);
+            assert!(
+                bvh == c.bvh,
+                "clip {}: the original bytes read back unchanged",
+                c.id
+            );
+            assert_eq!(
+                hex::encode(sha2::Sha256::digest(&bvh)),
+                meta.sha256,
+                "clip {}: the bytes match their SHA-256",
+                c.id
+            );
             let stored = store.clip(&rec, c.id).unwrap().expect("pose data");
-            assert!(codec::encode_clip(&stored.clip) == c.pose, "clip {}: the pose data reads back unchanged", c.id);
+            assert!(
+                codec::encode_clip(&stored.clip) == c.pose,
+                "clip {}: the pose data reads back unchanged",
+                c.id
+            );
         }
         let all = store.all_clips(&rec).unwrap();
-        assert_eq!(all.iter().map(|s| s.meta.id).collect::<Vec<_>>(), old.iter().map(|c| c.id).collect::<Vec<_>>());
+        assert_eq!(
+            all.iter().map(|s| s.meta.id).collect::<Vec<_>>(),
+            old.iter().map(|c| c.id).collect::<Vec<_>>()
+        );
         for (s, c) in all.iter().zip(old) {
-            assert!(codec::encode_clip(&s.clip) == c.pose, "clip {}: all_clips reads the same pose data", c.id);
+            assert!(
+                codec::encode_clip(&s.clip) == c.pose,
+                "clip {}: all_clips reads the same pose data",
+                c.id
+            );
         }
-        let expected = |f: fn(&OldClip) -> usize| old.iter().map(|c| f(c).div_ceil(CHUNK)).sum::<usize>();
+        let expected =
+            |f: fn(&OldClip) -> usize| old.iter().map(|c| f(c).div_ceil(CHUNK)).sum::<usize>();
         assert_eq!(all_chunked(&store.clip_bvh), expected(|c| c.bvh.len()));
         assert_eq!(all_chunked(&store.clip_pose), expected(|c| c.pose.len()));
     }
 
     #[tokio::test]
-    async fn a_version_2_folder_opens_at_version_3_with_the_same_bytes_and_deletes_free_every_chunk() {
+    async fn a_version_2_folder_opens_at_version_3_with_the_same_bytes_and_deletes_free_every_chunk()
+     {
         let tmp = tempfile::tempdir().unwrap();
         let old = write_version_2_folder(tmp.path());
-        assert!(old.iter().all(|c| c.bvh.len() > CHUNK && c.pose.len() > CHUNK), "every value takes several chunks");
+        assert!(
+            old.iter()
+                .all(|c| c.bvh.len() > CHUNK && c.pose.len() > CHUNK),
+            "every value takes several chunks"
+        );
         let store = Store::open(tmp.path()).unwrap();
         assert_reads_as_written(&store, &old);
         let rec = store.collection("old").unwrap().unwrap();
 
         assert!(store.delete_clip("old", old[0].id).await.unwrap());
-        assert!(store.clip_bvh(&rec, old[0].id).unwrap().is_none() && store.clip(&rec, old[0].id).unwrap().is_none());
+        assert!(
+            store.clip_bvh(&rec, old[0].id).unwrap().is_none()
+                && store.clip(&rec, old[0].id).unwrap().is_none()
+        );
         assert!(store.delete_collection("old").await.unwrap());
-        assert_eq!(store.clip_bvh.len() + store.clip_pose.len(), 0, "no chunk is left after the deletes");
+        assert_eq!(
+            store.clip_bvh.len() + store.clip_pose.len(),
+            0,
+            "no chunk is left after the deletes"
+        );
     }
 
     #[test]
@@ -280,7 +389,11 @@ mod version_2_folders {
             // bytes are in chunks, the rest in the version-2 layout, and the
             // version still says 2.
             let db = sled::Config::new().path(tmp.path()).open().unwrap();
-            chunk_value(&db.open_tree(TREE_CLIP_BVH).unwrap(), &clip_key(1, old[0].id)).unwrap();
+            chunk_value(
+                &db.open_tree(TREE_CLIP_BVH).unwrap(),
+                &clip_key(1, old[0].id),
+            )
+            .unwrap();
             db.flush().unwrap();
         }
         let store = Store::open(tmp.path()).unwrap();
@@ -289,7 +402,10 @@ mod version_2_folders {
         {
             // Finished but not yet recorded: running the step again moves nothing.
             let db = sled::Config::new().path(tmp.path()).open().unwrap();
-            db.open_tree(TREE_META).unwrap().insert(KEY_SCHEMA_VERSION, &2u32.to_be_bytes()).unwrap();
+            db.open_tree(TREE_META)
+                .unwrap()
+                .insert(KEY_SCHEMA_VERSION, &2u32.to_be_bytes())
+                .unwrap();
             db.flush().unwrap();
         }
         assert_reads_as_written(&Store::open(tmp.path()).unwrap(), &old);

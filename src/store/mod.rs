@@ -18,9 +18,9 @@ mod keys;
 pub mod migrations;
 
 use serde::{Deserialize, Serialize};
-use sled::transaction::{ConflictableTransactionError, TransactionError, TransactionalTree};
 use sha2::Digest;
 use sled::Transactional;
+use sled::transaction::{ConflictableTransactionError, TransactionError, TransactionalTree};
 
 use crate::core::bvh::{Channel, Clip, Joint, Skeleton, SkeletonDifference};
 use keys::*;
@@ -39,7 +39,10 @@ pub enum StoreError {
     #[error("store task failed: {0}")]
     Task(String),
     #[error("clip {index} has a different skeleton than the collection: joint {}: {}", .difference.joint, .difference.reason)]
-    SkeletonMismatch { index: usize, difference: SkeletonDifference },
+    SkeletonMismatch {
+        index: usize,
+        difference: SkeletonDifference,
+    },
 }
 
 impl From<CodecError> for StoreError {
@@ -144,13 +147,25 @@ impl StoredSkeleton {
             let channels = j
                 .channels
                 .iter()
-                .map(|c| Channel::from_name(c).ok_or_else(|| StoreError::Corrupt(format!("channel {c}"))))
+                .map(|c| {
+                    Channel::from_name(c).ok_or_else(|| StoreError::Corrupt(format!("channel {c}")))
+                })
                 .collect::<Result<Vec<_>, _>>()?;
             let n = channels.len();
-            joints.push(Joint { name: j.name.clone(), parent: j.parent, offset: [0.0; 3], channels, channel_start: start, end_sites: vec![] });
+            joints.push(Joint {
+                name: j.name.clone(),
+                parent: j.parent,
+                offset: [0.0; 3],
+                channels,
+                channel_start: start,
+                end_sites: vec![],
+            });
             start += n;
         }
-        Ok(Skeleton { joints, channel_count: start })
+        Ok(Skeleton {
+            joints,
+            channel_count: start,
+        })
     }
 }
 
@@ -211,7 +226,10 @@ pub struct Store {
 
 /// Errors raised inside a transaction closure (aborts, not retries).
 enum Abort {
-    Skeleton { index: usize, difference: SkeletonDifference },
+    Skeleton {
+        index: usize,
+        difference: SkeletonDifference,
+    },
     Corrupt(String),
 }
 
@@ -223,7 +241,9 @@ fn abort<T>(a: Abort) -> TxResult<T> {
 
 fn from_tx(e: TransactionError<Abort>) -> StoreError {
     match e {
-        TransactionError::Abort(Abort::Skeleton { index, difference }) => StoreError::SkeletonMismatch { index, difference },
+        TransactionError::Abort(Abort::Skeleton { index, difference }) => {
+            StoreError::SkeletonMismatch { index, difference }
+        }
         TransactionError::Abort(Abort::Corrupt(s)) => StoreError::Corrupt(s),
         TransactionError::Storage(e) => StoreError::Sled(e),
     }
@@ -238,7 +258,10 @@ fn now_rfc3339() -> String {
 impl Store {
     /// Opens (or creates) the data folder and brings its layout up to date.
     pub fn open(path: &std::path::Path) -> Result<Store, StoreError> {
-        let db = sled::Config::new().path(path).mode(sled::Mode::HighThroughput).open()?;
+        let db = sled::Config::new()
+            .path(path)
+            .mode(sled::Mode::HighThroughput)
+            .open()?;
         migrations::migrate(&db)?;
         Ok(Store {
             meta: db.open_tree(TREE_META)?,
@@ -253,8 +276,14 @@ impl Store {
     }
 
     pub fn schema_version(&self) -> Result<u32, StoreError> {
-        let v = self.meta.get(KEY_SCHEMA_VERSION)?.ok_or_else(|| StoreError::Corrupt("no schema_version".into()))?;
-        let b: [u8; 4] = v.as_ref().try_into().map_err(|_| StoreError::Corrupt("schema_version".into()))?;
+        let v = self
+            .meta
+            .get(KEY_SCHEMA_VERSION)?
+            .ok_or_else(|| StoreError::Corrupt("no schema_version".into()))?;
+        let b: [u8; 4] = v
+            .as_ref()
+            .try_into()
+            .map_err(|_| StoreError::Corrupt("schema_version".into()))?;
         Ok(u32::from_be_bytes(b))
     }
 
@@ -279,12 +308,20 @@ impl Store {
     }
 
     pub fn collections(&self) -> Result<Vec<CollectionRecord>, StoreError> {
-        self.collections.iter().values().map(|v| Ok(serde_json::from_slice(&v?)?)).collect()
+        self.collections
+            .iter()
+            .values()
+            .map(|v| Ok(serde_json::from_slice(&v?)?))
+            .collect()
     }
 
     /// Creates the collection, or replaces the settings of an existing one.
     /// Answers the record and whether it was created.
-    pub async fn put_collection(&self, name: &str, settings: Option<serde_json::Value>) -> Result<(CollectionRecord, bool), StoreError> {
+    pub async fn put_collection(
+        &self,
+        name: &str,
+        settings: Option<serde_json::Value>,
+    ) -> Result<(CollectionRecord, bool), StoreError> {
         let out = (&self.meta, &self.collections)
             .transaction(|(meta, colls)| {
                 let (mut rec, created) = match read_collection(colls, name)? {
@@ -309,7 +346,9 @@ impl Store {
         // clip stored meanwhile, or the collection made anew, would be left
         // behind, so the transaction starts over when the record moved.
         loop {
-            let Some(rec) = self.collection(name)? else { return Ok(false) };
+            let Some(rec) = self.collection(name)? else {
+                return Ok(false);
+            };
             let prefix = collection_prefix(rec.id);
             let clip_keys: Vec<[u8; 16]> = self
                 .clips
@@ -317,9 +356,24 @@ impl Store {
                 .keys()
                 .map(|k| stored_clip_key(&k?))
                 .collect::<Result<_, StoreError>>()?;
-            let sha_keys: Vec<sled::IVec> = self.clip_sha.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
-            let chunk_keys: Vec<sled::IVec> = self.index.scan_prefix(prefix).keys().collect::<Result<_, _>>()?;
-            let deleted = (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha, &self.index)
+            let sha_keys: Vec<sled::IVec> = self
+                .clip_sha
+                .scan_prefix(prefix)
+                .keys()
+                .collect::<Result<_, _>>()?;
+            let chunk_keys: Vec<sled::IVec> = self
+                .index
+                .scan_prefix(prefix)
+                .keys()
+                .collect::<Result<_, _>>()?;
+            let deleted = (
+                &self.collections,
+                &self.clips,
+                &self.clip_bvh,
+                &self.clip_pose,
+                &self.clip_sha,
+                &self.index,
+            )
                 .transaction(|(colls, clips, bvh, pose, sha, index)| {
                     let now = read_collection(colls, name)?;
                     if now.as_ref().map(|r| (r.id, r.revision)) != Some((rec.id, rec.revision)) {
@@ -354,7 +408,11 @@ impl Store {
     /// collection (default settings) when missing. A clip whose bytes are
     /// already stored answers `Existing` and is not written again; a clip
     /// whose skeleton differs from the collection's aborts the whole batch.
-    pub async fn insert_clips(&self, collection: &str, new: Vec<NewClip>) -> Result<Vec<Inserted>, StoreError> {
+    pub async fn insert_clips(
+        &self,
+        collection: &str,
+        new: Vec<NewClip>,
+    ) -> Result<Vec<Inserted>, StoreError> {
         let this = self.clone();
         let collection = collection.to_owned();
         // The transaction copies every clip's bytes (up to the body limit):
@@ -366,11 +424,25 @@ impl Store {
         Ok(out)
     }
 
-    fn insert_clips_tx(&self, collection: &str, new: &[NewClip]) -> Result<Vec<Inserted>, StoreError> {
+    fn insert_clips_tx(
+        &self,
+        collection: &str,
+        new: &[NewClip],
+    ) -> Result<Vec<Inserted>, StoreError> {
         let poses: Vec<Vec<u8>> = new.iter().map(|n| codec::encode_clip(&n.clip)).collect();
-        let skeletons: Vec<StoredSkeleton> = new.iter().map(|n| StoredSkeleton::from_skeleton(&n.clip.skeleton)).collect();
+        let skeletons: Vec<StoredSkeleton> = new
+            .iter()
+            .map(|n| StoredSkeleton::from_skeleton(&n.clip.skeleton))
+            .collect();
         let created_at = now_rfc3339();
-        (&self.meta, &self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha)
+        (
+            &self.meta,
+            &self.collections,
+            &self.clips,
+            &self.clip_bvh,
+            &self.clip_pose,
+            &self.clip_sha,
+        )
             .transaction(|(meta, colls, clips, bvh, pose, sha)| {
                 let mut rec = match read_collection(colls, collection)? {
                     Some(rec) => rec,
@@ -382,19 +454,39 @@ impl Store {
                         None => rec.skeleton = Some(skeletons[i].clone()),
                         Some(s) if s.fingerprint == skeletons[i].fingerprint => {}
                         Some(s) => {
-                            let theirs = s.to_skeleton().or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
-                            let difference = theirs.first_difference(&n.clip.skeleton).unwrap_or_else(|| SkeletonDifference {
-                                joint: n.clip.skeleton.joints.first().map(|j| j.name.clone()).unwrap_or_default(),
-                                reason: "skeleton fingerprints differ".into(),
+                            let theirs = s
+                                .to_skeleton()
+                                .or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
+                            let difference = theirs
+                                .first_difference(&n.clip.skeleton)
+                                .unwrap_or_else(|| SkeletonDifference {
+                                    joint: n
+                                        .clip
+                                        .skeleton
+                                        .joints
+                                        .first()
+                                        .map(|j| j.name.clone())
+                                        .unwrap_or_default(),
+                                    reason: "skeleton fingerprints differ".into(),
+                                });
+                            return abort(Abort::Skeleton {
+                                index: i,
+                                difference,
                             });
-                            return abort(Abort::Skeleton { index: i, difference });
                         }
                     }
                     let skey = sha_key(rec.id, &n.sha256);
                     if let Some(id) = sha.get(skey)? {
-                        let id = decode_u64(&id).ok_or_else(|| ConflictableTransactionError::Abort(Abort::Corrupt("sha index".into())))?;
-                        let m = clips.get(clip_key(rec.id, id))?.ok_or_else(|| ConflictableTransactionError::Abort(Abort::Corrupt("sha index points at no clip".into())))?;
-                        let m: ClipMeta = serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
+                        let id = decode_u64(&id).ok_or_else(|| {
+                            ConflictableTransactionError::Abort(Abort::Corrupt("sha index".into()))
+                        })?;
+                        let m = clips.get(clip_key(rec.id, id))?.ok_or_else(|| {
+                            ConflictableTransactionError::Abort(Abort::Corrupt(
+                                "sha index points at no clip".into(),
+                            ))
+                        })?;
+                        let m: ClipMeta = serde_json::from_slice(&m)
+                            .or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
                         results.push(Inserted::Existing(m));
                         continue;
                     }
@@ -411,7 +503,10 @@ impl Store {
                         bytes: n.bytes.len() as u64,
                     };
                     let key = clip_key(rec.id, id);
-                    clips.insert(&key, serde_json::to_vec(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?)?;
+                    clips.insert(
+                        &key,
+                        serde_json::to_vec(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?,
+                    )?;
                     insert_chunks(bvh, &key, &n.bytes)?;
                     insert_chunks(pose, &key, &poses[i])?;
                     sha.insert(&skey[..], &id.to_be_bytes())?;
@@ -427,7 +522,12 @@ impl Store {
     }
 
     /// One page of a collection's clips in id (upload) order, and the total.
-    pub fn list_clips(&self, rec: &CollectionRecord, limit: usize, offset: usize) -> Result<Vec<ClipMeta>, StoreError> {
+    pub fn list_clips(
+        &self,
+        rec: &CollectionRecord,
+        limit: usize,
+        offset: usize,
+    ) -> Result<Vec<ClipMeta>, StoreError> {
         self.clips
             .scan_prefix(collection_prefix(rec.id))
             .values()
@@ -440,7 +540,13 @@ impl Store {
     /// One page of the clips whose name contains `needle` (case ignored),
     /// in upload order, and how many match in all. Reads every clip's
     /// metadata: names have no index of their own.
-    pub fn find_clips(&self, rec: &CollectionRecord, needle: &str, limit: usize, offset: usize) -> Result<(Vec<ClipMeta>, u64), StoreError> {
+    pub fn find_clips(
+        &self,
+        rec: &CollectionRecord,
+        needle: &str,
+        limit: usize,
+        offset: usize,
+    ) -> Result<(Vec<ClipMeta>, u64), StoreError> {
         let needle = needle.to_lowercase();
         let mut page = Vec::new();
         let mut total = 0usize;
@@ -457,7 +563,11 @@ impl Store {
         Ok((page, u64::try_from(total).unwrap_or(u64::MAX)))
     }
 
-    pub fn clip_meta(&self, rec: &CollectionRecord, id: u64) -> Result<Option<ClipMeta>, StoreError> {
+    pub fn clip_meta(
+        &self,
+        rec: &CollectionRecord,
+        id: u64,
+    ) -> Result<Option<ClipMeta>, StoreError> {
         match self.clips.get(clip_key(rec.id, id))? {
             None => Ok(None),
             Some(v) => Ok(Some(serde_json::from_slice(&v)?)),
@@ -473,20 +583,30 @@ impl Store {
     /// The original bytes, exactly as uploaded (their length checked
     /// against the metadata).
     pub fn clip_bvh(&self, rec: &CollectionRecord, id: u64) -> Result<Option<Vec<u8>>, StoreError> {
-        let Some(meta) = self.clip_meta(rec, id)? else { return Ok(None) };
+        let Some(meta) = self.clip_meta(rec, id)? else {
+            return Ok(None);
+        };
         let key = clip_key(rec.id, id);
         self.read_clip_value(&self.clip_bvh, &key, |bytes| {
             if bytes.len() as u64 == meta.bytes {
                 Ok(bytes)
             } else {
-                Err(StoreError::Corrupt(format!("clip {id:016x} has {} bytes stored, its metadata says {}", bytes.len(), meta.bytes)))
+                Err(StoreError::Corrupt(format!(
+                    "clip {id:016x} has {} bytes stored, its metadata says {}",
+                    bytes.len(),
+                    meta.bytes
+                )))
             }
         })
     }
 
     pub fn clip(&self, rec: &CollectionRecord, id: u64) -> Result<Option<StoredClip>, StoreError> {
-        let Some(meta) = self.clip_meta(rec, id)? else { return Ok(None) };
-        let clip = self.read_clip_value(&self.clip_pose, &clip_key(rec.id, id), |p| Ok(codec::decode_clip(&p)?))?;
+        let Some(meta) = self.clip_meta(rec, id)? else {
+            return Ok(None);
+        };
+        let clip = self.read_clip_value(&self.clip_pose, &clip_key(rec.id, id), |p| {
+            Ok(codec::decode_clip(&p)?)
+        })?;
         Ok(clip.map(|clip| StoredClip { meta, clip }))
     }
 
@@ -499,8 +619,15 @@ impl Store {
         for item in self.clips.scan_prefix(prefix) {
             let (k, m) = item?;
             let key = stored_clip_key(&k)?;
-            let Some(clip) = self.read_clip_value(&self.clip_pose, &key, |p| Ok(codec::decode_clip(&p)?))? else { continue };
-            out.push(StoredClip { meta: serde_json::from_slice(&m)?, clip });
+            let Some(clip) =
+                self.read_clip_value(&self.clip_pose, &key, |p| Ok(codec::decode_clip(&p)?))?
+            else {
+                continue;
+            };
+            out.push(StoredClip {
+                meta: serde_json::from_slice(&m)?,
+                clip,
+            });
         }
         Ok(out)
     }
@@ -510,7 +637,12 @@ impl Store {
     /// come back cut short: that reads as `None`, like a deleted clip (ids
     /// are never reused, so a clip whose metadata is gone stays gone). A
     /// value that fails its check while the clip is still there is damage.
-    fn read_clip_value<T>(&self, tree: &sled::Tree, key: &[u8; 16], check: impl FnOnce(Vec<u8>) -> Result<T, StoreError>) -> Result<Option<T>, StoreError> {
+    fn read_clip_value<T>(
+        &self,
+        tree: &sled::Tree,
+        key: &[u8; 16],
+        check: impl FnOnce(Vec<u8>) -> Result<T, StoreError>,
+    ) -> Result<Option<T>, StoreError> {
         match read_chunks(tree, key).and_then(|value| value.map(check).transpose()) {
             Err(StoreError::Corrupt(_)) if !self.clips.contains_key(key)? => Ok(None),
             other => other,
@@ -519,12 +651,23 @@ impl Store {
 
     /// Removes a clip. Answers false when it did not exist.
     pub async fn delete_clip(&self, collection: &str, id: u64) -> Result<bool, StoreError> {
-        let removed = (&self.collections, &self.clips, &self.clip_bvh, &self.clip_pose, &self.clip_sha)
+        let removed = (
+            &self.collections,
+            &self.clips,
+            &self.clip_bvh,
+            &self.clip_pose,
+            &self.clip_sha,
+        )
             .transaction(|(colls, clips, bvh, pose, sha)| {
-                let Some(mut rec) = read_collection(colls, collection)? else { return Ok(false) };
+                let Some(mut rec) = read_collection(colls, collection)? else {
+                    return Ok(false);
+                };
                 let key = clip_key(rec.id, id);
-                let Some(m) = clips.remove(&key)? else { return Ok(false) };
-                let m: ClipMeta = serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
+                let Some(m) = clips.remove(&key)? else {
+                    return Ok(false);
+                };
+                let m: ClipMeta =
+                    serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
                 remove_chunks(bvh, &key)?;
                 remove_chunks(pose, &key)?;
                 let mut digest = [0u8; 32];
@@ -558,19 +701,37 @@ impl Store {
     /// point leaves the previous generation current. Older generations'
     /// chunks are removed afterwards. Answers `None` when the collection was
     /// deleted meanwhile (its chunks are removed again).
-    pub async fn write_generation(&self, collection: &str, revision: u64, build_seconds: f64, data: Vec<u8>) -> Result<Option<IndexPointer>, StoreError> {
+    pub async fn write_generation(
+        &self,
+        collection: &str,
+        revision: u64,
+        build_seconds: f64,
+        data: Vec<u8>,
+    ) -> Result<Option<IndexPointer>, StoreError> {
         let this = self.clone();
         let name = collection.to_owned();
         let generation = tokio::task::spawn_blocking(move || this.write_chunks(&name, data))
             .await
             .map_err(|e| StoreError::Task(e.to_string()))??;
-        let Some((id, generation, chunks, bytes, sha256)) = generation else { return Ok(None) };
+        let Some((id, generation, chunks, bytes, sha256)) = generation else {
+            return Ok(None);
+        };
         self.flush().await?;
-        let pointer = IndexPointer { generation, revision, bytes, chunks, sha256, built_at: now_rfc3339(), build_seconds };
+        let pointer = IndexPointer {
+            generation,
+            revision,
+            bytes,
+            chunks,
+            sha256,
+            built_at: now_rfc3339(),
+            build_seconds,
+        };
         let switched = self
             .collections
             .transaction(|colls| {
-                let Some(mut rec) = read_collection(colls, collection)? else { return Ok(false) };
+                let Some(mut rec) = read_collection(colls, collection)? else {
+                    return Ok(false);
+                };
                 rec.index = Some(pointer.clone());
                 write_collection(colls, &rec)?;
                 Ok(true)
@@ -583,18 +744,26 @@ impl Store {
         Ok(switched.then_some(pointer))
     }
 
-    fn write_chunks(&self, collection: &str, data: Vec<u8>) -> Result<Option<(u64, u64, u32, u64, String)>, StoreError> {
+    fn write_chunks(
+        &self,
+        collection: &str,
+        data: Vec<u8>,
+    ) -> Result<Option<(u64, u64, u32, u64, String)>, StoreError> {
         // Hand out the generation number first, so two builds never share one.
         let reserved = self
             .collections
             .transaction(|colls| {
-                let Some(mut rec) = read_collection(colls, collection)? else { return Ok(None) };
+                let Some(mut rec) = read_collection(colls, collection)? else {
+                    return Ok(None);
+                };
                 rec.last_generation += 1;
                 write_collection(colls, &rec)?;
                 Ok(Some((rec.id, rec.last_generation)))
             })
             .map_err(from_tx)?;
-        let Some((id, generation)) = reserved else { return Ok(None) };
+        let Some((id, generation)) = reserved else {
+            return Ok(None);
+        };
         let mut batch = sled::Batch::default();
         let mut chunks = 0u32;
         for (i, chunk) in data.chunks(CHUNK).enumerate() {
@@ -616,11 +785,16 @@ impl Store {
             let chunk = self
                 .index
                 .get(index_chunk_key(rec.id, p.generation, n))?
-                .ok_or_else(|| StoreError::Corrupt(format!("generation {} lacks chunk {n}", p.generation)))?;
+                .ok_or_else(|| {
+                    StoreError::Corrupt(format!("generation {} lacks chunk {n}", p.generation))
+                })?;
             data.extend_from_slice(&chunk);
         }
         if data.len() as u64 != p.bytes || hex::encode(sha2::Sha256::digest(&data)) != p.sha256 {
-            return Err(StoreError::Corrupt(format!("generation {} does not match its checksum", p.generation)));
+            return Err(StoreError::Corrupt(format!(
+                "generation {} does not match its checksum",
+                p.generation
+            )));
         }
         Ok(Some(data))
     }
@@ -635,7 +809,9 @@ impl Store {
             let k = item?;
             let coll = decode_u64(k.get(..8).unwrap_or(&[])).unwrap_or(u64::MAX);
             let generation = generation_of_chunk_key(&k);
-            let keep = records.iter().any(|r| r.id == coll && r.index.as_ref().map(|p| p.generation) == generation);
+            let keep = records
+                .iter()
+                .any(|r| r.id == coll && r.index.as_ref().map(|p| p.generation) == generation);
             if !keep {
                 batch.remove(k);
                 removed += 1;
@@ -648,7 +824,11 @@ impl Store {
 
     /// Removes the chunks of collection `id` except those of `rec`'s current
     /// generation (all of them when the collection is gone).
-    fn remove_unused_generations_of(&self, id: u64, rec: Option<&CollectionRecord>) -> Result<(), StoreError> {
+    fn remove_unused_generations_of(
+        &self,
+        id: u64,
+        rec: Option<&CollectionRecord>,
+    ) -> Result<(), StoreError> {
         let current = rec.and_then(|r| r.index.as_ref()).map(|p| p.generation);
         let mut batch = sled::Batch::default();
         for item in self.index.scan_prefix(collection_prefix(id)).keys() {
@@ -665,7 +845,9 @@ impl Store {
 fn read_collection(colls: &TransactionalTree, name: &str) -> TxResult<Option<CollectionRecord>> {
     match colls.get(name.as_bytes())? {
         None => Ok(None),
-        Some(v) => serde_json::from_slice(&v).map(Some).or_else(|e| abort(Abort::Corrupt(e.to_string()))),
+        Some(v) => serde_json::from_slice(&v)
+            .map(Some)
+            .or_else(|e| abort(Abort::Corrupt(e.to_string()))),
     }
 }
 
@@ -676,7 +858,10 @@ fn write_collection(colls: &TransactionalTree, rec: &CollectionRecord) -> TxResu
 }
 
 fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRecord> {
-    Ok(CollectionRecord::empty(next_id(meta, KEY_NEXT_COLLECTION_ID)?, name))
+    Ok(CollectionRecord::empty(
+        next_id(meta, KEY_NEXT_COLLECTION_ID)?,
+        name,
+    ))
 }
 
 impl CollectionRecord {
@@ -699,7 +884,8 @@ impl CollectionRecord {
 
 /// A key read back from `clips`, which must be a `clip_key`.
 fn stored_clip_key(k: &[u8]) -> Result<[u8; 16], StoreError> {
-    k.try_into().map_err(|_| StoreError::Corrupt("clip key length".into()))
+    k.try_into()
+        .map_err(|_| StoreError::Corrupt("clip key length".into()))
 }
 
 /// Writes `value` as the chunks of `key` (`keys::clip_chunk_key`, at most
@@ -709,7 +895,8 @@ fn insert_chunks(tree: &TransactionalTree, key: &[u8; 16], value: &[u8]) -> TxRe
     let mut chunks = value.chunks(CHUNK);
     let first = chunks.next().unwrap_or_default();
     for (n, chunk) in std::iter::once(first).chain(chunks).enumerate() {
-        let n = u32::try_from(n).or_else(|_| abort(Abort::Corrupt("value too large to store".into())))?;
+        let n = u32::try_from(n)
+            .or_else(|_| abort(Abort::Corrupt("value too large to store".into())))?;
         tree.insert(&clip_chunk_key(key, n)[..], chunk)?;
     }
     Ok(())
@@ -734,7 +921,9 @@ fn read_chunks(tree: &sled::Tree, key: &[u8; 16]) -> Result<Option<Vec<u8>>, Sto
     for item in tree.scan_prefix(key) {
         let (k, chunk) = item?;
         if chunk_of_clip_chunk_key(&k) != Some(count) {
-            return Err(StoreError::Corrupt(format!("chunk {count} of a clip value is missing")));
+            return Err(StoreError::Corrupt(format!(
+                "chunk {count} of a clip value is missing"
+            )));
         }
         value.extend_from_slice(&chunk);
         count += 1;
@@ -747,7 +936,9 @@ fn read_chunks(tree: &sled::Tree, key: &[u8; 16]) -> Result<Option<Vec<u8>>, Sto
 fn next_id(meta: &TransactionalTree, key: &[u8]) -> TxResult<u64> {
     let current = match meta.get(key)? {
         None => 1,
-        Some(v) => decode_u64(&v).ok_or_else(|| ConflictableTransactionError::Abort(Abort::Corrupt("id counter".into())))?,
+        Some(v) => decode_u64(&v).ok_or_else(|| {
+            ConflictableTransactionError::Abort(Abort::Corrupt("id counter".into()))
+        })?,
     };
     meta.insert(key, &(current + 1).to_be_bytes())?;
     Ok(current)

@@ -99,9 +99,29 @@ async fn expect_401(resp: reqwest::Response, reason: &str) {
 }
 
 /// `method path` refused with 401 both without a key and with a wrong one.
-async fn expect_401_without_a_valid_key(app: &TestApp, method: &reqwest::Method, path: &str, body: &[u8]) {
-    expect_401(send(app, method.clone(), path, None, body.to_vec()).await, "missing_key").await;
-    expect_401(send(app, method.clone(), path, Some("wrong-key-0123456789abcdef"), body.to_vec()).await, "invalid_key").await;
+async fn expect_401_without_a_valid_key(
+    app: &TestApp,
+    method: &reqwest::Method,
+    path: &str,
+    body: &[u8],
+) {
+    expect_401(
+        send(app, method.clone(), path, None, body.to_vec()).await,
+        "missing_key",
+    )
+    .await;
+    expect_401(
+        send(
+            app,
+            method.clone(),
+            path,
+            Some("wrong-key-0123456789abcdef"),
+            body.to_vec(),
+        )
+        .await,
+        "invalid_key",
+    )
+    .await;
 }
 
 /// Uploads one clip with `key` and answers its id.

@@ -6,7 +6,13 @@ async fn a_raw_upload_is_stored_and_answers_its_metadata() {
     let (name, bytes) = bandai(1).remove(0);
     let resp = app.upload_raw("demo", "walk", bytes.clone()).await;
     assert_eq!(resp.status().as_u16(), 201);
-    let location = resp.headers().get("location").expect("location header").to_str().unwrap().to_owned();
+    let location = resp
+        .headers()
+        .get("location")
+        .expect("location header")
+        .to_str()
+        .unwrap()
+        .to_owned();
     let clip: serde_json::Value = resp.json().await.unwrap();
     assert_eq!(clip["name"], "walk");
     assert_eq!(clip["status"], "created");
@@ -31,9 +37,19 @@ async fn the_original_bytes_come_back_unchanged() {
     let app = spawn_app().await;
     // CRLF line ends and no final newline: the download must keep both.
     let bytes = corpus("pybvh__bvh_test2.bvh");
-    let clip: serde_json::Value = app.upload_raw("raw", "t2", bytes.clone()).await.json().await.unwrap();
+    let clip: serde_json::Value = app
+        .upload_raw("raw", "t2", bytes.clone())
+        .await
+        .json()
+        .await
+        .unwrap();
     let id = clip["id"].as_str().unwrap();
-    let got = app.client.get(app.url(&format!("/collections/raw/clips/{id}/bvh"))).send().await.unwrap();
+    let got = app
+        .client
+        .get(app.url(&format!("/collections/raw/clips/{id}/bvh")))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(got.status().as_u16(), 200);
     assert_eq!(got.bytes().await.unwrap().as_ref(), bytes.as_slice());
 }
@@ -59,7 +75,12 @@ async fn a_multipart_upload_stores_every_file_named_by_its_file_name() {
 async fn the_same_bytes_uploaded_again_answer_200_with_the_existing_clip() {
     let app = spawn_app().await;
     let (_, bytes) = bandai(1).remove(0);
-    let first: serde_json::Value = app.upload_raw("dup", "a", bytes.clone()).await.json().await.unwrap();
+    let first: serde_json::Value = app
+        .upload_raw("dup", "a", bytes.clone())
+        .await
+        .json()
+        .await
+        .unwrap();
     let again = app.upload_raw("dup", "b", bytes.clone()).await;
     assert_eq!(again.status().as_u16(), 200);
     let again: serde_json::Value = again.json().await.unwrap();
@@ -73,9 +94,21 @@ async fn the_same_bytes_uploaded_again_answer_200_with_the_existing_clip() {
 async fn a_clip_with_another_skeleton_is_refused_with_422_naming_the_joint() {
     let app = spawn_app().await;
     let (_, bytes) = bandai(1).remove(0);
-    assert_eq!(app.upload_raw("skel", "a", bytes).await.status().as_u16(), 201);
-    let err = expect_error(app.upload_raw("skel", "b", corpus("bvh11__131_01.bvh")).await, 422, "skeleton_mismatch").await;
-    assert!(err["joint"].as_str().is_some_and(|j| !j.is_empty()), "{err}");
+    assert_eq!(
+        app.upload_raw("skel", "a", bytes).await.status().as_u16(),
+        201
+    );
+    let err = expect_error(
+        app.upload_raw("skel", "b", corpus("bvh11__131_01.bvh"))
+            .await,
+        422,
+        "skeleton_mismatch",
+    )
+    .await;
+    assert!(
+        err["joint"].as_str().is_some_and(|j| !j.is_empty()),
+        "{err}"
+    );
     assert_eq!(app.clip_total("skel").await, 1, "nothing stored");
 }
 
@@ -86,15 +119,27 @@ async fn a_multipart_upload_with_one_bad_file_stores_none_and_names_the_file_and
     let mut broken = files[1].1.clone();
     // Corrupt one value in the first frame line after MOTION.
     let text = String::from_utf8(broken.clone()).unwrap();
-    let frame_time_line = text.lines().position(|l| l.starts_with("Frame Time")).unwrap();
+    let frame_time_line = text
+        .lines()
+        .position(|l| l.starts_with("Frame Time"))
+        .unwrap();
     let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
     lines[frame_time_line + 1] = lines[frame_time_line + 1].replacen(' ', " abc ", 1);
     broken = lines.join("\n").into_bytes();
     files[1].1 = broken;
     let parts: Vec<(&str, Vec<u8>)> = files.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
-    let err = expect_error(app.upload_multipart("mixed", &parts).await, 400, "invalid_bvh").await;
+    let err = expect_error(
+        app.upload_multipart("mixed", &parts).await,
+        400,
+        "invalid_bvh",
+    )
+    .await;
     assert_eq!(err["file"], files[1].0.as_str());
-    assert_eq!(err["line"].as_u64(), Some(frame_time_line as u64 + 2), "{err}");
+    assert_eq!(
+        err["line"].as_u64(),
+        Some(frame_time_line as u64 + 2),
+        "{err}"
+    );
     assert_eq!(app.clip_total("mixed").await, 0);
 }
 
@@ -104,18 +149,35 @@ async fn clips_are_listed_in_upload_order_and_paginated() {
     let files = bandai(5);
     let mut ids = Vec::new();
     for (name, bytes) in &files {
-        let c: serde_json::Value = app.upload_raw("page", name, bytes.clone()).await.json().await.unwrap();
+        let c: serde_json::Value = app
+            .upload_raw("page", name, bytes.clone())
+            .await
+            .json()
+            .await
+            .unwrap();
         ids.push(c["id"].as_str().unwrap().to_owned());
     }
-    let (status, page) = app.get_json("/collections/page/clips?limit=2&offset=1").await;
+    let (status, page) = app
+        .get_json("/collections/page/clips?limit=2&offset=1")
+        .await;
     assert_eq!(status, 200);
     assert_eq!(page["total"], 5);
     assert_eq!(page["limit"], 2);
     assert_eq!(page["offset"], 1);
-    let got: Vec<&str> = page["clips"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap()).collect();
+    let got: Vec<&str> = page["clips"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["id"].as_str().unwrap())
+        .collect();
     assert_eq!(got, vec![ids[1].as_str(), ids[2].as_str()]);
     let (_, all) = app.get_json("/collections/page/clips").await;
-    let got: Vec<&str> = all["clips"].as_array().unwrap().iter().map(|c| c["id"].as_str().unwrap()).collect();
+    let got: Vec<&str> = all["clips"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["id"].as_str().unwrap())
+        .collect();
     assert_eq!(got, ids.iter().map(String::as_str).collect::<Vec<_>>());
 }
 
@@ -123,15 +185,39 @@ async fn clips_are_listed_in_upload_order_and_paginated() {
 async fn a_deleted_clip_is_gone_and_can_be_uploaded_again() {
     let app = spawn_app().await;
     let (_, bytes) = bandai(1).remove(0);
-    let c: serde_json::Value = app.upload_raw("del", "a", bytes.clone()).await.json().await.unwrap();
+    let c: serde_json::Value = app
+        .upload_raw("del", "a", bytes.clone())
+        .await
+        .json()
+        .await
+        .unwrap();
     let id = c["id"].as_str().unwrap();
-    let r = app.client.delete(app.url(&format!("/collections/del/clips/{id}"))).send().await.unwrap();
+    let r = app
+        .client
+        .delete(app.url(&format!("/collections/del/clips/{id}")))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status().as_u16(), 204);
-    let r = app.client.get(app.url(&format!("/collections/del/clips/{id}"))).send().await.unwrap();
+    let r = app
+        .client
+        .get(app.url(&format!("/collections/del/clips/{id}")))
+        .send()
+        .await
+        .unwrap();
     expect_error(r, 404, "clip_not_found").await;
-    let r = app.client.delete(app.url(&format!("/collections/del/clips/{id}"))).send().await.unwrap();
+    let r = app
+        .client
+        .delete(app.url(&format!("/collections/del/clips/{id}")))
+        .send()
+        .await
+        .unwrap();
     expect_error(r, 404, "clip_not_found").await;
     assert_eq!(app.clip_total("del").await, 0);
     let again = app.upload_raw("del", "a", bytes).await;
-    assert_eq!(again.status().as_u16(), 201, "the hash index forgot the deleted clip");
+    assert_eq!(
+        again.status().as_u16(),
+        201,
+        "the hash index forgot the deleted clip"
+    );
 }

@@ -5,7 +5,8 @@ use std::collections::BTreeSet;
 /// `(METHOD, path)` pairs under `paths:`; the file keeps paths at two
 /// spaces of indentation and methods at four, which this reader relies on.
 fn documented() -> BTreeSet<(String, String)> {
-    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).expect("openapi.yaml");
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml"))
+        .expect("openapi.yaml");
     let mut out = BTreeSet::new();
     let mut in_paths = false;
     let mut path = None::<String>;
@@ -22,7 +23,10 @@ fn documented() -> BTreeSet<(String, String)> {
         } else if let Some(m) = line.strip_prefix("    ") {
             let m = m.trim_end().trim_end_matches(':');
             if ["get", "put", "post", "delete", "patch"].contains(&m) {
-                out.insert((m.to_ascii_uppercase(), path.clone().expect("method before path")));
+                out.insert((
+                    m.to_ascii_uppercase(),
+                    path.clone().expect("method before path"),
+                ));
             }
         }
     }
@@ -31,11 +35,20 @@ fn documented() -> BTreeSet<(String, String)> {
 
 #[test]
 fn every_route_is_in_openapi_yaml_and_every_documented_route_exists() {
-    let served: BTreeSet<(String, String)> = motiondb::service::routes().into_iter().map(|(m, p)| (m.to_owned(), p.to_owned())).collect();
+    let served: BTreeSet<(String, String)> = motiondb::service::routes()
+        .into_iter()
+        .map(|(m, p)| (m.to_owned(), p.to_owned()))
+        .collect();
     let documented = documented();
     let undocumented: Vec<_> = served.difference(&documented).collect();
     let missing: Vec<_> = documented.difference(&served).collect();
-    assert!(undocumented.is_empty(), "routes missing from openapi.yaml: {undocumented:?}");
-    assert!(missing.is_empty(), "openapi.yaml documents routes the server lacks: {missing:?}");
+    assert!(
+        undocumented.is_empty(),
+        "routes missing from openapi.yaml: {undocumented:?}"
+    );
+    assert!(
+        missing.is_empty(),
+        "openapi.yaml documents routes the server lacks: {missing:?}"
+    );
     assert!(served.len() >= 10);
 }

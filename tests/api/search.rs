@@ -8,7 +8,9 @@ use crate::helpers::*;
 pub async fn wait_ready(app: &TestApp, collection: &str) -> serde_json::Value {
     let deadline = Instant::now() + Duration::from_secs(600);
     loop {
-        let (status, body) = app.get_json(&format!("/collections/{collection}/index")).await;
+        let (status, body) = app
+            .get_json(&format!("/collections/{collection}/index"))
+            .await;
         assert_eq!(status, 200, "{body}");
         if body["state"] == "ready" && body["stale"] == false {
             return body;
@@ -31,12 +33,22 @@ async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_k
     let app = spawn_app_configured(|c| c.rebuild_debounce = Duration::from_millis(1000)).await;
     let files = bandai(350);
     for chunk in files.chunks(50) {
-        let parts: Vec<(&str, Vec<u8>)> = chunk.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
-        assert_eq!(app.upload_multipart("sample", &parts).await.status().as_u16(), 201);
+        let parts: Vec<(&str, Vec<u8>)> =
+            chunk.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+        assert_eq!(
+            app.upload_multipart("sample", &parts)
+                .await
+                .status()
+                .as_u16(),
+            201
+        );
     }
     let status = wait_ready(&app, "sample").await;
     assert_eq!(status["clips"], 350);
-    assert!(status["builds"].as_u64().unwrap() <= 2, "a burst of uploads gives one or two builds: {status}");
+    assert!(
+        status["builds"].as_u64().unwrap() <= 2,
+        "a burst of uploads gives one or two builds: {status}"
+    );
     assert!(status["sets"].as_u64().unwrap() > 0 && status["landmarks"].as_u64().unwrap() > 0);
 
     let (_, list) = app.get_json("/collections/sample/clips?limit=1000").await;
@@ -45,43 +57,75 @@ async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_k
     let mut precision = 0.0;
     for c in clips {
         let id = c["id"].as_str().unwrap();
-        let (status, a) = app.get_json(&format!("/collections/sample/clips/{id}/similar")).await;
+        let (status, a) = app
+            .get_json(&format!("/collections/sample/clips/{id}/similar"))
+            .await;
         assert_eq!(status, 200, "{a}");
         assert!(!a["sets"].as_array().unwrap().is_empty());
         let flat = a["clips"].as_array().unwrap();
         assert!(flat.len() >= 10);
-        assert!(flat.iter().all(|h| h["id"] != id), "a clip is left out of its own answer");
+        assert!(
+            flat.iter().all(|h| h["id"] != id),
+            "a clip is left out of its own answer"
+        );
         for s in a["sets"].as_array().unwrap() {
             assert!(s["score"].as_f64().unwrap().is_finite());
         }
         let name = c["name"].as_str().unwrap();
-        let hits = flat.iter().take(10).filter(|h| content(h["name"].as_str().unwrap()) == content(name)).count();
+        let hits = flat
+            .iter()
+            .take(10)
+            .filter(|h| content(h["name"].as_str().unwrap()) == content(name))
+            .count();
         precision += hits as f64 / 10.0;
     }
     let p10 = precision / 350.0;
     // `motiondb eval` measures P@10 0.884 for these settings (README), with
     // a fifth of the clips held out; a stored clip sees all the others.
     eprintln!("P@10 over all 350 similar queries: {p10:.3}");
-    assert!(p10 >= 0.864, "P@10 over all 350 similar queries is {p10:.3}");
+    assert!(
+        p10 >= 0.864,
+        "P@10 over all 350 similar queries is {p10:.3}"
+    );
 
     // An uploaded (not stored) clip.
     let (_, query) = files[7].clone();
-    let r = app.client.post(app.url("/collections/sample/search?limit=3&members=2")).body(query).send().await.unwrap();
+    let r = app
+        .client
+        .post(app.url("/collections/sample/search?limit=3&members=2"))
+        .body(query)
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status().as_u16(), 200);
     let a: serde_json::Value = r.json().await.unwrap();
     assert_eq!(a["generation"], status["generation"]);
     assert_eq!(a["sets"].as_array().unwrap().len(), 3);
-    assert!(a["sets"].as_array().unwrap().iter().all(|s| s["members"].as_array().unwrap().len() <= 2));
+    assert!(
+        a["sets"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s["members"].as_array().unwrap().len() <= 2)
+    );
     assert!(a["query"]["frames"].as_u64().unwrap() > 0);
     assert!(!a["query"]["string"].as_array().unwrap().is_empty());
 
     // Another skeleton: 422 naming the joint.
-    let r = app.client.post(app.url("/collections/sample/search")).body(corpus("bvh11__131_01.bvh")).send().await.unwrap();
+    let r = app
+        .client
+        .post(app.url("/collections/sample/search"))
+        .body(corpus("bvh11__131_01.bvh"))
+        .send()
+        .await
+        .unwrap();
     let err = expect_error(r, 422, "skeleton_mismatch").await;
     assert!(err["joint"].is_string());
 
     // The pose-space sample for plotting.
-    let (status, e) = app.get_json("/collections/sample/index/embedding?sample=100").await;
+    let (status, e) = app
+        .get_json("/collections/sample/index/embedding?sample=100")
+        .await;
     assert_eq!(status, 200);
     let pts = e["points"].as_array().unwrap();
     assert!(!pts.is_empty() && pts.len() <= 100);
@@ -93,10 +137,21 @@ async fn a_collection_without_a_ready_index_answers_409_with_its_state() {
     let app = spawn_app().await;
     let (_, bytes) = bandai(1).remove(0);
     app.upload_raw("one", "a", bytes.clone()).await;
-    let r = app.client.post(app.url("/collections/one/search")).body(bytes).send().await.unwrap();
+    let r = app
+        .client
+        .post(app.url("/collections/one/search"))
+        .body(bytes)
+        .send()
+        .await
+        .unwrap();
     let err = expect_error(r, 409, "index_not_ready").await;
     assert!(err["message"].as_str().unwrap().contains("state"));
-    let r = app.client.post(app.url("/collections/one/index/rebuild")).send().await.unwrap();
+    let r = app
+        .client
+        .post(app.url("/collections/one/index/rebuild"))
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status().as_u16(), 202);
 }
 
@@ -104,7 +159,10 @@ async fn a_collection_without_a_ready_index_answers_409_with_its_state() {
 async fn ready_collection(app: &TestApp, name: &str, n: usize) -> serde_json::Value {
     let files = bandai(n);
     let parts: Vec<(&str, Vec<u8>)> = files.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
-    assert_eq!(app.upload_multipart(name, &parts).await.status().as_u16(), 201);
+    assert_eq!(
+        app.upload_multipart(name, &parts).await.status().as_u16(),
+        201
+    );
     wait_ready(app, name).await
 }
 
@@ -114,7 +172,9 @@ async fn a_restarted_server_serves_the_same_generation_and_answers_without_rebui
     let before = ready_collection(&app, "keep", 40).await;
     let (_, list) = app.get_json("/collections/keep/clips?limit=3").await;
     let id = list["clips"][2]["id"].as_str().unwrap().to_owned();
-    let (_, answer) = app.get_json(&format!("/collections/keep/clips/{id}/similar")).await;
+    let (_, answer) = app
+        .get_json(&format!("/collections/keep/clips/{id}/similar"))
+        .await;
 
     let (dir, tmp) = app.stop().await;
     let app = spawn_app_with(motiondb::config::Config::for_data_dir(dir)).await;
@@ -123,7 +183,9 @@ async fn a_restarted_server_serves_the_same_generation_and_answers_without_rebui
     assert_eq!(after["generation"], before["generation"]);
     assert_eq!(after["stale"], false);
     assert_eq!(after["builds"], 0, "served from the store, not rebuilt");
-    let (_, again) = app.get_json(&format!("/collections/keep/clips/{id}/similar")).await;
+    let (_, again) = app
+        .get_json(&format!("/collections/keep/clips/{id}/similar"))
+        .await;
     assert_eq!(again, answer, "the same answers after a restart");
     app.stop().await;
     drop(tmp);
@@ -134,7 +196,13 @@ async fn a_failed_rebuild_is_reported_and_the_previous_generation_keeps_serving(
     let app = spawn_app().await;
     let before = ready_collection(&app, "fail", 30).await;
     // Valid settings that cannot be built: more pose clusters than frames.
-    let r = app.client.put(app.url("/collections/fail")).body(r#"{"clusters": {"k": 100000}}"#).send().await.unwrap();
+    let r = app
+        .client
+        .put(app.url("/collections/fail"))
+        .body(r#"{"clusters": {"k": 100000}}"#)
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status().as_u16(), 200);
     let deadline = Instant::now() + Duration::from_secs(300);
     let status = loop {
@@ -145,10 +213,19 @@ async fn a_failed_rebuild_is_reported_and_the_previous_generation_keeps_serving(
         assert!(Instant::now() < deadline, "the build did not fail: {s}");
         tokio::time::sleep(Duration::from_millis(50)).await;
     };
-    assert!(status["last_error"].as_str().is_some_and(|e| !e.is_empty()), "{status}");
+    assert!(
+        status["last_error"].as_str().is_some_and(|e| !e.is_empty()),
+        "{status}"
+    );
     assert_eq!(status["generation"], before["generation"]);
     let (_, bytes) = bandai(1).remove(0);
-    let r = app.client.post(app.url("/collections/fail/search")).body(bytes).send().await.unwrap();
+    let r = app
+        .client
+        .post(app.url("/collections/fail/search"))
+        .body(bytes)
+        .send()
+        .await
+        .unwrap();
     assert_eq!(r.status().as_u16(), 200, "the old generation still answers");
     let a: serde_json::Value = r.json().await.unwrap();
     assert_eq!(a["generation"], before["generation"]);
@@ -162,13 +239,32 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
     config.rebuild_debounce = Duration::from_secs(3600);
     let app = spawn_app_with(config).await;
     let files = bandai(151);
-    let parts: Vec<(&str, Vec<u8>)> = files[..100].iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    let parts: Vec<(&str, Vec<u8>)> = files[..100]
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.clone()))
+        .collect();
     app.upload_multipart("gen", &parts).await;
-    let first = app.indexer.try_execute_task().await.expect("a queued build");
-    assert!(matches!(first, motiondb::service::indexer::Outcome::Built { generation: 1, .. }), "{first:?}");
-    assert!(app.indexer.try_execute_task().await.is_none(), "one build for one batch");
+    let first = app
+        .indexer
+        .try_execute_task()
+        .await
+        .expect("a queued build");
+    assert!(
+        matches!(
+            first,
+            motiondb::service::indexer::Outcome::Built { generation: 1, .. }
+        ),
+        "{first:?}"
+    );
+    assert!(
+        app.indexer.try_execute_task().await.is_none(),
+        "one build for one batch"
+    );
 
-    let parts: Vec<(&str, Vec<u8>)> = files[100..150].iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    let parts: Vec<(&str, Vec<u8>)> = files[100..150]
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.clone()))
+        .collect();
     app.upload_multipart("gen", &parts).await;
     let indexer = app.indexer.clone();
     let build = tokio::spawn(async move { indexer.try_execute_task().await });
@@ -180,24 +276,59 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
             assert_eq!(s["generation"], 1);
             break;
         }
-        assert!(!build.is_finished() && Instant::now() < deadline, "the build was never seen running: {s}");
+        assert!(
+            !build.is_finished() && Instant::now() < deadline,
+            "the build was never seen running: {s}"
+        );
         tokio::time::sleep(Duration::from_millis(2)).await;
     }
-    let r = app.client.post(app.url("/collections/gen/search")).body(files[120].1.clone()).send().await.unwrap();
+    let r = app
+        .client
+        .post(app.url("/collections/gen/search"))
+        .body(files[120].1.clone())
+        .send()
+        .await
+        .unwrap();
     let a: serde_json::Value = r.json().await.unwrap();
-    assert_eq!(a["generation"], 1, "a search during the rebuild answers from the complete generation");
+    assert_eq!(
+        a["generation"], 1,
+        "a search during the rebuild answers from the complete generation"
+    );
     // Uploads are answered while the build runs (it is on the blocking pool),
     // and go into the next generation.
     let (name, bytes) = &files[150];
     let r = app.upload_raw("gen", name, bytes.clone()).await;
-    assert_eq!(r.status().as_u16(), 201, "an upload during the rebuild is stored");
+    assert_eq!(
+        r.status().as_u16(),
+        201,
+        "an upload during the rebuild is stored"
+    );
     let (_, s) = app.get_json("/collections/gen/index").await;
-    assert_eq!(s["state"], "building", "the upload was answered before the build ended: {s}");
+    assert_eq!(
+        s["state"], "building",
+        "the upload was answered before the build ended: {s}"
+    );
     let second = build.await.unwrap().expect("the second build");
-    assert!(matches!(second, motiondb::service::indexer::Outcome::Built { generation: 2, .. }), "{second:?}");
-    let r = app.client.post(app.url("/collections/gen/search")).body(files[120].1.clone()).send().await.unwrap();
+    assert!(
+        matches!(
+            second,
+            motiondb::service::indexer::Outcome::Built { generation: 2, .. }
+        ),
+        "{second:?}"
+    );
+    let r = app
+        .client
+        .post(app.url("/collections/gen/search"))
+        .body(files[120].1.clone())
+        .send()
+        .await
+        .unwrap();
     let a: serde_json::Value = r.json().await.unwrap();
     assert_eq!(a["generation"], 2);
     let (_, s) = app.get_json("/collections/gen/index").await;
-    assert_eq!((s["clips"].as_u64(), s["stale"].as_bool()), (Some(150), Some(true)), "the upload waits for the next generation: {s}");
+    assert_eq!(
+        (s["clips"].as_u64(), s["stale"].as_bool()),
+        (Some(150), Some(true)),
+        "the upload waits for the next generation: {s}"
+    );
 }

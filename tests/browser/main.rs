@@ -29,16 +29,30 @@ async fn app() -> TestApp {
 fn sample(names: &[&str]) -> Vec<PathBuf> {
     let dir = shared_data("bandai-sample");
     // chromedriver takes only canonical paths for file inputs.
-    names.iter().map(|n| dir.join(n).canonicalize().unwrap_or_else(|e| panic!("{n}: {e}"))).collect()
+    names
+        .iter()
+        .map(|n| {
+            dir.join(n)
+                .canonicalize()
+                .unwrap_or_else(|e| panic!("{n}: {e}"))
+        })
+        .collect()
 }
 
 fn paths(files: &[PathBuf]) -> String {
-    files.iter().map(|p| p.display().to_string()).collect::<Vec<_>>().join("\n")
+    files
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join("\n")
 }
 
 /// Where the tests write their screenshots: `target/browser/`.
 fn screenshot_dir() -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).parent().expect("target dir").join("browser");
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .parent()
+        .expect("target dir")
+        .join("browser");
     std::fs::create_dir_all(&dir).expect("screenshot dir");
     dir
 }
@@ -48,7 +62,8 @@ async fn create_collection(b: &Browser, name: &str) {
     b.wait_for("the page to start", WAIT, "return document.getElementById('collection-select') && document.readyState === 'complete';").await;
     let input = b.find("#new-collection").await;
     b.send_keys(&input, name).await;
-    b.click(&b.find("#collection-form button[type=submit]").await).await;
+    b.click(&b.find("#collection-form button[type=submit]").await)
+        .await;
     b.wait_for(
         "the new collection to be picked",
         WAIT,
@@ -106,15 +121,30 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
     create_collection(&b, "web").await;
 
     // Three clips through the file input; each file answers on its own row.
-    let stored = sample(&["dataset-2_walk_normal_001.bvh", "dataset-2_walk_normal_002.bvh", "dataset-2_run_normal_001.bvh"]);
-    b.send_keys(&b.find("#upload-input").await, &paths(&stored)).await;
-    b.wait_for("three stored files", WAIT, "return document.querySelectorAll('#upload-list li[data-status=stored]').length === 3;").await;
+    let stored = sample(&[
+        "dataset-2_walk_normal_001.bvh",
+        "dataset-2_walk_normal_002.bvh",
+        "dataset-2_run_normal_001.bvh",
+    ]);
+    b.send_keys(&b.find("#upload-input").await, &paths(&stored))
+        .await;
+    b.wait_for(
+        "three stored files",
+        WAIT,
+        "return document.querySelectorAll('#upload-list li[data-status=stored]').length === 3;",
+    )
+    .await;
     wait_index_ready(&b).await;
     let batch = b.run("return document.getElementById('batch-progress').value / document.getElementById('batch-progress').max;", json!([])).await;
     assert_eq!(batch, 1.0, "the batch bar ends full");
 
     // The library lists them; the filter narrows by name.
-    b.wait_for("three clips in the library", WAIT, "return document.querySelectorAll('#library-list button.clip').length === 3;").await;
+    b.wait_for(
+        "three clips in the library",
+        WAIT,
+        "return document.querySelectorAll('#library-list button.clip').length === 3;",
+    )
+    .await;
     b.send_keys(&b.find("#library-filter").await, "RUN").await;
     b.wait_for(
         "the filter to leave the run",
@@ -125,7 +155,8 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
 
     // Search with a fourth clip: ranked sets of playing previews.
     let query = sample(&["dataset-2_walk_normal_003.bvh"]);
-    b.send_keys(&b.find("#search-input").await, &paths(&query)).await;
+    b.send_keys(&b.find("#search-input").await, &paths(&query))
+        .await;
     let sets = wait_playing_previews(&b).await;
     assert!(sets >= 1);
     b.wait_for(
@@ -135,15 +166,33 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
     )
     .await;
     let scores = b.run("return [...document.querySelectorAll('#results .set-score')].map(s => Number(s.textContent.replace('score ', '')));", json!([])).await;
-    assert!(scores.as_array().unwrap().iter().all(|s| s.as_f64().is_some_and(f64::is_finite)), "every set shows its score: {scores}");
+    assert!(
+        scores
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|s| s.as_f64().is_some_and(f64::is_finite)),
+        "every set shows its score: {scores}"
+    );
 
     // The pose space shows the landmark points and the query's path.
     let plot = b.wait_for("points in the pose space", WAIT, "const c = document.getElementById('pose-plot'); return Number(c.dataset.points) > 0 && Number(c.dataset.path) > 0 ? [Number(c.dataset.points), Number(c.dataset.path)] : 0;").await;
-    let clip = motiondb::core::bvh::parse(&std::fs::read(&query[0]).unwrap(), &Default::default()).unwrap();
+    let clip = motiondb::core::bvh::parse(&std::fs::read(&query[0]).unwrap(), &Default::default())
+        .unwrap();
     let frames = clip.frames;
     // The pose pipeline sees every round(fps / embedding.hz)-th frame.
-    let stride = motiondb::core::index::IndexSettings::preset(motiondb::core::index::Preset::Default).embedding.hz.map_or(1, |hz| (1.0 / clip.frame_time / hz).round().max(1.0) as usize);
-    assert_eq!(plot[1], frames.div_ceil(stride), "one path point per path_stride-th query frame: {plot}");
+    let stride =
+        motiondb::core::index::IndexSettings::preset(motiondb::core::index::Preset::Default)
+            .embedding
+            .hz
+            .map_or(1, |hz| {
+                (1.0 / clip.frame_time / hz).round().max(1.0) as usize
+            });
+    assert_eq!(
+        plot[1],
+        frames.div_ceil(stride),
+        "one path point per path_stride-th query frame: {plot}"
+    );
     let lit = b
         .run(
             "const c = document.getElementById('pose-plot'); const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data; \
@@ -151,18 +200,28 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
             json!([]),
         )
         .await;
-    assert!(lit.as_u64().unwrap() > 100, "the plot canvas has painted pixels: {lit}");
+    assert!(
+        lit.as_u64().unwrap() > 100,
+        "the plot canvas has painted pixels: {lit}"
+    );
 
     let png = b.screenshot().await;
     assert!(png.starts_with(b"\x89PNG"), "a PNG screenshot");
     std::fs::write(screenshot_dir().join("search.png"), &png).expect("write the screenshot");
 
     // Clicking a member plays it beside the query.
-    let last = b.find("#results .set-row:last-child li:last-child .preview").await;
+    let last = b
+        .find("#results .set-row:last-child li:last-child .preview")
+        .await;
     b.click(&last).await;
     let name = b.run("return document.querySelector('#results .set-row:last-child li:last-child .preview').title;", json!([])).await;
     let last = name.as_str().unwrap().trim_end_matches(".bvh").to_owned();
-    b.wait_for("the clicked member to play", WAIT, &format!("return document.getElementById('main-name').textContent === {last:?};")).await;
+    b.wait_for(
+        "the clicked member to play",
+        WAIT,
+        &format!("return document.getElementById('main-name').textContent === {last:?};"),
+    )
+    .await;
 
     // A broken file is rejected with the server's own message.
     let broken_dir = tempfile::tempdir().unwrap();
@@ -170,11 +229,21 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
     let bytes = b"HIERARCHY\nROOT Hips\n{\n OFFSET 0 0 0\n CHANNELS 1 Wrotation\n".to_vec();
     std::fs::write(&broken, &bytes).unwrap();
     let broken = broken.canonicalize().unwrap();
-    let r = app.client.post(app.url("/collections/web/clips?name=broken.bvh")).body(bytes).send().await.unwrap();
+    let r = app
+        .client
+        .post(app.url("/collections/web/clips?name=broken.bvh"))
+        .body(bytes)
+        .send()
+        .await
+        .unwrap();
     let err = expect_error(r, 400, "invalid_bvh").await;
     let message = err["message"].as_str().unwrap().to_owned();
     assert!(message.contains("line 5"), "{message}");
-    b.send_keys(&b.find("#upload-input").await, &broken.display().to_string()).await;
+    b.send_keys(
+        &b.find("#upload-input").await,
+        &broken.display().to_string(),
+    )
+    .await;
     let shown = b
         .wait_for("the rejection", WAIT, "const r = document.querySelector('#upload-list li[data-status=rejected] .result'); return r ? r.textContent : '';")
         .await;
@@ -192,15 +261,29 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
 async fn readme_screenshot_of_a_search_over_the_sample() {
     let app = app().await;
     let query_name = "dataset-2_walk-turn-left_feminine_002.bvh";
-    let files: Vec<(String, Vec<u8>)> = bandai(350).into_iter().filter(|(n, _)| n != query_name).collect();
+    let files: Vec<(String, Vec<u8>)> = bandai(350)
+        .into_iter()
+        .filter(|(n, _)| n != query_name)
+        .collect();
     for chunk in files.chunks(50) {
-        let parts: Vec<(&str, Vec<u8>)> = chunk.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
-        assert_eq!(app.upload_multipart("bandai", &parts).await.status().as_u16(), 201);
+        let parts: Vec<(&str, Vec<u8>)> =
+            chunk.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+        assert_eq!(
+            app.upload_multipart("bandai", &parts)
+                .await
+                .status()
+                .as_u16(),
+            201
+        );
     }
     let b = Browser::start(1440, 1000).await;
     b.goto(&format!("{}/", app.base)).await;
     wait_index_ready(&b).await;
-    b.send_keys(&b.find("#search-input").await, &paths(&sample(&[query_name]))).await;
+    b.send_keys(
+        &b.find("#search-input").await,
+        &paths(&sample(&[query_name])),
+    )
+    .await;
     wait_playing_previews(&b).await;
     b.wait_for(
         "both players",
@@ -210,7 +293,11 @@ async fn readme_screenshot_of_a_search_over_the_sample() {
     .await;
     assert_eq!(page_errors(&b).await, json!([]));
     let png = b.screenshot().await;
-    std::fs::write(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/search.png"), &png).expect("write docs/search.png");
+    std::fs::write(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/search.png"),
+        &png,
+    )
+    .expect("write docs/search.png");
     drop(b);
     app.stop().await;
 }

@@ -40,7 +40,10 @@ fn binary(path: &str) -> PathBuf {
 }
 
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("a free port")
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free port")
 }
 
 impl Browser {
@@ -50,7 +53,12 @@ impl Browser {
         let chromium = binary(CHROMIUM);
         let chromedriver = binary(CHROMEDRIVER);
         let port = free_port();
-        let driver = Command::new(chromedriver).arg(format!("--port={port}")).stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("chromedriver starts");
+        let driver = Command::new(chromedriver)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .expect("chromedriver starts");
         let base = format!("http://127.0.0.1:{port}");
         let http = reqwest::Client::new();
         let deadline = Instant::now() + Duration::from_secs(30);
@@ -63,7 +71,10 @@ impl Browser {
             if body.as_ref().is_some_and(|b| b["value"]["ready"] == true) {
                 break;
             }
-            assert!(Instant::now() < deadline, "chromedriver did not become ready on port {port}");
+            assert!(
+                Instant::now() < deadline,
+                "chromedriver did not become ready on port {port}"
+            );
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
         let profile = tempfile::tempdir().expect("profile dir");
@@ -87,9 +98,26 @@ impl Browser {
             "browserName": "chrome",
             "goog:chromeOptions": {"binary": chromium, "args": args},
         }}});
-        let r: Value = http.post(format!("{base}/session")).json(&caps).send().await.expect("new session").json().await.expect("session JSON");
-        let session = r["value"]["sessionId"].as_str().unwrap_or_else(|| panic!("no session: {r}")).to_owned();
-        Browser { driver, base, http, session, _profile: profile }
+        let r: Value = http
+            .post(format!("{base}/session"))
+            .json(&caps)
+            .send()
+            .await
+            .expect("new session")
+            .json()
+            .await
+            .expect("session JSON");
+        let session = r["value"]["sessionId"]
+            .as_str()
+            .unwrap_or_else(|| panic!("no session: {r}"))
+            .to_owned();
+        Browser {
+            driver,
+            base,
+            http,
+            session,
+            _profile: profile,
+        }
     }
 
     async fn command(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> Value {
@@ -99,9 +127,18 @@ impl Browser {
             Some(b) => req.json(&b),
             None => req,
         };
-        let r: Value = req.send().await.unwrap_or_else(|e| panic!("{url}: {e}")).json().await.expect("WebDriver JSON");
+        let r: Value = req
+            .send()
+            .await
+            .unwrap_or_else(|e| panic!("{url}: {e}"))
+            .json()
+            .await
+            .expect("WebDriver JSON");
         if r["value"]["error"].is_string() {
-            panic!("WebDriver {path}: {} ({})", r["value"]["error"], r["value"]["message"]);
+            panic!(
+                "WebDriver {path}: {} ({})",
+                r["value"]["error"], r["value"]["message"]
+            );
         }
         r["value"].clone()
     }
@@ -115,22 +152,32 @@ impl Browser {
     }
 
     pub async fn find(&self, css: &str) -> Element {
-        let v = self.post("/element", json!({"using": "css selector", "value": css})).await;
-        Element(v[ELEMENT].as_str().unwrap_or_else(|| panic!("no element {css}: {v}")).to_owned())
+        let v = self
+            .post("/element", json!({"using": "css selector", "value": css}))
+            .await;
+        Element(
+            v[ELEMENT]
+                .as_str()
+                .unwrap_or_else(|| panic!("no element {css}: {v}"))
+                .to_owned(),
+        )
     }
 
     pub async fn click(&self, e: &Element) {
-        self.post(&format!("/element/{}/click", e.0), json!({})).await;
+        self.post(&format!("/element/{}/click", e.0), json!({}))
+            .await;
     }
 
     /// Types `text`; for a file input, newline-separated paths choose files.
     pub async fn send_keys(&self, e: &Element, text: &str) {
-        self.post(&format!("/element/{}/value", e.0), json!({"text": text})).await;
+        self.post(&format!("/element/{}/value", e.0), json!({"text": text}))
+            .await;
     }
 
     /// Runs `body` as a function body with `arguments`; answers its result.
     pub async fn run(&self, body: &str, args: Value) -> Value {
-        self.post("/execute/sync", json!({"script": body, "args": args})).await
+        self.post("/execute/sync", json!({"script": body, "args": args}))
+            .await
     }
 
     /// Polls `body` (a function body) until it answers something other than
@@ -144,15 +191,22 @@ impl Browser {
             if truthy {
                 return v;
             }
-            assert!(Instant::now() < deadline, "timed out waiting for {what} (last answer {v})");
+            assert!(
+                Instant::now() < deadline,
+                "timed out waiting for {what} (last answer {v})"
+            );
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
     }
 
     /// A PNG of the viewport.
     pub async fn screenshot(&self) -> Vec<u8> {
-        let v = self.command(reqwest::Method::GET, "/screenshot", None).await;
-        base64::engine::general_purpose::STANDARD.decode(v.as_str().expect("base64 PNG")).expect("valid base64")
+        let v = self
+            .command(reqwest::Method::GET, "/screenshot", None)
+            .await;
+        base64::engine::general_purpose::STANDARD
+            .decode(v.as_str().expect("base64 PNG"))
+            .expect("valid base64")
     }
 }
 
@@ -164,7 +218,10 @@ impl Drop for Browser {
         if let Ok(mut s) = TcpStream::connect(addr) {
             use std::io::{Read, Write};
             let _ = s.set_read_timeout(Some(Duration::from_secs(10)));
-            let req = format!("DELETE /session/{} HTTP/1.1\r\nHost: {addr}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n", self.session);
+            let req = format!(
+                "DELETE /session/{} HTTP/1.1\r\nHost: {addr}\r\nContent-Length: 0\r\nConnection: close\r\n\r\n",
+                self.session
+            );
             if s.write_all(req.as_bytes()).is_ok() {
                 let mut sink = Vec::new();
                 let _ = s.read_to_end(&mut sink);

@@ -37,14 +37,24 @@ pub async fn spawn_app_configured(configure: impl FnOnce(&mut Config)) -> TestAp
 /// A server with the given configuration (its data folder is kept).
 pub async fn spawn_app_with(config: Config) -> TestApp {
     let data_dir = config.data_dir.clone();
-    let app = Application::build(config).await.expect("application starts");
+    let app = Application::build(config)
+        .await
+        .expect("application starts");
     let base = format!("http://{}", app.local_addr());
     let indexer = app.indexer();
     let (tx, rx) = oneshot::channel::<()>();
     let handle = tokio::spawn(app.run_until(async move {
         let _ = rx.await;
     }));
-    TestApp { base, indexer, client: reqwest::Client::new(), data_dir, _tmp: None, shutdown: Some(tx), handle: Some(handle) }
+    TestApp {
+        base,
+        indexer,
+        client: reqwest::Client::new(),
+        data_dir,
+        _tmp: None,
+        shutdown: Some(tx),
+        handle: Some(handle),
+    }
 }
 
 impl TestApp {
@@ -66,11 +76,21 @@ impl TestApp {
 
     /// Creates the collection with default settings and checks the 201.
     pub async fn create_collection(&self, name: &str) {
-        let r = self.client.put(self.url(&format!("/collections/{name}"))).send().await.expect("request sent");
+        let r = self
+            .client
+            .put(self.url(&format!("/collections/{name}")))
+            .send()
+            .await
+            .expect("request sent");
         assert_eq!(r.status().as_u16(), 201, "creating collection {name}");
     }
 
-    pub async fn upload_raw(&self, collection: &str, name: &str, bytes: Vec<u8>) -> reqwest::Response {
+    pub async fn upload_raw(
+        &self,
+        collection: &str,
+        name: &str,
+        bytes: Vec<u8>,
+    ) -> reqwest::Response {
         self.client
             .post(self.url(&format!("/collections/{collection}/clips?name={name}")))
             .header("content-type", "application/octet-stream")
@@ -80,10 +100,17 @@ impl TestApp {
             .expect("request sent")
     }
 
-    pub async fn upload_multipart(&self, collection: &str, files: &[(&str, Vec<u8>)]) -> reqwest::Response {
+    pub async fn upload_multipart(
+        &self,
+        collection: &str,
+        files: &[(&str, Vec<u8>)],
+    ) -> reqwest::Response {
         let mut form = reqwest::multipart::Form::new();
         for (name, bytes) in files {
-            form = form.part("file", reqwest::multipart::Part::bytes(bytes.clone()).file_name(name.to_string()));
+            form = form.part(
+                "file",
+                reqwest::multipart::Part::bytes(bytes.clone()).file_name(name.to_string()),
+            );
         }
         self.client
             .post(self.url(&format!("/collections/{collection}/clips")))
@@ -94,13 +121,20 @@ impl TestApp {
     }
 
     pub async fn get_json(&self, path: &str) -> (u16, serde_json::Value) {
-        let r = self.client.get(self.url(path)).send().await.expect("request sent");
+        let r = self
+            .client
+            .get(self.url(path))
+            .send()
+            .await
+            .expect("request sent");
         let status = r.status().as_u16();
         (status, r.json().await.expect("JSON body"))
     }
 
     pub async fn clip_total(&self, collection: &str) -> u64 {
-        let (status, body) = self.get_json(&format!("/collections/{collection}/clips")).await;
+        let (status, body) = self
+            .get_json(&format!("/collections/{collection}/clips"))
+            .await;
         if status == 404 {
             return 0;
         }
@@ -111,10 +145,23 @@ impl TestApp {
 /// Asserts the API's error shape and answers the `error` object.
 pub async fn expect_error(resp: reqwest::Response, status: u16, code: &str) -> serde_json::Value {
     assert_eq!(resp.status().as_u16(), status, "status");
-    let ct = resp.headers().get("content-type").and_then(|v| v.to_str().ok()).unwrap_or("").to_owned();
-    assert!(ct.starts_with("application/json"), "error content type {ct}");
+    let ct = resp
+        .headers()
+        .get("content-type")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_owned();
+    assert!(
+        ct.starts_with("application/json"),
+        "error content type {ct}"
+    );
     let body: serde_json::Value = resp.json().await.expect("JSON error body");
     assert_eq!(body["error"]["code"], code, "error body {body}");
-    assert!(body["error"]["message"].as_str().is_some_and(|m| !m.is_empty()), "message in {body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .is_some_and(|m| !m.is_empty()),
+        "message in {body}"
+    );
     body["error"].clone()
 }

@@ -4,8 +4,14 @@ use std::path::{Path, PathBuf};
 
 /// `../shared/data/{sub}` next to the project; fails loudly when missing.
 pub fn shared_data(sub: &str) -> PathBuf {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data").join(sub);
-    assert!(p.is_dir(), "test data folder {} is missing: these tests need ../shared/data next to the project", p.display());
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/data")
+        .join(sub);
+    assert!(
+        p.is_dir(),
+        "test data folder {} is missing: these tests need ../shared/data next to the project",
+        p.display()
+    );
     p
 }
 
@@ -19,7 +25,12 @@ pub fn bandai(n: usize) -> Vec<(String, Vec<u8>)> {
     names
         .into_iter()
         .take(n)
-        .map(|p| (p.file_name().unwrap().to_string_lossy().into_owned(), std::fs::read(&p).expect("read clip")))
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).expect("read clip"),
+            )
+        })
         .collect()
 }
 

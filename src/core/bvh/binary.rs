@@ -87,10 +87,19 @@ pub fn decode_clip(bytes: &[u8]) -> Result<Clip, CodecError> {
         for _ in 0..n_end {
             end_sites.push([r.f64()?, r.f64()?, r.f64()?]);
         }
-        joints.push(Joint { name, parent, offset, channels, channel_start, end_sites });
+        joints.push(Joint {
+            name,
+            parent,
+            offset,
+            channels,
+            channel_start,
+            end_sites,
+        });
         channel_start += n_channels;
     }
-    let values = frames.checked_mul(channel_start).ok_or(CodecError("motion size"))?;
+    let values = frames
+        .checked_mul(channel_start)
+        .ok_or(CodecError("motion size"))?;
     if values.checked_mul(4) != Some(r.remaining()) {
         return Err(CodecError("motion length does not match frames x channels"));
     }
@@ -98,7 +107,15 @@ pub fn decode_clip(bytes: &[u8]) -> Result<Clip, CodecError> {
         .chunks_exact(4)
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
         .collect();
-    Ok(Clip { skeleton: Skeleton { joints, channel_count: channel_start }, frame_time, motion, frames })
+    Ok(Clip {
+        skeleton: Skeleton {
+            joints,
+            channel_count: channel_start,
+        },
+        frame_time,
+        motion,
+        frames,
+    })
 }
 
 fn channel_code(c: Channel) -> u8 {
@@ -113,7 +130,10 @@ fn channel_code(c: Channel) -> u8 {
 }
 
 fn channel_from_code(code: u8) -> Result<Channel, CodecError> {
-    Channel::ALL.get(usize::from(code)).copied().ok_or(CodecError("channel code"))
+    Channel::ALL
+        .get(usize::from(code))
+        .copied()
+        .ok_or(CodecError("channel code"))
 }
 
 struct Reader<'a> {
@@ -159,7 +179,12 @@ mod tests {
             name: "Hips".into(),
             parent: None,
             offset: [0.0, 1.0, 2.0],
-            channels: vec![Channel::Xposition, Channel::Yposition, Channel::Zposition, Channel::Zrotation],
+            channels: vec![
+                Channel::Xposition,
+                Channel::Yposition,
+                Channel::Zposition,
+                Channel::Zrotation,
+            ],
             channel_start: 0,
             end_sites: vec![],
         };
@@ -172,7 +197,10 @@ mod tests {
             end_sites: vec![[0.0, 5.0, 0.0]],
         };
         Clip {
-            skeleton: Skeleton { joints: vec![root, child], channel_count: 5 },
+            skeleton: Skeleton {
+                joints: vec![root, child],
+                channel_count: 5,
+            },
             frame_time: 1.0 / 30.0,
             motion: vec![0.0, 1.5, -2.0, 90.0, 45.0, 1.0, 2.0, 3.0, 4.0, 5.0],
             frames: 2,
@@ -189,7 +217,10 @@ mod tests {
     fn every_truncation_of_an_encoded_clip_is_an_error_not_a_panic() {
         let bytes = encode_clip(&tiny_clip());
         for n in 0..bytes.len() {
-            assert!(decode_clip(&bytes[..n]).is_err(), "prefix of {n} bytes decoded");
+            assert!(
+                decode_clip(&bytes[..n]).is_err(),
+                "prefix of {n} bytes decoded"
+            );
         }
     }
 }

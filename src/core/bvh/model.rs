@@ -41,11 +41,16 @@ impl Channel {
     /// Parses a channel name; BVH files in the wild use this exact casing,
     /// but some tools write lower case, so the match ignores ASCII case.
     pub fn from_name(s: &str) -> Option<Channel> {
-        Channel::ALL.into_iter().find(|c| c.name().eq_ignore_ascii_case(s))
+        Channel::ALL
+            .into_iter()
+            .find(|c| c.name().eq_ignore_ascii_case(s))
     }
 
     pub fn is_rotation(self) -> bool {
-        matches!(self, Channel::Xrotation | Channel::Yrotation | Channel::Zrotation)
+        matches!(
+            self,
+            Channel::Xrotation | Channel::Yrotation | Channel::Zrotation
+        )
     }
 
     /// 0, 1, 2 for the X, Y, Z axis.

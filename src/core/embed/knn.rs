@@ -114,7 +114,11 @@ impl Screen {
         let cov = x.transpose() * x;
         let eig = SymmetricEigen::new(cov);
         let mut order: Vec<usize> = (0..d).collect();
-        order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]).then(a.cmp(&b)));
+        order.sort_by(|&a, &b| {
+            eig.eigenvalues[b]
+                .total_cmp(&eig.eigenvalues[a])
+                .then(a.cmp(&b))
+        });
         let r = SCREEN_DIMS.min(d);
         let mut axes = Vec::with_capacity(d * r);
         for &c in &order[..r] {
@@ -132,7 +136,14 @@ impl Screen {
             resid32.push((n - pn).max(0.0).sqrt() as f32);
         }
         let proj32 = proj.as_slice().iter().map(|&v| v as f32).collect();
-        Screen { axes, r, proj32, proj_norms32, resid32, max_proj_norm }
+        Screen {
+            axes,
+            r,
+            proj32,
+            proj_norms32,
+            resid32,
+            max_proj_norm,
+        }
     }
 
     /// `(rows, m)` row-major f32 lower bounds of the squared distances from
@@ -248,7 +259,10 @@ impl LandmarkIndex {
         };
         let (prepared32, screen) = match metric {
             Metric::SqEuclidean => (Vec::new(), Screen::new(&prepared, &norms, m, d)),
-            Metric::WrappedDegrees => (prepared.iter().map(|&v| v as f32).collect(), Screen::default()),
+            Metric::WrappedDegrees => (
+                prepared.iter().map(|&v| v as f32).collect(),
+                Screen::default(),
+            ),
         };
         Self {
             metric,
@@ -415,7 +429,15 @@ impl LandmarkIndex {
                         // none can be nearer (the common case).
                         let k_th = orow[k - 1].1;
                         if found < others && f64::from(val[found - 1]) <= k_th + slack[r] {
-                            self.complete(&block[r * d..(r + 1) * d], brow, slack[r], skip, &idx[..found], &mut seen, orow);
+                            self.complete(
+                                &block[r * d..(r + 1) * d],
+                                brow,
+                                slack[r],
+                                skip,
+                                &idx[..found],
+                                &mut seen,
+                                orow,
+                            );
                         }
                     }
                 }
@@ -446,7 +468,16 @@ impl LandmarkIndex {
     /// its exact distance and enters the list if nearer. `seen` is all false
     /// on entry and on return.
     #[allow(clippy::too_many_arguments)]
-    fn complete(&self, qrow: &[f64], bounds: &[f32], slack: f64, skip: usize, checked: &[usize], seen: &mut [bool], orow: &mut [(usize, f64)]) {
+    fn complete(
+        &self,
+        qrow: &[f64],
+        bounds: &[f32],
+        slack: f64,
+        skip: usize,
+        checked: &[usize],
+        seen: &mut [bool],
+        orow: &mut [(usize, f64)],
+    ) {
         // `orow` is full: the first pass checked at least `k` landmarks.
         let k = orow.len();
         let mut limit = orow[k - 1].1 + slack;
@@ -459,7 +490,9 @@ impl LandmarkIndex {
             let (last_j, last_d) = orow[k - 1];
             if dj < last_d || (dj == last_d && j < last_j) {
                 let mut pos = k - 1;
-                while pos > 0 && (dj < orow[pos - 1].1 || (dj == orow[pos - 1].1 && j < orow[pos - 1].0)) {
+                while pos > 0
+                    && (dj < orow[pos - 1].1 || (dj == orow[pos - 1].1 && j < orow[pos - 1].0))
+                {
                     orow[pos] = orow[pos - 1];
                     pos -= 1;
                 }
@@ -618,7 +651,14 @@ mod tests {
     }
 
     /// Brute-force `k` nearest of query row `i` (skipping landmark `skip`).
-    fn brute(metric: Metric, q: &Rows, i: usize, lm: &Rows, k: usize, skip: usize) -> Vec<(f64, usize)> {
+    fn brute(
+        metric: Metric,
+        q: &Rows,
+        i: usize,
+        lm: &Rows,
+        k: usize,
+        skip: usize,
+    ) -> Vec<(f64, usize)> {
         let mut all: Vec<(f64, usize)> = (0..lm.rows())
             .filter(|&j| j != skip)
             .map(|j| (distance(metric, q.row(i), lm.row(j)), j))
@@ -641,7 +681,10 @@ mod tests {
             for _ in 0..n {
                 let z: Vec<f64> = (0..3).map(|_| 10.0 * (rng.r#gen::<f64>() - 0.5)).collect();
                 for c in 0..40 {
-                    data.push(5.0 + (0..3).map(|a| z[a] * basis[a * 40 + c]).sum::<f64>() + noise * (rng.r#gen::<f64>() - 0.5));
+                    data.push(
+                        5.0 + (0..3).map(|a| z[a] * basis[a * 40 + c]).sum::<f64>()
+                            + noise * (rng.r#gen::<f64>() - 0.5),
+                    );
                 }
             }
             Rows::new(data, 40).unwrap()
@@ -649,7 +692,10 @@ mod tests {
         let cases = [
             (low_rank(400, 0.01, &mut rng), low_rank(90, 0.01, &mut rng)),
             (low_rank(400, 2.0, &mut rng), low_rank(90, 2.0, &mut rng)),
-            (random_rows(400, 40, 12, 3.0, -1.0), random_rows(90, 40, 13, 3.0, -1.0)),
+            (
+                random_rows(400, 40, 12, 3.0, -1.0),
+                random_rows(90, 40, 13, 3.0, -1.0),
+            ),
         ];
         for (lm, q) in &cases {
             let index = LandmarkIndex::new(lm.clone(), Metric::SqEuclidean);
@@ -658,12 +704,18 @@ mod tests {
                 let want = brute(Metric::SqEuclidean, q, i, lm, 9, usize::MAX);
                 let (idx, dist) = nb.row(i);
                 assert_eq!(idx, want.iter().map(|w| w.1).collect::<Vec<_>>().as_slice());
-                assert_eq!(dist, want.iter().map(|w| w.0).collect::<Vec<_>>().as_slice());
+                assert_eq!(
+                    dist,
+                    want.iter().map(|w| w.0).collect::<Vec<_>>().as_slice()
+                );
             }
             let nb = index.nearest(lm, 30, true);
             for i in 0..lm.rows() {
                 let want = brute(Metric::SqEuclidean, lm, i, lm, 30, i);
-                assert_eq!(nb.row(i).0, want.iter().map(|w| w.1).collect::<Vec<_>>().as_slice());
+                assert_eq!(
+                    nb.row(i).0,
+                    want.iter().map(|w| w.1).collect::<Vec<_>>().as_slice()
+                );
             }
         }
     }

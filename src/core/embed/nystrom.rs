@@ -57,24 +57,27 @@ pub(super) fn extend(
     }
     // A row is a few dozen flops: rows go to rayon in runs, or a query's
     // hundred rows would cost more in task hand-offs than in arithmetic.
-    out.par_chunks_mut(dims).enumerate().with_min_len(ROWS_PER_TASK).for_each(|(i, y)| {
-        let (idx, dist) = nb.row(i);
-        let mut total = 0.0;
-        for (&j, &d) in idx.iter().zip(dist) {
-            // Squares of huge (finite) features can overflow to infinity;
-            // such a landmark simply gets no weight (the nearest keeps 1).
-            let w = if d.is_finite() {
-                (-(d - dist[0]) / (2.0 * c)).exp()
-            } else {
-                0.0
-            };
-            let w = if j == idx[0] { 1.0 } else { w };
-            total += w;
-            for (a, b) in y.iter_mut().zip(coords.row(j)) {
-                *a += w * b;
+    out.par_chunks_mut(dims)
+        .enumerate()
+        .with_min_len(ROWS_PER_TASK)
+        .for_each(|(i, y)| {
+            let (idx, dist) = nb.row(i);
+            let mut total = 0.0;
+            for (&j, &d) in idx.iter().zip(dist) {
+                // Squares of huge (finite) features can overflow to infinity;
+                // such a landmark simply gets no weight (the nearest keeps 1).
+                let w = if d.is_finite() {
+                    (-(d - dist[0]) / (2.0 * c)).exp()
+                } else {
+                    0.0
+                };
+                let w = if j == idx[0] { 1.0 } else { w };
+                total += w;
+                for (a, b) in y.iter_mut().zip(coords.row(j)) {
+                    *a += w * b;
+                }
             }
-        }
-        y.iter_mut().for_each(|a| *a /= total);
-    });
+            y.iter_mut().for_each(|a| *a /= total);
+        });
     out
 }

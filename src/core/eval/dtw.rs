@@ -180,7 +180,6 @@ pub fn dtw_distance(a: &Rows, b: &Rows, band: f64) -> f64 {
     crate::core::seqdist::plain_dtw(a, b, band)
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -755,4 +755,3 @@ fn floored_covariance_clips_only_the_eigenvalues_below_the_floor() {
     let ok = vec![2.0, 0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 1.0];
     assert_eq!(floored_covariance(&ok, 3, 0.01).unwrap(), ok);
 }
-

@@ -74,7 +74,9 @@ impl<'a> Reader<'a> {
     /// what is left (so a damaged count never drives an allocation).
     fn count(&mut self, unit: usize) -> Result<usize, IndexError> {
         let n = usize::try_from(self.u64()?).map_err(|_| corrupt("count"))?;
-        if n.checked_mul(unit.max(1)).is_none_or(|b| b > self.b.len() - self.pos) {
+        if n.checked_mul(unit.max(1))
+            .is_none_or(|b| b > self.b.len() - self.pos)
+        {
             return Err(corrupt("count larger than the data"));
         }
         Ok(n)
@@ -93,7 +95,9 @@ impl<'a> Reader<'a> {
     fn rows(&mut self) -> Result<Rows, IndexError> {
         let rows = self.value()?;
         let cols = self.value()?;
-        let n = rows.checked_mul(cols).ok_or_else(|| corrupt("matrix size"))?;
+        let n = rows
+            .checked_mul(cols)
+            .ok_or_else(|| corrupt("matrix size"))?;
         if n.checked_mul(8).is_none_or(|b| b > self.b.len() - self.pos) {
             return Err(corrupt("matrix larger than the data"));
         }
@@ -103,11 +107,18 @@ impl<'a> Reader<'a> {
 }
 
 pub fn encode(ix: &Index) -> Vec<u8> {
-    let mut w = Writer(Vec::with_capacity(ix.coords.as_slice().len() * 8 + (1 << 16)));
+    let mut w = Writer(Vec::with_capacity(
+        ix.coords.as_slice().len() * 8 + (1 << 16),
+    ));
     w.0.extend_from_slice(MAGIC);
     w.0.push(VERSION);
     w.bytes(&serde_json::to_vec(&ix.settings).unwrap_or_default());
-    let skeleton_only = Clip { skeleton: ix.skeleton.clone(), frame_time: 1.0, motion: Vec::new(), frames: 0 };
+    let skeleton_only = Clip {
+        skeleton: ix.skeleton.clone(),
+        frame_time: 1.0,
+        motion: Vec::new(),
+        frames: 0,
+    };
     w.bytes(&encode_clip(&skeleton_only));
     w.bytes(&ix.embedding.to_bytes());
     w.rows(&ix.centres);
@@ -167,15 +178,25 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     if r.take(1)?[0] != VERSION {
         return Err(corrupt("unknown index version"));
     }
-    let settings: IndexSettings = serde_json::from_slice(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))?;
-    let checked = settings.check().map_err(|e| IndexError::Corrupt(e.to_string()))?;
-    let skeleton: Skeleton = decode_clip(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))?.skeleton;
-    let layout = checked.features.layout(&skeleton).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    let settings: IndexSettings =
+        serde_json::from_slice(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    let checked = settings
+        .check()
+        .map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    let skeleton: Skeleton = decode_clip(r.bytes()?)
+        .map_err(|e| IndexError::Corrupt(e.to_string()))?
+        .skeleton;
+    let layout = checked
+        .features
+        .layout(&skeleton)
+        .map_err(|e| IndexError::Corrupt(e.to_string()))?;
     let embedding = Embedding::from_bytes(r.bytes()?)?;
     let centres = r.rows()?;
     let coords = r.rows()?;
     let n_start = r.count(8)?;
-    let clip_start = (0..n_start).map(|_| r.value()).collect::<Result<Vec<_>, _>>()?;
+    let clip_start = (0..n_start)
+        .map(|_| r.value())
+        .collect::<Result<Vec<_>, _>>()?;
     let n_clips = r.count(8)?;
     let mut strings = Vec::with_capacity(n_clips);
     for _ in 0..n_clips {
@@ -192,7 +213,11 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         sets.push(MotionSet { members, medoid });
     }
     let n_hmms = r.count(8)?;
-    let hmms = (0..n_hmms).map(|_| GaussianHmm::from_bytes(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))).collect::<Result<Vec<_>, _>>()?;
+    let hmms = (0..n_hmms)
+        .map(|_| {
+            GaussianHmm::from_bytes(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
     let rerank = match (r.take(1)?[0], &settings.rerank, &checked.rerank) {
         (0, None, None) => None,
         (1, Some(rs), Some(rc)) => {
@@ -216,7 +241,18 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     for _ in 0..n_sec {
         let name = std::str::from_utf8(r.bytes()?).map_err(|_| corrupt("stage name"))?;
         let s = r.f64()?;
-        let known = ["features", "embedding", "clustering", "strings", "sets", "hmms", "rerank"].into_iter().find(|k| *k == name).ok_or_else(|| corrupt("stage name"))?;
+        let known = [
+            "features",
+            "embedding",
+            "clustering",
+            "strings",
+            "sets",
+            "hmms",
+            "rerank",
+        ]
+        .into_iter()
+        .find(|k| *k == name)
+        .ok_or_else(|| corrupt("stage name"))?;
         seconds.push((known, s));
     }
     // Cross-checks, so a query never indexes out of bounds.
@@ -224,8 +260,12 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         && clip_start.windows(2).all(|w| w[0] <= w[1])
         && clip_start.last() == Some(&coords.rows())
         && hmms.len() == sets.len()
-        && sets.iter().all(|s| !s.members.is_empty() && s.members.iter().all(|&m| m < n_clips))
-        && strings.iter().all(|s| s.symbols().iter().all(|&c| (c as usize) < centres.rows()))
+        && sets
+            .iter()
+            .all(|s| !s.members.is_empty() && s.members.iter().all(|&m| m < n_clips))
+        && strings
+            .iter()
+            .all(|s| s.symbols().iter().all(|&c| (c as usize) < centres.rows()))
         && centres.cols() == coords.cols()
         && embedding.dims() == coords.cols()
         && hmms.iter().all(|h| h.dims() == coords.cols());
@@ -234,7 +274,14 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     }
     let costs = CostModel::new(&centres).map_err(|e| IndexError::Corrupt(e.to_string()))?;
     let priority = (0..n_clips as u64).map(|i| mix(settings.seed, i)).collect();
-    let stats = BuildStats { clips: v[0], frames: v[1], landmarks: v[2], clusters: v[3], sets: v[4], seconds };
+    let stats = BuildStats {
+        clips: v[0],
+        frames: v[1],
+        landmarks: v[2],
+        clusters: v[3],
+        sets: v[4],
+        seconds,
+    };
     Ok(Index {
         features: checked.features,
         settings,

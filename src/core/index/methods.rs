@@ -9,7 +9,9 @@ use super::settings::{EmbeddingMethod, IndexSettings, Preset};
 use super::{Index, build};
 use crate::core::bvh::Clip;
 use crate::core::embed;
-use crate::core::eval::{Classifier, MethodError, Ranking, RetrievalIndex, Retriever, TrainedClassifier};
+use crate::core::eval::{
+    Classifier, MethodError, Ranking, RetrievalIndex, Retriever, TrainedClassifier,
+};
 use crate::core::hmm::{self, GaussianHmm, HmmParams};
 use crate::core::matrix::Rows;
 
@@ -21,7 +23,10 @@ pub struct PipelineRetriever {
 
 impl PipelineRetriever {
     pub fn new(name: impl Into<String>, settings: IndexSettings) -> Self {
-        PipelineRetriever { name: name.into(), settings }
+        PipelineRetriever {
+            name: name.into(),
+            settings,
+        }
     }
 
     /// The methods the evaluation reports: the default settings, the
@@ -52,7 +57,11 @@ impl Retriever for PipelineRetriever {
     }
 
     fn build(&self, database: &[&Clip], seed: u64) -> Result<Box<dyn RetrievalIndex>, MethodError> {
-        let settings = IndexSettings { seed, ..self.settings.clone() }.check()?;
+        let settings = IndexSettings {
+            seed,
+            ..self.settings.clone()
+        }
+        .check()?;
         Ok(Box::new(Built(build(database, &settings, &|_, _| {})?)))
     }
 }
@@ -60,7 +69,9 @@ impl Retriever for PipelineRetriever {
 impl RetrievalIndex for Built {
     fn query(&self, query: &Clip) -> Result<Ranking, MethodError> {
         let answer = self.0.query(query, None)?;
-        Ok(Ranking::Order(answer.clips.iter().map(|c| c.clip).collect()))
+        Ok(Ranking::Order(
+            answer.clips.iter().map(|c| c.clip).collect(),
+        ))
     }
 }
 
@@ -76,12 +87,21 @@ pub struct HmmClassifier {
 
 impl HmmClassifier {
     /// States 1 to 6 for the family's embedding method (`le`, `pca`, `mds`).
-    pub fn family(family: &str, base: &IndexSettings, method: EmbeddingMethod) -> Vec<Box<dyn Classifier>> {
+    pub fn family(
+        family: &str,
+        base: &IndexSettings,
+        method: EmbeddingMethod,
+    ) -> Vec<Box<dyn Classifier>> {
         (1..=6)
             .map(|states| {
                 let mut settings = base.clone();
                 settings.embedding.method = method;
-                Box::new(HmmClassifier { family: family.to_owned(), variant: states.to_string(), settings, states }) as Box<dyn Classifier>
+                Box::new(HmmClassifier {
+                    family: family.to_owned(),
+                    variant: states.to_string(),
+                    settings,
+                    states,
+                }) as Box<dyn Classifier>
             })
             .collect()
     }
@@ -103,13 +123,27 @@ impl Classifier for HmmClassifier {
         &self.variant
     }
 
-    fn train(&self, by_label: &[(String, Vec<&Clip>)], seed: u64) -> Result<Box<dyn TrainedClassifier>, MethodError> {
-        let checked = IndexSettings { seed, ..self.settings.clone() }.check()?;
-        let clips: Vec<&Clip> = by_label.iter().flat_map(|(_, c)| c.iter().copied()).collect();
+    fn train(
+        &self,
+        by_label: &[(String, Vec<&Clip>)],
+        seed: u64,
+    ) -> Result<Box<dyn TrainedClassifier>, MethodError> {
+        let checked = IndexSettings {
+            seed,
+            ..self.settings.clone()
+        }
+        .check()?;
+        let clips: Vec<&Clip> = by_label
+            .iter()
+            .flat_map(|(_, c)| c.iter().copied())
+            .collect();
         let first = clips.first().ok_or("no training clips")?;
         let layout = checked.features.layout(&first.skeleton)?;
         // The served pipeline's rates: poses at `embedding.hz`, HMMs at `hmm.hz`.
-        let per_clip: Vec<Rows> = clips.par_iter().map(|c| super::pose_rows(&checked.settings, &checked.features, &layout, c)).collect::<Result<_, _>>()?;
+        let per_clip: Vec<Rows> = clips
+            .par_iter()
+            .map(|c| super::pose_rows(&checked.settings, &checked.features, &layout, c))
+            .collect::<Result<_, _>>()?;
         let mut all = Vec::new();
         for f in &per_clip {
             all.extend_from_slice(f.as_slice());
@@ -119,11 +153,23 @@ impl Classifier for HmmClassifier {
         let mut start = 0;
         let mut embedded = Vec::with_capacity(per_clip.len());
         for (f, c) in per_clip.iter().zip(&clips) {
-            let stride = super::hmm_stride(&checked.settings, c.frame_time, super::pose_stride(&checked.settings, c.frame_time));
-            embedded.push(super::every_nth_owned(fitted.coords.slice_rows(start, start + f.rows()), stride));
+            let stride = super::hmm_stride(
+                &checked.settings,
+                c.frame_time,
+                super::pose_stride(&checked.settings, c.frame_time),
+            );
+            embedded.push(super::every_nth_owned(
+                fitted.coords.slice_rows(start, start + f.rows()),
+                stride,
+            ));
             start += f.rows();
         }
-        let params = HmmParams { states: self.states, seed, ..checked.hmm_params.clone() }.check()?;
+        let params = HmmParams {
+            states: self.states,
+            seed,
+            ..checked.hmm_params.clone()
+        }
+        .check()?;
         let mut offset = 0;
         let mut groups = Vec::with_capacity(by_label.len());
         for (_, members) in by_label {
@@ -150,9 +196,17 @@ impl Classifier for HmmClassifier {
 impl TrainedClassifier for TrainedHmms {
     fn classify(&self, query: &Clip) -> Result<String, MethodError> {
         let layout = self.features.layout(&query.skeleton)?;
-        let coords = self.embedding.embed(&super::pose_rows(&self.settings, &self.features, &layout, query)?)?;
+        let coords = self.embedding.embed(&super::pose_rows(
+            &self.settings,
+            &self.features,
+            &layout,
+            query,
+        )?)?;
         let ft = query.frame_time;
-        let coords = super::every_nth_owned(coords, super::hmm_stride(&self.settings, ft, super::pose_stride(&self.settings, ft)));
+        let coords = super::every_nth_owned(
+            coords,
+            super::hmm_stride(&self.settings, ft, super::pose_stride(&self.settings, ft)),
+        );
         let mut best: Option<(f64, usize)> = None;
         for (i, m) in self.models.iter().enumerate() {
             let s = m.score(&coords)?;

@@ -175,7 +175,21 @@ pub struct Answer {
 /// not part of the answer.
 impl PartialEq for Answer {
     fn eq(&self, other: &Self) -> bool {
-        (self.frames, &self.string, &self.coords, self.stride, &self.sets, &self.clips) == (other.frames, &other.string, &other.coords, other.stride, &other.sets, &other.clips)
+        (
+            self.frames,
+            &self.string,
+            &self.coords,
+            self.stride,
+            &self.sets,
+            &self.clips,
+        ) == (
+            other.frames,
+            &other.string,
+            &other.coords,
+            other.stride,
+            &other.sets,
+            &other.clips,
+        )
     }
 }
 
@@ -198,7 +212,10 @@ struct StageClock {
 
 impl StageClock {
     fn new() -> Self {
-        StageClock { laps: Vec::new(), since: Instant::now() }
+        StageClock {
+            laps: Vec::new(),
+            since: Instant::now(),
+        }
     }
 
     fn lap(&mut self, stage: &'static str) {
@@ -209,18 +226,31 @@ impl StageClock {
 
 /// Builds the index of `clips` (one skeleton). `progress(stage, fraction)`
 /// is called as stages start and finish.
-pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Stage, f64) + Sync)) -> Result<Index, IndexError> {
+pub fn build(
+    clips: &[&Clip],
+    settings: &CheckedSettings,
+    progress: &(dyn Fn(Stage, f64) + Sync),
+) -> Result<Index, IndexError> {
     if clips.len() < MIN_CLIPS {
-        return Err(IndexError::TooFewClips { min: MIN_CLIPS, got: clips.len() });
+        return Err(IndexError::TooFewClips {
+            min: MIN_CLIPS,
+            got: clips.len(),
+        });
     }
     let mut clock = StageClock::new();
 
     progress(Stage::Features, Stage::Features.start());
-    let layout = settings.features.layout(&clips[0].skeleton).map_err(|source| IndexError::Features { clip: 0, source })?;
+    let layout = settings
+        .features
+        .layout(&clips[0].skeleton)
+        .map_err(|source| IndexError::Features { clip: 0, source })?;
     let per_clip: Vec<Rows> = clips
         .par_iter()
         .enumerate()
-        .map(|(i, c)| pose_rows(&settings.settings, &settings.features, &layout, c).map_err(|source| IndexError::Features { clip: i, source }))
+        .map(|(i, c)| {
+            pose_rows(&settings.settings, &settings.features, &layout, c)
+                .map_err(|source| IndexError::Features { clip: i, source })
+        })
         .collect::<Result<_, _>>()?;
     let mut clip_start = Vec::with_capacity(clips.len() + 1);
     let mut total = 0;
@@ -250,7 +280,12 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
 
     progress(Stage::Strings, Stage::Strings.start());
     let strings: Vec<MotionString> = (0..clips.len())
-        .map(|i| MotionString::from_labels(&clustering.labels[clip_start[i]..clip_start[i + 1]], &settings.strings))
+        .map(|i| {
+            MotionString::from_labels(
+                &clustering.labels[clip_start[i]..clip_start[i + 1]],
+                &settings.strings,
+            )
+        })
         .collect::<Result<_, _>>()?;
     let costs = CostModel::new(&clustering.centres)?;
     let dist = strings::distance_matrix(&strings, &costs)?;
@@ -265,9 +300,12 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
     // of near-identical clips cannot win every query with a needle-thin
     // Gaussian.
     let scale = global_variance(&coords);
-    let hmm_params = HmmParams { variance_scale: Some(scale), ..settings.hmm_params.clone() }
-        .check()
-        .map_err(|source| IndexError::Hmm { set: 0, source })?;
+    let hmm_params = HmmParams {
+        variance_scale: Some(scale),
+        ..settings.hmm_params.clone()
+    }
+    .check()
+    .map_err(|source| IndexError::Hmm { set: 0, source })?;
     let hmms: Vec<GaussianHmm> = sets
         .par_iter()
         .enumerate()
@@ -277,11 +315,16 @@ pub fn build(clips: &[&Clip], settings: &CheckedSettings, progress: &(dyn Fn(Sta
                 .iter()
                 .map(|&c| {
                     let ft = clips[c].frame_time;
-                    every_nth_owned(coords.slice_rows(clip_start[c], clip_start[c + 1]), hmm_stride(&settings.settings, ft, pose_stride(&settings.settings, ft)))
+                    every_nth_owned(
+                        coords.slice_rows(clip_start[c], clip_start[c + 1]),
+                        hmm_stride(&settings.settings, ft, pose_stride(&settings.settings, ft)),
+                    )
                 })
                 .collect();
             let refs: Vec<&Rows> = seqs.iter().collect();
-            hmm::train(&refs, &hmm_params).map(|(m, _)| m).map_err(|source| IndexError::Hmm { set: s, source })
+            hmm::train(&refs, &hmm_params)
+                .map(|(m, _)| m)
+                .map_err(|source| IndexError::Hmm { set: s, source })
         })
         .collect::<Result<_, _>>()?;
     clock.lap("hmms");
@@ -331,7 +374,12 @@ fn frame_stride(frame_time: f64, hz: Option<f64>) -> usize {
 }
 
 /// A clip's pose features at the pose pipeline's rate (`embedding.hz`).
-fn pose_rows(settings: &IndexSettings, features: &CheckedFeatureParams, layout: &FeatureLayout, clip: &Clip) -> Result<Rows, FeatureError> {
+fn pose_rows(
+    settings: &IndexSettings,
+    features: &CheckedFeatureParams,
+    layout: &FeatureLayout,
+    clip: &Clip,
+) -> Result<Rows, FeatureError> {
     let f = features.extract_with(layout, clip)?;
     Ok(every_nth_owned(f, pose_stride(settings, clip.frame_time)))
 }
@@ -358,7 +406,11 @@ fn every_nth(x: &Rows, n: usize) -> Cow<'_, Rows> {
 
 /// `every_nth` of rows the caller no longer needs.
 fn every_nth_owned(x: Rows, n: usize) -> Rows {
-    if n <= 1 { x } else { every_nth(&x, n).into_owned() }
+    if n <= 1 {
+        x
+    } else {
+        every_nth(&x, n).into_owned()
+    }
 }
 
 fn global_variance(x: &Rows) -> f64 {
@@ -403,7 +455,8 @@ impl Index {
     }
     /// `(frames, dims)` clip `i`'s embedded frames.
     pub fn clip_coords(&self, clip: usize) -> Rows {
-        self.coords.slice_rows(self.clip_start[clip], self.clip_start[clip + 1])
+        self.coords
+            .slice_rows(self.clip_start[clip], self.clip_start[clip + 1])
     }
     /// Row `row` of the embedding of all frames (clip after clip).
     pub fn frame_coords(&self, row: usize) -> &[f64] {
@@ -415,7 +468,9 @@ impl Index {
     }
     /// Which clip frame row `row` of the embedding belongs to.
     pub fn clip_of_row(&self, row: usize) -> usize {
-        self.clip_start.partition_point(|&s| s <= row).saturating_sub(1)
+        self.clip_start
+            .partition_point(|&s| s <= row)
+            .saturating_sub(1)
     }
 
     /// Ranks every set and clip for `query`; `exclude` leaves one clip out
@@ -428,16 +483,30 @@ impl Index {
         clock.lap("features");
         let coords = self.embedding.embed(&features)?;
         clock.lap("embedding");
-        let labels: Vec<usize> = coords.iter().map(|r| cluster::nearest_centre(&self.centres, r)).collect();
+        let labels: Vec<usize> = coords
+            .iter()
+            .map(|r| cluster::nearest_centre(&self.centres, r))
+            .collect();
         let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
         clock.lap("string");
 
         // Score every set's HMM; a set is ranked by its log-likelihood per frame.
-        let hmm_view = every_nth(&coords, hmm_stride(&self.settings, query.frame_time, stride));
+        let hmm_view = every_nth(
+            &coords,
+            hmm_stride(&self.settings, query.frame_time, stride),
+        );
         // A set's score takes a microsecond or two: sets go to rayon in runs.
-        let scores: Vec<f64> = self.hmms.par_iter().with_min_len(16).map(|m| m.score(&hmm_view)).collect::<Result<_, _>>().map_err(|e| IndexError::Query(e.to_string()))?;
+        let scores: Vec<f64> = self
+            .hmms
+            .par_iter()
+            .with_min_len(16)
+            .map(|m| m.score(&hmm_view))
+            .collect::<Result<_, _>>()
+            .map_err(|e| IndexError::Query(e.to_string()))?;
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
-            return Err(IndexError::Query(format!("set {i} scored a non-finite likelihood")));
+            return Err(IndexError::Query(format!(
+                "set {i} scored a non-finite likelihood"
+            )));
         }
         let mut order: Vec<usize> = (0..self.sets.len()).collect();
         order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
@@ -454,16 +523,33 @@ impl Index {
             }
         }
         for &s in &order {
-            let mut members: Vec<(usize, f64)> = self.sets[s].members.iter().filter(|&&c| Some(c) != exclude).map(|&c| (c, dist[c])).collect();
-            members.sort_by(|a, b| a.1.total_cmp(&b.1).then(self.priority[a.0].cmp(&self.priority[b.0])));
+            let mut members: Vec<(usize, f64)> = self.sets[s]
+                .members
+                .iter()
+                .filter(|&&c| Some(c) != exclude)
+                .map(|&c| (c, dist[c]))
+                .collect();
+            members.sort_by(|a, b| {
+                a.1.total_cmp(&b.1)
+                    .then(self.priority[a.0].cmp(&self.priority[b.0]))
+            });
             for &(c, d) in &members {
                 if !seen[c] {
                     seen[c] = true;
-                    clips.push(ClipHit { clip: c, set: s, distance: d, dtw: None });
+                    clips.push(ClipHit {
+                        clip: c,
+                        set: s,
+                        distance: d,
+                        dtw: None,
+                    });
                 }
             }
             if !members.is_empty() {
-                sets.push(SetHit { set: s, score: scores[s], members });
+                sets.push(SetHit {
+                    set: s,
+                    score: scores[s],
+                    members,
+                });
             }
         }
         clock.lap("levenshtein");
@@ -476,19 +562,36 @@ impl Index {
                 h.dtw = Some(d);
             }
             head.sort_by(|a, b| {
-                let (da, db) = (a.dtw.unwrap_or(f64::INFINITY), b.dtw.unwrap_or(f64::INFINITY));
-                da.total_cmp(&db).then(self.priority[a.clip].cmp(&self.priority[b.clip]))
+                let (da, db) = (
+                    a.dtw.unwrap_or(f64::INFINITY),
+                    b.dtw.unwrap_or(f64::INFINITY),
+                );
+                da.total_cmp(&db)
+                    .then(self.priority[a.clip].cmp(&self.priority[b.clip]))
             });
             clock.lap("rerank");
         }
-        Ok(Answer { frames: query.frames, string: string.symbols().to_vec(), coords, stride, sets, clips, seconds: clock.laps })
+        Ok(Answer {
+            frames: query.frames,
+            string: string.symbols().to_vec(),
+            coords,
+            stride,
+            sets,
+            clips,
+            seconds: clock.laps,
+        })
     }
 
     fn layout_features(&self, clip: &Clip) -> Result<Rows, IndexError> {
         if let Some(d) = self.skeleton.first_difference(&clip.skeleton) {
-            return Err(IndexError::Skeleton(format!("joint {}: {}", d.joint, d.reason)));
+            return Err(IndexError::Skeleton(format!(
+                "joint {}: {}",
+                d.joint, d.reason
+            )));
         }
-        self.features.extract_with(&self.layout, clip).map_err(|source| IndexError::Features { clip: 0, source })
+        self.features
+            .extract_with(&self.layout, clip)
+            .map_err(|source| IndexError::Features { clip: 0, source })
     }
 
     pub fn to_bytes(&self) -> Vec<u8> {
@@ -500,6 +603,9 @@ impl Index {
     }
 
     fn checked_strings(&self) -> Result<strings::CheckedStringParams, IndexError> {
-        Ok(strings::StringParams { min_run: self.settings.strings.min_run }.check()?)
+        Ok(strings::StringParams {
+            min_run: self.settings.strings.min_run,
+        }
+        .check()?)
     }
 }

@@ -28,14 +28,35 @@ pub struct Rerank {
 }
 
 impl Rerank {
-    fn sequence_features(checked: &CheckedRerank, layout: &FeatureLayout, clip: &Clip, hz: f64) -> Result<Rows, IndexError> {
-        let f = checked.features.extract_with(layout, clip).map_err(|source| IndexError::Features { clip: 0, source })?;
-        Ok(super::every_nth_owned(f, super::frame_stride(clip.frame_time, Some(hz))))
+    fn sequence_features(
+        checked: &CheckedRerank,
+        layout: &FeatureLayout,
+        clip: &Clip,
+        hz: f64,
+    ) -> Result<Rows, IndexError> {
+        let f = checked
+            .features
+            .extract_with(layout, clip)
+            .map_err(|source| IndexError::Features { clip: 0, source })?;
+        Ok(super::every_nth_owned(
+            f,
+            super::frame_stride(clip.frame_time, Some(hz)),
+        ))
     }
 
-    pub fn build(clips: &[&Clip], settings: &RerankSettings, checked: &CheckedRerank) -> Result<Rerank, IndexError> {
-        let layout = checked.features.layout(&clips[0].skeleton).map_err(|source| IndexError::Features { clip: 0, source })?;
-        let seqs: Vec<Rows> = clips.par_iter().map(|c| Self::sequence_features(checked, &layout, c, settings.hz)).collect::<Result<_, _>>()?;
+    pub fn build(
+        clips: &[&Clip],
+        settings: &RerankSettings,
+        checked: &CheckedRerank,
+    ) -> Result<Rerank, IndexError> {
+        let layout = checked
+            .features
+            .layout(&clips[0].skeleton)
+            .map_err(|source| IndexError::Features { clip: 0, source })?;
+        let seqs: Vec<Rows> = clips
+            .par_iter()
+            .map(|c| Self::sequence_features(checked, &layout, c, settings.hz))
+            .collect::<Result<_, _>>()?;
         let mut starts = Vec::with_capacity(seqs.len() + 1);
         let mut all = Vec::new();
         let mut n = 0;
@@ -45,39 +66,86 @@ impl Rerank {
             all.extend_from_slice(s.as_slice());
         }
         starts.push(n);
-        let features = Rows::new(all, layout.n_dims()).map_err(|e| IndexError::Query(e.to_string()))?;
+        let features =
+            Rows::new(all, layout.n_dims()).map_err(|e| IndexError::Query(e.to_string()))?;
         let fitted = embed::fit(&features, &checked.pca)?;
-        Ok(Rerank { checked: checked.clone(), layout, pca: fitted.embedding, coords: fitted.coords, starts, hz: settings.hz, candidates: settings.candidates })
+        Ok(Rerank {
+            checked: checked.clone(),
+            layout,
+            pca: fitted.embedding,
+            coords: fitted.coords,
+            starts,
+            hz: settings.hz,
+            candidates: settings.candidates,
+        })
     }
 
-    pub fn from_parts(skeleton: &Skeleton, settings: &RerankSettings, checked: &CheckedRerank, pca: Embedding, coords: Rows, starts: Vec<usize>) -> Result<Rerank, IndexError> {
-        let layout = checked.features.layout(skeleton).map_err(|e| IndexError::Corrupt(e.to_string()))?;
-        if starts.windows(2).any(|w| w[0] > w[1]) || starts.last() != Some(&coords.rows()) || pca.dims() != coords.cols() {
+    pub fn from_parts(
+        skeleton: &Skeleton,
+        settings: &RerankSettings,
+        checked: &CheckedRerank,
+        pca: Embedding,
+        coords: Rows,
+        starts: Vec<usize>,
+    ) -> Result<Rerank, IndexError> {
+        let layout = checked
+            .features
+            .layout(skeleton)
+            .map_err(|e| IndexError::Corrupt(e.to_string()))?;
+        if starts.windows(2).any(|w| w[0] > w[1])
+            || starts.last() != Some(&coords.rows())
+            || pca.dims() != coords.cols()
+        {
             return Err(IndexError::Corrupt("re-ranking sections disagree".into()));
         }
-        Ok(Rerank { checked: checked.clone(), layout, pca, coords, starts, hz: settings.hz, candidates: settings.candidates })
+        Ok(Rerank {
+            checked: checked.clone(),
+            layout,
+            pca,
+            coords,
+            starts,
+            hz: settings.hz,
+            candidates: settings.candidates,
+        })
     }
 
     /// The query's sequence in the re-ranking space. `full_rate` are the
     /// clip's features at every frame when the caller extracted them with
     /// the same options and layout (the default preset does): they are then
     /// not extracted twice.
-    pub fn embed_query(&self, clip: &Clip, full_rate: Option<(&CheckedFeatureParams, &FeatureLayout, &Rows)>) -> Result<Rows, IndexError> {
+    pub fn embed_query(
+        &self,
+        clip: &Clip,
+        full_rate: Option<(&CheckedFeatureParams, &FeatureLayout, &Rows)>,
+    ) -> Result<Rows, IndexError> {
         let f = match full_rate {
-            Some((params, layout, f)) if *params == self.checked.features && *layout == self.layout => {
+            Some((params, layout, f))
+                if *params == self.checked.features && *layout == self.layout =>
+            {
                 super::every_nth(f, super::frame_stride(clip.frame_time, Some(self.hz)))
             }
-            _ => Cow::Owned(Self::sequence_features(&self.checked, &self.layout, clip, self.hz)?),
+            _ => Cow::Owned(Self::sequence_features(
+                &self.checked,
+                &self.layout,
+                clip,
+                self.hz,
+            )?),
         };
         Ok(self.pca.embed(&f)?)
     }
 
     pub fn distance(&self, query: &Rows, clip: usize) -> f64 {
-        let c = self.coords.slice_rows(self.starts[clip], self.starts[clip + 1]);
+        let c = self
+            .coords
+            .slice_rows(self.starts[clip], self.starts[clip + 1]);
         seqdist::distance(query, &c, &self.checked.distance)
     }
 
     pub fn distances(&self, query: &Rows, clips: &[usize]) -> Vec<f64> {
-        clips.par_iter().with_min_len(4).map(|&c| self.distance(query, c)).collect()
+        clips
+            .par_iter()
+            .with_min_len(4)
+            .map(|&c| self.distance(query, c))
+            .collect()
     }
 }

@@ -9,8 +9,8 @@ use crate::core::cluster::ClaraParams;
 use crate::core::embed::{EmbedParams, KernelWidth, Method, Metric};
 use crate::core::features::{AngleEncoding, FeatureParams};
 use crate::core::hmm::HmmParams;
-use crate::core::sets::{SetParams, Threshold};
 use crate::core::seqdist::{CheckedSeqDistParams, SeqDistParams};
+use crate::core::sets::{SetParams, Threshold};
 use crate::core::strings::StringParams;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -150,7 +150,13 @@ impl Default for HmmSettings {
 }
 impl Default for RerankSettings {
     fn default() -> Self {
-        RerankSettings { candidates: 100, features: FeatureParams::reranking(), dims: 16, hz: 10.0, distance: SeqDistParams::default() }
+        RerankSettings {
+            candidates: 100,
+            features: FeatureParams::reranking(),
+            dims: 16,
+            hz: 10.0,
+            distance: SeqDistParams::default(),
+        }
     }
 }
 impl Default for IndexSettings {
@@ -186,10 +192,22 @@ impl IndexSettings {
                     nystrom_k: 8,
                     hz: Some(15.0),
                 },
-                clusters: ClusterSettings { k: 40, samples: 50, sample_size: None },
+                clusters: ClusterSettings {
+                    k: 40,
+                    samples: 50,
+                    sample_size: None,
+                },
                 strings: StringSettings { min_run: 2 },
-                sets: SetSettings { max_size: 16, quantile: 0.9, merge_jaccard: Some(0.8) },
-                hmm: HmmSettings { states: 3, max_iters: 10, hz: Some(7.5) },
+                sets: SetSettings {
+                    max_size: 16,
+                    quantile: 0.9,
+                    merge_jaccard: Some(0.8),
+                },
+                hmm: HmmSettings {
+                    states: 3,
+                    max_iters: 10,
+                    hz: Some(7.5),
+                },
                 rerank: Some(RerankSettings::default()),
                 seed: 0,
             },
@@ -208,10 +226,22 @@ impl IndexSettings {
                     nystrom_k: 8,
                     hz: None,
                 },
-                clusters: ClusterSettings { k: 10, samples: 50, sample_size: None },
+                clusters: ClusterSettings {
+                    k: 10,
+                    samples: 50,
+                    sample_size: None,
+                },
                 strings: StringSettings { min_run: 1 },
-                sets: SetSettings { max_size: 16, quantile: 0.9, merge_jaccard: Some(0.8) },
-                hmm: HmmSettings { states: 3, max_iters: 30, hz: None },
+                sets: SetSettings {
+                    max_size: 16,
+                    quantile: 0.9,
+                    merge_jaccard: Some(0.8),
+                },
+                hmm: HmmSettings {
+                    states: 3,
+                    max_iters: 30,
+                    hz: None,
+                },
                 rerank: None,
                 seed: 0,
             },
@@ -221,14 +251,20 @@ impl IndexSettings {
     /// Reads settings JSON: the named preset (default `default`) with the
     /// given fields overriding it, so `{"clusters": {"k": 60}}` changes only k.
     pub fn from_json(value: &serde_json::Value) -> Result<IndexSettings, SettingsError> {
-        let obj = value.as_object().ok_or_else(|| SettingsError::new("", "settings must be a JSON object"))?;
+        let obj = value
+            .as_object()
+            .ok_or_else(|| SettingsError::new("", "settings must be a JSON object"))?;
         let preset = match obj.get("preset") {
             None => Preset::Default,
-            Some(p) => serde_json::from_value(p.clone()).map_err(|_| SettingsError::new("preset", "preset must be \"default\" or \"paper\""))?,
+            Some(p) => serde_json::from_value(p.clone()).map_err(|_| {
+                SettingsError::new("preset", "preset must be \"default\" or \"paper\"")
+            })?,
         };
-        let mut base = serde_json::to_value(IndexSettings::preset(preset)).map_err(|e| SettingsError::new("", e.to_string()))?;
+        let mut base = serde_json::to_value(IndexSettings::preset(preset))
+            .map_err(|e| SettingsError::new("", e.to_string()))?;
         merge(&mut base, value);
-        let settings: IndexSettings = serde_path_to_error::deserialize(base).map_err(|e| SettingsError::new(&e.path().to_string(), e.inner().to_string()))?;
+        let settings: IndexSettings = serde_path_to_error::deserialize(base)
+            .map_err(|e| SettingsError::new(&e.path().to_string(), e.inner().to_string()))?;
         settings.check()?;
         Ok(settings)
     }
@@ -239,7 +275,10 @@ impl IndexSettings {
 
     /// Checks every stage's parameters; the error names the field at fault.
     pub fn check(&self) -> Result<CheckedSettings, SettingsError> {
-        let features = self.features.check().map_err(|e| SettingsError::new("features", e.to_string()))?;
+        let features = self
+            .features
+            .check()
+            .map_err(|e| SettingsError::new("features", e.to_string()))?;
         let e = &self.embedding;
         let embed = EmbedParams {
             method: match e.method {
@@ -263,17 +302,43 @@ impl IndexSettings {
         }
         .check()
         .map_err(|err| SettingsError::new("embedding", err.to_string()))?;
-        let clara = ClaraParams { k: self.clusters.k, samples: self.clusters.samples, sample_size: self.clusters.sample_size, ..ClaraParams::new(self.clusters.k) };
-        let clara = ClaraParams { seed: self.seed, ..clara }.check().map_err(|err| SettingsError::new("clusters", err.to_string()))?;
-        let strings = StringParams { min_run: self.strings.min_run }.check().map_err(|err| SettingsError::new("strings.min_run", err.to_string()))?;
+        let clara = ClaraParams {
+            k: self.clusters.k,
+            samples: self.clusters.samples,
+            sample_size: self.clusters.sample_size,
+            ..ClaraParams::new(self.clusters.k)
+        };
+        let clara = ClaraParams {
+            seed: self.seed,
+            ..clara
+        }
+        .check()
+        .map_err(|err| SettingsError::new("clusters", err.to_string()))?;
+        let strings = StringParams {
+            min_run: self.strings.min_run,
+        }
+        .check()
+        .map_err(|err| SettingsError::new("strings.min_run", err.to_string()))?;
         if !(self.sets.quantile > 0.0 && self.sets.quantile <= 1.0) {
             return Err(SettingsError::new("sets.quantile", "must be in (0, 1]"));
         }
-        let sets = SetParams { max_size: self.sets.max_size, threshold: Threshold::Quantile(self.sets.quantile), merge_jaccard: self.sets.merge_jaccard, ..SetParams::default() }
+        let sets = SetParams {
+            max_size: self.sets.max_size,
+            threshold: Threshold::Quantile(self.sets.quantile),
+            merge_jaccard: self.sets.merge_jaccard,
+            ..SetParams::default()
+        }
+        .check()
+        .map_err(|err| SettingsError::new("sets", err.to_string()))?;
+        let hmm_params = HmmParams {
+            states: self.hmm.states,
+            max_iters: self.hmm.max_iters,
+            seed: self.seed,
+            ..HmmParams::default()
+        };
+        hmm_params
             .check()
-            .map_err(|err| SettingsError::new("sets", err.to_string()))?;
-        let hmm_params = HmmParams { states: self.hmm.states, max_iters: self.hmm.max_iters, seed: self.seed, ..HmmParams::default() };
-        hmm_params.check().map_err(|err| SettingsError::new("hmm", err.to_string()))?;
+            .map_err(|err| SettingsError::new("hmm", err.to_string()))?;
         for (field, hz) in [("embedding.hz", self.embedding.hz), ("hmm.hz", self.hmm.hz)] {
             if hz.is_some_and(|hz| !(hz.is_finite() && hz > 0.0)) {
                 return Err(SettingsError::new(field, "must be a positive number"));
@@ -283,20 +348,48 @@ impl IndexSettings {
             None => None,
             Some(r) => {
                 if r.candidates == 0 {
-                    return Err(SettingsError::new("rerank.candidates", "must be at least 1"));
+                    return Err(SettingsError::new(
+                        "rerank.candidates",
+                        "must be at least 1",
+                    ));
                 }
                 if !(r.hz.is_finite() && r.hz > 0.0) {
                     return Err(SettingsError::new("rerank.hz", "must be a positive number"));
                 }
-                let features = r.features.check().map_err(|err| SettingsError::new("rerank.features", err.to_string()))?;
-                let pca = EmbedParams { method: Method::Pca, dims: r.dims, landmarks: 4000, seed: self.seed, ..EmbedParams::default() }
+                let features = r
+                    .features
                     .check()
-                    .map_err(|err| SettingsError::new("rerank.dims", err.to_string()))?;
-                let distance = r.distance.check().map_err(|err| SettingsError::new("rerank.distance", err.to_string()))?;
-                Some(CheckedRerank { features, pca, distance })
+                    .map_err(|err| SettingsError::new("rerank.features", err.to_string()))?;
+                let pca = EmbedParams {
+                    method: Method::Pca,
+                    dims: r.dims,
+                    landmarks: 4000,
+                    seed: self.seed,
+                    ..EmbedParams::default()
+                }
+                .check()
+                .map_err(|err| SettingsError::new("rerank.dims", err.to_string()))?;
+                let distance = r
+                    .distance
+                    .check()
+                    .map_err(|err| SettingsError::new("rerank.distance", err.to_string()))?;
+                Some(CheckedRerank {
+                    features,
+                    pca,
+                    distance,
+                })
             }
         };
-        Ok(CheckedSettings { settings: self.clone(), features, embed, clara, strings, sets, hmm_params, rerank })
+        Ok(CheckedSettings {
+            settings: self.clone(),
+            features,
+            embed,
+            clara,
+            strings,
+            sets,
+            hmm_params,
+            rerank,
+        })
     }
 }
 
@@ -349,6 +442,9 @@ pub struct SettingsError {
 
 impl SettingsError {
     fn new(field: &str, message: impl Into<String>) -> SettingsError {
-        SettingsError { field: field.to_owned(), message: message.into() }
+        SettingsError {
+            field: field.to_owned(),
+            message: message.into(),
+        }
     }
 }

@@ -2,18 +2,25 @@
 //!
 //! ```text
 //! cargo bench --bench index                  # build (per stage) and query
-//! cargo bench --bench index -- --scaling     # also 1x, 2x, 4x, 8x the frames
+//! cargo bench --bench index -- --scaling     # also 1x, 4x, 16x, 64x the sample
+//! cargo bench --bench index -- --scaling --sizes 1,4   # chosen sizes only
 //! ```
 //!
 //! Scaling copies the sample with small random angle noise (so no two
 //! frames are equal) and builds each size in a child process, so each
-//! size's peak memory (VmHWM) is its own.
+//! size's peak memory (VmHWM) is its own. For each size it prints the build
+//! time per stage, the peak memory after the build, the stored index's
+//! size, the median and p99 of 200 queries (sample clips drawn with a
+//! seed, each leaving its own stored copy out, as `similar` does), and the
+//! candidate stage's recall of the full scan's top 10: the share of the
+//! clips that `Scan::Full` ranks in the top 10 that the served query also
+//! ranks in its top 10.
 
 use std::path::Path;
 use std::time::Instant;
 
 use motiondb::core::bvh::{Clip, ParseLimits, parse};
-use motiondb::core::index::{IndexSettings, Preset, build};
+use motiondb::core::index::{IndexSettings, Preset, Scan, build};
 use rand::{Rng, SeedableRng};
 
 fn load() -> Vec<Clip> {
@@ -37,21 +44,11 @@ fn scaled(clips: &[Clip], times: usize) -> Vec<Clip> {
     let mut out = Vec::with_capacity(clips.len() * times);
     for t in 0..times {
         for c in clips {
-            let mut c = c.clone();
-            if t > 0 {
-                let rot: Vec<bool> = c
-                    .skeleton
-                    .joints
-                    .iter()
-                    .flat_map(|j| j.channels.iter().map(|ch| ch.is_rotation()))
-                    .collect();
-                for (i, v) in c.motion.iter_mut().enumerate() {
-                    if rot[i % rot.len()] {
-                        *v += rng.gen_range(-0.5f32..0.5);
-                    }
-                }
-            }
-            out.push(c);
+            out.push(if t > 0 {
+                c.jittered(&mut rng, 0.5)
+            } else {
+                c.clone()
+            });
         }
     }
     out
@@ -111,10 +108,7 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     if let Some(i) = args.iter().position(|a| a == "--child-scale") {
         let times: usize = args[i + 1].parse().unwrap();
-        let clips = scaled(&load(), times);
-        let frames: usize = clips.iter().map(|c| c.frames).sum();
-        let (_, secs) = build_once(&clips);
-        println!("{times}x\t{frames}\t{secs:.2}\t{:.0}", peak_rss_mib());
+        child_scale(times);
         return;
     }
     let clips = load();
@@ -207,11 +201,22 @@ fn main() {
     );
 
     if args.iter().any(|a| a == "--scaling") {
-        println!("scaling (child process per size): size\tframes\tbuild_s\tpeak_MiB");
+        let sizes: Vec<String> = args
+            .iter()
+            .position(|a| a == "--sizes")
+            .and_then(|i| args.get(i + 1))
+            .map_or_else(
+                || vec!["1".into(), "4".into(), "16".into(), "64".into()],
+                |s| s.split(',').map(str::to_owned).collect(),
+            );
+        println!("scaling (child process per size)");
+        println!(
+            "size\tclips\tframes\tbuild_s\tstages\tpeak_MiB\tindex_MiB\tquery_p50_ms\tquery_p99_ms\tfull_p50_ms\trecall@10\tsets\tscored_sets"
+        );
         let exe = std::env::current_exe().unwrap();
-        for times in [1, 2, 4, 8] {
+        for times in sizes {
             let out = std::process::Command::new(&exe)
-                .args(["--child-scale", &times.to_string()])
+                .args(["--child-scale", &times])
                 .output()
                 .unwrap();
             print!("{}", String::from_utf8_lossy(&out.stdout));
@@ -220,4 +225,58 @@ fn main() {
             }
         }
     }
+}
+
+/// One size of the scaling table, in its own process.
+fn child_scale(times: usize) {
+    let sample = load();
+    let clips = scaled(&sample, times);
+    drop(sample);
+    let frames: usize = clips.iter().map(|c| c.frames).sum();
+    let (index, secs) = build_once(&clips);
+    let peak = peak_rss_mib();
+    let stages: Vec<String> = index
+        .stats()
+        .seconds
+        .iter()
+        .map(|(n, s)| format!("{n}={s:.1}"))
+        .collect();
+    let bytes = index.to_bytes().len() as f64 / (1024.0 * 1024.0);
+    // 200 queries: sample clips (the first copy is the sample itself),
+    // drawn with a seed; each leaves its own stored copy out.
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+    let n_sample = clips.len() / times;
+    let queries: Vec<usize> = (0..200).map(|_| rng.gen_range(0..n_sample)).collect();
+    let mut served = Vec::new();
+    let mut full = Vec::new();
+    let (mut kept, mut total, mut scored) = (0usize, 0usize, 0usize);
+    for &q in &queries {
+        let t = Instant::now();
+        let a = index.query(&clips[q], Some(q)).unwrap();
+        served.push(t.elapsed().as_secs_f64() * 1e3);
+        scored += a.sets.len();
+        let t = Instant::now();
+        let f = index.query_with(&clips[q], Some(q), Scan::Full).unwrap();
+        full.push(t.elapsed().as_secs_f64() * 1e3);
+        let top: Vec<usize> = a.clips.iter().take(10).map(|h| h.clip).collect();
+        for h in f.clips.iter().take(10) {
+            total += 1;
+            kept += usize::from(top.contains(&h.clip));
+        }
+    }
+    let p99 = {
+        let mut t = served.clone();
+        t.sort_by(f64::total_cmp);
+        t[t.len() * 99 / 100]
+    };
+    println!(
+        "{times}x\t{}\t{frames}\t{secs:.1}\t{}\t{peak:.0}\t{bytes:.0}\t{:.2}\t{p99:.2}\t{:.2}\t{:.4}\t{}\t{:.0}",
+        clips.len(),
+        stages.join(","),
+        median(&mut served),
+        median(&mut full),
+        kept as f64 / total.max(1) as f64,
+        index.sets().len(),
+        scored as f64 / queries.len() as f64,
+    );
 }

@@ -3,7 +3,8 @@
 use std::path::Path;
 
 use motiondb::core::bvh::{Clip, ParseLimits, parse};
-use motiondb::core::index::{Index, IndexSettings, Preset, build};
+use motiondb::core::index::{Index, IndexSettings, Preset, Scan, build};
+use rand::SeedableRng;
 
 /// Two takes of every content x style cell of the Bandai sample (140 clips),
 /// with their content labels.
@@ -173,4 +174,111 @@ fn a_query_with_another_skeleton_is_an_error() {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bvh-corpus/bvh11__131_01.bvh");
     let other = parse(&std::fs::read(other).unwrap(), &ParseLimits::default()).unwrap();
     assert!(index.query(&other, None).is_err());
+}
+
+/// Every clip of the Bandai sample (350), in file order.
+fn whole_sample() -> Vec<Clip> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
+    assert!(
+        dir.is_dir(),
+        "test data folder {} is missing",
+        dir.display()
+    );
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    files
+        .iter()
+        .map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap())
+        .collect()
+}
+
+fn build_json(clips: &[Clip], json: serde_json::Value) -> Index {
+    let refs: Vec<&Clip> = clips.iter().collect();
+    let settings = IndexSettings::from_json(&json).unwrap().check().unwrap();
+    build(&refs, &settings, &|_, _| {}).expect("index builds")
+}
+
+#[test]
+fn motion_sets_from_motion_word_neighbours_agree_with_the_sets_from_the_full_matrix() {
+    let clips = whole_sample();
+    // 349 neighbours cover every other clip: the full matrix. 60 leave the
+    // words to find each clip's 15 nearest among 349.
+    let full = build_json(
+        &clips,
+        serde_json::json!({"candidates": {"neighbours": 349}}),
+    );
+    let sparse = build_json(
+        &clips,
+        serde_json::json!({"candidates": {"neighbours": 60}}),
+    );
+    let a: std::collections::HashSet<&Vec<usize>> =
+        full.sets().iter().map(|s| &s.members).collect();
+    let same = sparse
+        .sets()
+        .iter()
+        .filter(|s| a.contains(&s.members))
+        .count();
+    let share = same as f64 / full.sets().len().max(sparse.sets().len()) as f64;
+    println!(
+        "sets: {} from the matrix, {} from neighbours, {same} identical ({share:.3})",
+        full.sets().len(),
+        sparse.sets().len()
+    );
+    assert!(share >= 0.9, "only {share:.3} of the sets agree");
+    // Every clip still has a set.
+    for c in 0..clips.len() {
+        assert!(
+            sparse.sets().iter().any(|s| s.members.contains(&c)),
+            "clip {c} is in no set"
+        );
+    }
+}
+
+#[test]
+fn a_twice_the_sample_collection_builds_and_its_candidate_answers_keep_the_full_scans_top_10() {
+    // 700 clips: more than the 300 candidate clips and the 201 a build's
+    // neighbour lists cover, so both the sets and the queries go through
+    // the motion words.
+    let sample = whole_sample();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut clips = sample.clone();
+    clips.extend(sample.iter().map(|c| c.jittered(&mut rng, 0.5)));
+    let index = build_json(&clips, serde_json::json!({}));
+    assert_eq!(index.clips(), 700);
+    let (mut kept, mut total) = (0, 0);
+    for q in (0..350).step_by(7) {
+        let a = index.query(&clips[q], Some(q)).unwrap();
+        let f = index.query_with(&clips[q], Some(q), Scan::Full).unwrap();
+        assert!(
+            a.candidates.is_some_and(|c| c <= 300),
+            "query {q} went through the candidates"
+        );
+        assert!(a.sets.len() < f.sets.len(), "query {q} scored fewer sets");
+        assert!(
+            a.clips.iter().all(|h| h.clip != q),
+            "query {q} left itself out"
+        );
+        let top: Vec<usize> = a.clips.iter().take(10).map(|h| h.clip).collect();
+        for h in f.clips.iter().take(10) {
+            total += 1;
+            kept += usize::from(top.contains(&h.clip));
+        }
+    }
+    let recall = kept as f64 / total as f64;
+    println!("recall of the full scan's top 10: {recall:.4} ({kept} of {total})");
+    assert!(recall >= 0.98, "recall {recall:.4}");
+}
+
+#[test]
+fn a_collection_no_larger_than_the_candidate_limit_is_scanned_whole() {
+    let (clips, _) = sample();
+    let index = build_with(&clips, Preset::Default);
+    for q in [0, 70] {
+        let a = index.query(&clips[q], Some(q)).unwrap();
+        assert_eq!(a.candidates, None);
+        assert!(a == index.query_with(&clips[q], Some(q), Scan::Full).unwrap());
+    }
 }

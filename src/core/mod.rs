@@ -14,3 +14,4 @@ pub mod playback;
 pub mod seqdist;
 pub mod sets;
 pub mod strings;
+pub mod words;

@@ -56,6 +56,10 @@ pub enum SetError {
     BadDistance { i: usize, j: usize },
     #[error("the distance matrix is not symmetric at clips {i} and {j}")]
     Asymmetric { i: usize, j: usize },
+    #[error("clip {i} lists clip {j} as a neighbour: not another clip of the collection")]
+    BadNeighbour { i: usize, j: usize },
+    #[error("clip {i}'s neighbours are not sorted nearest first (ties by index)")]
+    Unsorted { i: usize },
 }
 
 /// Which distances count as "similar".
@@ -168,8 +172,80 @@ pub fn build_sets(
     params: &CheckedSetParams,
 ) -> Result<Vec<MotionSet>, SetError> {
     let d = Distances::new(dist, n)?;
+    Ok(sets_from(&d, n, params))
+}
+
+/// Each clip's nearest other clips, as a build finds them without the full matrix:
+/// `(distance, clip)` nearest first, ties by index, the seed itself left out.
+pub type Neighbours = Vec<Vec<(f64, usize)>>;
+
+/// [`build_sets`] from each clip's nearest neighbours instead of the full matrix, with
+/// `pair(i, j)` for the distances a medoid needs between members. Each list must hold at
+/// least the `max_size - 1` (and `min_size - 1`) nearest clips, nearest first; when each is
+/// the true head of its row of the matrix, the sets are exactly those of [`build_sets`]
+/// (the quantile threshold needs only each clip's nearest distance, a seed's set only its
+/// nearest clips, and merging only the sets). A shorter list is taken as all there is.
+pub fn build_sets_from_neighbours(
+    neighbours: &[Vec<(f64, usize)>],
+    params: &CheckedSetParams,
+    pair: &(dyn Fn(usize, usize) -> f64 + Sync),
+) -> Result<Vec<MotionSet>, SetError> {
+    let n = neighbours.len();
+    for (i, list) in neighbours.iter().enumerate() {
+        for &(d, j) in list {
+            if j >= n || j == i {
+                return Err(SetError::BadNeighbour { i, j });
+            }
+            if !(d.is_finite() && d >= 0.0) {
+                return Err(SetError::BadDistance { i, j });
+            }
+        }
+        let sorted = list
+            .windows(2)
+            .all(|w| w[0].0.total_cmp(&w[1].0).then(w[0].1.cmp(&w[1].1)).is_lt());
+        if !sorted {
+            return Err(SetError::Unsorted { i });
+        }
+    }
+    let d = Sparse { neighbours, pair };
+    Ok(sets_from(&d, n, params))
+}
+
+/// What the grouping rule needs to know of the distances.
+trait Source: Sync {
+    /// Each clip's distance to its nearest other clip; empty for a single clip.
+    fn nearest_neighbour_distances(&self) -> Vec<f64>;
+    /// The seed's set: the seed and its nearest clips within `threshold` (at least
+    /// `min_size`, at most `max_size` members in all), ascending.
+    fn neighbourhood(&self, seed: usize, threshold: f64, params: &CheckedSetParams) -> Vec<usize>;
+    fn get(&self, i: usize, j: usize) -> f64;
+
+    /// The member with the smallest sum of distances to the others; ties to the lower index.
+    fn medoid(&self, members: &[usize]) -> usize {
+        let mut best = members.first().copied().unwrap_or(0);
+        let mut best_sum = f64::INFINITY;
+        for &m in members {
+            let sum: f64 = members.iter().map(|&o| self.get(m, o)).sum();
+            if sum < best_sum {
+                best_sum = sum;
+                best = m;
+            }
+        }
+        best
+    }
+}
+
+/// How many of a seed's sorted neighbours join its set.
+fn take_count(within: usize, available: usize, params: &CheckedSetParams) -> usize {
+    within
+        .min(params.max_size - 1)
+        .max(params.min_size - 1)
+        .min(available)
+}
+
+fn sets_from(d: &dyn Source, n: usize, params: &CheckedSetParams) -> Vec<MotionSet> {
     if n == 0 {
-        return Ok(Vec::new());
+        return Vec::new();
     }
     let threshold = match params.threshold {
         Threshold::Fixed(t) => t,
@@ -186,14 +262,49 @@ pub fn build_sets(
         sets = merge_overlapping(sets, j, params.max_size, n);
     }
 
-    let out = sets
-        .into_par_iter()
+    sets.into_par_iter()
         .map(|members| {
             let medoid = d.medoid(&members);
             MotionSet { members, medoid }
         })
-        .collect();
-    Ok(out)
+        .collect()
+}
+
+/// Neighbour lists and a pair distance: the sets of a large collection.
+struct Sparse<'a> {
+    neighbours: &'a [Vec<(f64, usize)>],
+    pair: &'a (dyn Fn(usize, usize) -> f64 + Sync),
+}
+
+impl Source for Sparse<'_> {
+    fn nearest_neighbour_distances(&self) -> Vec<f64> {
+        if self.neighbours.len() < 2 {
+            return Vec::new();
+        }
+        self.neighbours
+            .iter()
+            .map(|l| l.first().map_or(f64::INFINITY, |x| x.0))
+            .collect()
+    }
+
+    fn neighbourhood(&self, seed: usize, threshold: f64, params: &CheckedSetParams) -> Vec<usize> {
+        let list = &self.neighbours[seed];
+        let within = list.iter().take_while(|(d, _)| *d <= threshold).count();
+        let take = take_count(within, list.len(), params);
+        let mut members: Vec<usize> = list.iter().take(take).map(|&(_, j)| j).collect();
+        members.push(seed);
+        members.sort_unstable();
+        members
+    }
+
+    fn get(&self, i: usize, j: usize) -> f64 {
+        if i == j {
+            return 0.0;
+        }
+        // Symmetric by construction, whatever `pair` does with the order.
+        let (a, b) = if i < j { (i, j) } else { (j, i) };
+        (self.pair)(a, b)
+    }
 }
 
 /// A validated distance matrix; `get` reads the upper triangle for both orders, so any
@@ -224,7 +335,9 @@ impl<'a> Distances<'a> {
         }
         Ok(Self { dist, n })
     }
+}
 
+impl Source for Distances<'_> {
     fn get(&self, i: usize, j: usize) -> f64 {
         if i == j {
             0.0
@@ -234,7 +347,6 @@ impl<'a> Distances<'a> {
         }
     }
 
-    /// Each clip's distance to its nearest other clip; empty for a single clip.
     fn nearest_neighbour_distances(&self) -> Vec<f64> {
         if self.n < 2 {
             return Vec::new();
@@ -249,18 +361,13 @@ impl<'a> Distances<'a> {
             .collect()
     }
 
-    /// The seed's set: the seed and its nearest clips within `threshold` (at least
-    /// `min_size`, at most `max_size` members in all), ascending.
     fn neighbourhood(&self, seed: usize, threshold: f64, params: &CheckedSetParams) -> Vec<usize> {
         let mut others: Vec<(f64, usize)> = (0..self.n)
             .filter(|&j| j != seed)
             .map(|j| (self.get(seed, j), j))
             .collect();
         let within = others.iter().filter(|(d, _)| *d <= threshold).count();
-        let take = within
-            .min(params.max_size - 1)
-            .max(params.min_size - 1)
-            .min(others.len());
+        let take = take_count(within, others.len(), params);
         // Nearest first by (distance, index): within-threshold clips all come before the rest.
         let by_distance =
             |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
@@ -271,20 +378,6 @@ impl<'a> Distances<'a> {
         members.push(seed);
         members.sort_unstable();
         members
-    }
-
-    /// The member with the smallest sum of distances to the others; ties to the lower index.
-    fn medoid(&self, members: &[usize]) -> usize {
-        let mut best = members.first().copied().unwrap_or(0);
-        let mut best_sum = f64::INFINITY;
-        for &m in members {
-            let sum: f64 = members.iter().map(|&o| self.get(m, o)).sum();
-            if sum < best_sum {
-                best_sum = sum;
-                best = m;
-            }
-        }
-        best
     }
 }
 
@@ -615,6 +708,66 @@ mod tests {
                 members: vec![0],
                 medoid: 0
             }]
+        );
+    }
+
+    /// Each row's nearest `keep` other clips, as the sparse builder takes them.
+    fn heads(dist: &[f64], n: usize, keep: usize) -> Neighbours {
+        (0..n)
+            .map(|i| {
+                let mut row: Vec<(f64, usize)> = (0..n)
+                    .filter(|&j| j != i)
+                    .map(|j| (dist[i.min(j) * n + i.max(j)], j))
+                    .collect();
+                row.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                row.truncate(keep);
+                row
+            })
+            .collect()
+    }
+
+    #[test]
+    fn sets_from_the_true_nearest_neighbours_equal_the_sets_from_the_full_matrix() {
+        for (seed, n, max_size, min_size, merge) in [
+            (1, 60, 8, 1, Some(0.8)),
+            (2, 90, 16, 1, Some(0.5)),
+            (3, 40, 5, 3, None),
+            (4, 120, 16, 1, Some(0.8)),
+        ] {
+            let dist = random_matrix(n, seed);
+            for threshold in [
+                Threshold::Quantile(0.9),
+                Threshold::Quantile(0.3),
+                Threshold::Fixed(0.4),
+            ] {
+                let p = params(max_size, threshold, min_size, merge);
+                let full = build_sets(&dist, n, &p).unwrap();
+                let pair = |i: usize, j: usize| dist[i * n + j];
+                // Exactly the heads the rule needs, and longer lists: the same sets.
+                for keep in [max_size.max(min_size) - 1, max_size + 7, n] {
+                    let sparse =
+                        build_sets_from_neighbours(&heads(&dist, n, keep), &p, &pair).unwrap();
+                    assert_eq!(sparse, full, "seed {seed}, keep {keep}, {threshold:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn neighbour_lists_must_be_sorted_and_name_other_clips() {
+        let p = params(4, Threshold::Quantile(0.5), 1, None);
+        let pair = |_: usize, _: usize| 0.5;
+        assert_eq!(
+            build_sets_from_neighbours(&[vec![(0.2, 1)], vec![(0.2, 1)]], &p, &pair),
+            Err(SetError::BadNeighbour { i: 1, j: 1 })
+        );
+        assert_eq!(
+            build_sets_from_neighbours(&[vec![(0.3, 1), (0.2, 2)], vec![], vec![]], &p, &pair),
+            Err(SetError::Unsorted { i: 0 })
+        );
+        assert_eq!(
+            build_sets_from_neighbours(&[vec![(f64::NAN, 1)], vec![]], &p, &pair),
+            Err(SetError::BadDistance { i: 0, j: 1 })
         );
     }
 }

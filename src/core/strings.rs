@@ -50,6 +50,8 @@ pub enum StringError {
         "the substitution matrix must be k x k, symmetric, finite, non-negative, zero on the diagonal"
     )]
     BadSubstitutions,
+    #[error("there is no motion string {index}")]
+    NoString { index: usize },
     #[error("symbol {symbol} of motion string {string} is not one of the model's {k} clusters")]
     SymbolOutOfRange {
         string: usize,
@@ -407,18 +409,40 @@ pub fn distances_to(
     Ok(normalised_row(&a.symbols, strings, model))
 }
 
+/// [`weighted_levenshtein`] of `a` to `strings[i]` for each `i` of `which`, in that order:
+/// the same batched DP and bits as [`distances_to`], for a few clips of many.
+pub fn distances_to_some(
+    a: &MotionString,
+    strings: &[MotionString],
+    which: &[usize],
+    model: &CostModel,
+) -> Result<Vec<f64>, StringError> {
+    model.check(0, a)?;
+    let mut picked = Vec::with_capacity(which.len());
+    for &i in which {
+        let s = strings.get(i).ok_or(StringError::NoString { index: i })?;
+        model.check(i + 1, s)?;
+        picked.push(s);
+    }
+    Ok(normalised_row(&a.symbols, &picked, model))
+}
+
 /// Normalised distances of checked `a` to checked `strings`, `LANES` at a time.
-fn normalised_row(a: &[u32], strings: &[MotionString], model: &CostModel) -> Vec<f64> {
+fn normalised_row<S: std::borrow::Borrow<MotionString>>(
+    a: &[u32],
+    strings: &[S],
+    model: &CostModel,
+) -> Vec<f64> {
     let mut scratch = Batch::default();
     let mut row = Vec::with_capacity(strings.len());
     for chunk in strings.chunks(LANES) {
         let mut bs: [&[u32]; LANES] = [&[]; LANES];
         for (slot, b) in bs.iter_mut().zip(chunk) {
-            *slot = b.symbols.as_slice();
+            *slot = b.borrow().symbols.as_slice();
         }
         let edits = scratch.edit_costs(a, &bs, model);
         for (b, &edit) in chunk.iter().zip(&edits) {
-            row.push(normalise(edit, a.len(), b.len(), model.indel));
+            row.push(normalise(edit, a.len(), b.borrow().len(), model.indel));
         }
     }
     row

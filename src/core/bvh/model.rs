@@ -116,4 +116,27 @@ impl Clip {
     pub fn duration_s(&self) -> f64 {
         self.frames as f64 * self.frame_time
     }
+
+    /// A copy with uniform noise in `[-degrees, degrees)` added to every
+    /// rotation channel of every frame: a distinct take of the same motion,
+    /// for scaling benchmarks and tests (a library of copies where no two
+    /// frames are equal).
+    pub fn jittered(&self, rng: &mut impl rand::Rng, degrees: f32) -> Clip {
+        let mut c = self.clone();
+        let rot: Vec<bool> = c
+            .skeleton
+            .joints
+            .iter()
+            .flat_map(|j| j.channels.iter().map(|ch| ch.is_rotation()))
+            .collect();
+        if rot.is_empty() || degrees <= 0.0 {
+            return c;
+        }
+        for (i, v) in c.motion.iter_mut().enumerate() {
+            if rot[i % rot.len()] {
+                *v += rng.gen_range(-degrees..degrees);
+            }
+        }
+        c
+    }
 }

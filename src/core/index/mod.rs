@@ -34,6 +34,7 @@ use crate::core::hmm::{self, GaussianHmm, HmmError, HmmParams};
 use crate::core::matrix::Rows;
 use crate::core::sets::{self, MotionSet, SetError};
 use crate::core::strings::{self, CostModel, MotionString, StringError};
+use crate::core::words::{WordError, WordIndex};
 
 pub use settings::{CheckedSettings, IndexSettings, Preset, SettingsError};
 
@@ -51,6 +52,8 @@ pub enum IndexError {
     Strings(#[from] StringError),
     #[error("motion sets: {0}")]
     Sets(#[from] SetError),
+    #[error("motion words: {0}")]
+    Words(#[from] WordError),
     #[error("HMM of set {set}: {source}")]
     Hmm { set: usize, source: HmmError },
     #[error("the query's skeleton differs from the index's: {0}")]
@@ -130,7 +133,68 @@ pub struct Index {
     priority: Vec<u64>,
     /// The DTW re-ranking of the flat list's head (absent in `paper`).
     rerank: Option<rerank::Rerank>,
+    /// Derived from `strings` and `sets` (not stored): the candidate stage.
+    lookup: Lookup,
     stats: BuildStats,
+}
+
+/// What the candidate stage reads: the motion-word index of the strings
+/// and, per clip, the sets that hold it.
+struct Lookup {
+    words: WordIndex,
+    /// Clip `c`'s sets are `set_ids[set_start[c]..set_start[c + 1]]`, ascending.
+    set_start: Vec<usize>,
+    set_ids: Vec<u32>,
+}
+
+impl Lookup {
+    fn new(strings: &[MotionString], sets: &[MotionSet]) -> Result<Lookup, IndexError> {
+        let symbols: Vec<&[u32]> = strings.iter().map(|s| s.symbols()).collect();
+        let words = WordIndex::build(&symbols)?;
+        let n = strings.len();
+        let mut count = vec![0usize; n + 1];
+        for set in sets {
+            for &m in &set.members {
+                if m >= n {
+                    return Err(IndexError::Corrupt(format!("set member {m} of {n} clips")));
+                }
+                count[m + 1] += 1;
+            }
+        }
+        for i in 0..n {
+            count[i + 1] += count[i];
+        }
+        let mut fill = count.clone();
+        let mut set_ids = vec![0u32; count[n]];
+        for (s, set) in sets.iter().enumerate() {
+            let s = u32::try_from(s).map_err(|_| IndexError::Corrupt("too many sets".into()))?;
+            for &m in &set.members {
+                set_ids[fill[m]] = s;
+                fill[m] += 1;
+            }
+        }
+        Ok(Lookup {
+            words,
+            set_start: count,
+            set_ids,
+        })
+    }
+
+    fn sets_of(&self, clip: usize) -> &[u32] {
+        &self.set_ids[self.set_start[clip]..self.set_start[clip + 1]]
+    }
+}
+
+/// How much of the index a query reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scan {
+    /// The sets of the clips that share most motion words with the query
+    /// (every set when the collection has no more clips than
+    /// `candidates.clips`): the served query.
+    Candidates,
+    /// Every set and every clip: the reference the candidate stage is
+    /// measured against.
+    Full,
 }
 
 /// One ranked motion set of an answer.
@@ -163,7 +227,9 @@ pub struct Answer {
     /// from the first (the pose pipeline's rate, `embedding.hz`).
     pub coords: Rows,
     pub stride: usize,
-    /// Every set, best score first.
+    /// Clips the candidate stage kept (`None`: every set was scored).
+    pub candidates: Option<usize>,
+    /// The sets scored, best score first.
     pub sets: Vec<SetHit>,
     /// Every clip once, best first.
     pub clips: Vec<ClipHit>,
@@ -244,27 +310,11 @@ pub fn build(
         .features
         .layout(&clips[0].skeleton)
         .map_err(|source| IndexError::Features { clip: 0, source })?;
-    let per_clip: Vec<Rows> = clips
-        .par_iter()
-        .enumerate()
-        .map(|(i, c)| {
-            pose_rows(&settings.settings, &settings.features, &layout, c)
-                .map_err(|source| IndexError::Features { clip: i, source })
-        })
-        .collect::<Result<_, _>>()?;
-    let mut clip_start = Vec::with_capacity(clips.len() + 1);
-    let mut total = 0;
-    for f in &per_clip {
-        clip_start.push(total);
-        total += f.rows();
-    }
-    clip_start.push(total);
-    let mut all = Vec::with_capacity(total * layout.n_dims());
-    for f in &per_clip {
-        all.extend_from_slice(f.as_slice());
-    }
-    drop(per_clip);
-    let features = Rows::new(all, layout.n_dims()).map_err(|e| IndexError::Query(e.to_string()))?;
+    let (features, clip_start) = stack_rows(clips, layout.n_dims(), &|i, c| {
+        pose_rows(&settings.settings, &settings.features, &layout, c)
+            .map_err(|source| IndexError::Features { clip: i, source })
+    })?;
+    let total = features.rows();
     clock.lap("features");
 
     progress(Stage::Embedding, Stage::Embedding.start());
@@ -288,11 +338,12 @@ pub fn build(
         })
         .collect::<Result<_, _>>()?;
     let costs = CostModel::new(&clustering.centres)?;
-    let dist = strings::distance_matrix(&strings, &costs)?;
+    let seed = settings.settings.seed;
+    let priority: Vec<u64> = (0..clips.len() as u64).map(|i| mix(seed, i)).collect();
     clock.lap("strings");
 
     progress(Stage::Sets, Stage::Sets.start());
-    let sets = sets::build_sets(&dist, clips.len(), &settings.sets)?;
+    let sets = motion_sets(&strings, &costs, &priority, settings)?;
     clock.lap("sets");
 
     progress(Stage::Hmms, Stage::Hmms.start());
@@ -335,8 +386,7 @@ pub fn build(
     clock.lap("rerank");
     progress(Stage::Hmms, 1.0);
 
-    let seed = settings.settings.seed;
-    let priority = (0..clips.len() as u64).map(|i| mix(seed, i)).collect();
+    let lookup = Lookup::new(&strings, &sets)?;
     let stats = BuildStats {
         clips: clips.len(),
         frames: total,
@@ -360,8 +410,89 @@ pub fn build(
         hmms,
         priority,
         rerank,
+        lookup,
         stats,
     })
+}
+
+/// The motion sets of `strings`: from the full Levenshtein matrix when the
+/// collection is small enough that each clip's neighbour list would cover
+/// it anyway, else from each clip's nearest clips among the
+/// `candidates.neighbours` that share most motion words with it (exact
+/// distances to those). Sets need only each clip's `max_size - 1` nearest
+/// clips, so the two agree wherever the words find those.
+fn motion_sets(
+    strings: &[MotionString],
+    costs: &CostModel,
+    priority: &[u64],
+    settings: &CheckedSettings,
+) -> Result<Vec<MotionSet>, IndexError> {
+    let n = strings.len();
+    let k = settings.settings.candidates.neighbours;
+    if n <= k + 1 {
+        let dist = strings::distance_matrix(strings, costs)?;
+        return Ok(sets::build_sets(&dist, n, &settings.sets)?);
+    }
+    let symbols: Vec<&[u32]> = strings.iter().map(|s| s.symbols()).collect();
+    let words = WordIndex::build(&symbols)?;
+    let keep = settings.sets.max_size().max(settings.sets.min_size()) - 1;
+    let neighbours: sets::Neighbours = (0..n)
+        .into_par_iter()
+        .map(|i| -> Result<Vec<(f64, usize)>, IndexError> {
+            let near: Vec<usize> = words
+                .rank(strings[i].symbols(), k, Some(i), priority)?
+                .into_iter()
+                .map(|(c, _)| c)
+                .collect();
+            let d = strings::distances_to_some(&strings[i], strings, &near, costs)?;
+            let mut list: Vec<(f64, usize)> = d.into_iter().zip(near).collect();
+            list.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            list.truncate(keep);
+            Ok(list)
+        })
+        .collect::<Result<_, _>>()?;
+    // Every string was checked against the model above, so a pair's
+    // distance cannot fail; 1 (the largest normalised distance) if it did.
+    let pair = |a: usize, b: usize| {
+        strings::weighted_levenshtein(&strings[a], &strings[b], costs).unwrap_or(1.0)
+    };
+    Ok(sets::build_sets_from_neighbours(
+        &neighbours,
+        &settings.sets,
+        &pair,
+    )?)
+}
+
+/// Every clip's rows of `rows_of` stacked clip after clip, with the clips'
+/// first rows (and the total at the end). Clips are done in parallel a batch
+/// at a time and each batch is appended before the next starts, so the
+/// per-clip matrices of the whole collection are never held beside the
+/// stacked one (at 3.5 M frames they would be gigabytes).
+fn stack_rows(
+    clips: &[&Clip],
+    cols: usize,
+    rows_of: &(dyn Fn(usize, &Clip) -> Result<Rows, IndexError> + Sync),
+) -> Result<(Rows, Vec<usize>), IndexError> {
+    const BATCH: usize = 256;
+    let mut all: Vec<f64> = Vec::new();
+    let mut starts = Vec::with_capacity(clips.len() + 1);
+    let mut total = 0;
+    for (b, batch) in clips.chunks(BATCH).enumerate() {
+        let rows: Vec<Rows> = batch
+            .par_iter()
+            .enumerate()
+            .map(|(i, c)| rows_of(b * BATCH + i, c))
+            .collect::<Result<_, _>>()?;
+        for r in rows {
+            starts.push(total);
+            total += r.rows();
+            all.extend_from_slice(r.as_slice());
+        }
+    }
+    starts.push(total);
+    all.shrink_to_fit();
+    let rows = Rows::new(all, cols).map_err(|e| IndexError::Query(e.to_string()))?;
+    Ok((rows, starts))
 }
 
 /// Every how many frames a clip of this frame time is seen at `hz` frames
@@ -473,9 +604,20 @@ impl Index {
             .saturating_sub(1)
     }
 
-    /// Ranks every set and clip for `query`; `exclude` leaves one clip out
-    /// of the answer (a stored clip asking for its neighbours).
+    /// Ranks the sets and clips for `query` that the candidate stage
+    /// keeps; `exclude` leaves one clip out of the answer (a stored clip
+    /// asking for its neighbours).
     pub fn query(&self, query: &Clip, exclude: Option<usize>) -> Result<Answer, IndexError> {
+        self.query_with(query, exclude, Scan::Candidates)
+    }
+
+    /// [`Index::query`], reading as much of the index as `scan` says.
+    pub fn query_with(
+        &self,
+        query: &Clip,
+        exclude: Option<usize>,
+        scan: Scan,
+    ) -> Result<Answer, IndexError> {
         let mut clock = StageClock::new();
         let full_rate = self.layout_features(query)?;
         let stride = pose_stride(&self.settings, query.frame_time);
@@ -490,39 +632,90 @@ impl Index {
         let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
         clock.lap("string");
 
-        // Score every set's HMM; a set is ranked by its log-likelihood per frame.
+        // The sets to score: every set, or those holding the clips that
+        // share most motion words with the query.
+        let n = self.strings.len();
+        let limit = self.settings.candidates.clips;
+        let kept: Option<Vec<usize>> = match scan {
+            Scan::Candidates if n > limit => Some(
+                self.lookup
+                    .words
+                    .rank(string.symbols(), limit, exclude, &self.priority)?
+                    .into_iter()
+                    .map(|(c, _)| c)
+                    .collect(),
+            ),
+            _ => None,
+        };
+        let scored: Vec<usize> = match &kept {
+            None => (0..self.sets.len()).collect(),
+            Some(clips) => {
+                let mut s: Vec<usize> = clips
+                    .iter()
+                    .flat_map(|&c| self.lookup.sets_of(c).iter().map(|&s| s as usize))
+                    .collect();
+                s.sort_unstable();
+                s.dedup();
+                s
+            }
+        };
+        clock.lap("words");
+
+        // Score the sets' HMMs; a set is ranked by its log-likelihood per frame.
         let hmm_view = every_nth(
             &coords,
             hmm_stride(&self.settings, query.frame_time, stride),
         );
         // A set's score takes a microsecond or two: sets go to rayon in runs.
-        let scores: Vec<f64> = self
-            .hmms
+        let scores: Vec<f64> = scored
             .par_iter()
             .with_min_len(16)
-            .map(|m| m.score(&hmm_view))
+            .map(|&s| self.hmms[s].score(&hmm_view))
             .collect::<Result<_, _>>()
             .map_err(|e| IndexError::Query(e.to_string()))?;
         if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
             return Err(IndexError::Query(format!(
-                "set {i} scored a non-finite likelihood"
+                "set {} scored a non-finite likelihood",
+                scored[i]
             )));
         }
-        let mut order: Vec<usize> = (0..self.sets.len()).collect();
-        order.sort_by(|&a, &b| scores[b].total_cmp(&scores[a]).then(a.cmp(&b)));
+        let mut order: Vec<usize> = (0..scored.len()).collect();
+        order.sort_by(|&a, &b| {
+            scores[b]
+                .total_cmp(&scores[a])
+                .then(scored[a].cmp(&scored[b]))
+        });
         clock.lap("hmms");
 
-        // Levenshtein distance of the query to every clip, computed once.
-        let dist = strings::distances_to(&string, &self.strings, &self.costs)?;
-        let mut sets = Vec::with_capacity(order.len());
-        let mut clips = Vec::with_capacity(self.strings.len());
-        let mut seen = vec![false; self.strings.len()];
-        if let Some(e) = exclude {
-            if let Some(s) = seen.get_mut(e) {
-                *s = true;
+        // Levenshtein distance of the query to every clip of a scored set,
+        // computed once.
+        let dist: Vec<f64> = match &kept {
+            None => strings::distances_to(&string, &self.strings, &self.costs)?,
+            Some(_) => {
+                let mut members: Vec<usize> = scored
+                    .iter()
+                    .flat_map(|&s| self.sets[s].members.iter().copied())
+                    .collect();
+                members.sort_unstable();
+                members.dedup();
+                let d = strings::distances_to_some(&string, &self.strings, &members, &self.costs)?;
+                let mut all = vec![f64::NAN; n];
+                for (m, d) in members.into_iter().zip(d) {
+                    all[m] = d;
+                }
+                all
             }
+        };
+        let mut sets = Vec::with_capacity(order.len());
+        let mut clips = Vec::new();
+        let mut seen = vec![false; n];
+        if let Some(e) = exclude
+            && let Some(s) = seen.get_mut(e)
+        {
+            *s = true;
         }
-        for &s in &order {
+        for &o in &order {
+            let s = scored[o];
             let mut members: Vec<(usize, f64)> = self.sets[s]
                 .members
                 .iter()
@@ -547,7 +740,7 @@ impl Index {
             if !members.is_empty() {
                 sets.push(SetHit {
                     set: s,
-                    score: scores[s],
+                    score: scores[o],
                     members,
                 });
             }
@@ -576,6 +769,7 @@ impl Index {
             string: string.symbols().to_vec(),
             coords,
             stride,
+            candidates: kept.map(|k| k.len()),
             sets,
             clips,
             seconds: clock.laps,

@@ -53,21 +53,9 @@ impl Rerank {
             .features
             .layout(&clips[0].skeleton)
             .map_err(|source| IndexError::Features { clip: 0, source })?;
-        let seqs: Vec<Rows> = clips
-            .par_iter()
-            .map(|c| Self::sequence_features(checked, &layout, c, settings.hz))
-            .collect::<Result<_, _>>()?;
-        let mut starts = Vec::with_capacity(seqs.len() + 1);
-        let mut all = Vec::new();
-        let mut n = 0;
-        for s in &seqs {
-            starts.push(n);
-            n += s.rows();
-            all.extend_from_slice(s.as_slice());
-        }
-        starts.push(n);
-        let features =
-            Rows::new(all, layout.n_dims()).map_err(|e| IndexError::Query(e.to_string()))?;
+        let (features, starts) = super::stack_rows(clips, layout.n_dims(), &|_, c| {
+            Self::sequence_features(checked, &layout, c, settings.hz)
+        })?;
         let fitted = embed::fit(&features, &checked.pca)?;
         Ok(Rerank {
             checked: checked.clone(),

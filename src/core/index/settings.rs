@@ -109,6 +109,31 @@ pub struct RerankSettings {
     pub distance: SeqDistParams,
 }
 
+/// The candidate stage (`core::words`) that keeps a large collection's
+/// queries and builds from touching every clip. A collection of no more
+/// clips than a limit is scanned whole at that step, exactly as without it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CandidateSettings {
+    /// A query scores the HMMs of the sets holding this many clips, the
+    /// ones sharing most motion words with it, and the Levenshtein
+    /// distance of those sets' members only.
+    pub clips: usize,
+    /// A build computes each clip's exact Levenshtein distance to this many
+    /// clips, picked by motion words, and forms the motion sets from the
+    /// nearest of them instead of the clip-by-clip matrix.
+    pub neighbours: usize,
+}
+
+impl Default for CandidateSettings {
+    fn default() -> Self {
+        CandidateSettings {
+            clips: 300,
+            neighbours: 200,
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct IndexSettings {
@@ -120,6 +145,9 @@ pub struct IndexSettings {
     pub sets: SetSettings,
     pub hmm: HmmSettings,
     pub rerank: Option<RerankSettings>,
+    /// Missing in indexes stored before the candidate stage existed: they
+    /// read with the defaults.
+    pub candidates: CandidateSettings,
     pub seed: u64,
 }
 
@@ -209,6 +237,7 @@ impl IndexSettings {
                     hz: Some(7.5),
                 },
                 rerank: Some(RerankSettings::default()),
+                candidates: CandidateSettings::default(),
                 seed: 0,
             },
             // The paper: raw angles in degrees with the wrapped distance,
@@ -243,6 +272,7 @@ impl IndexSettings {
                     hz: None,
                 },
                 rerank: None,
+                candidates: CandidateSettings::default(),
                 seed: 0,
             },
         }
@@ -343,6 +373,15 @@ impl IndexSettings {
             if hz.is_some_and(|hz| !(hz.is_finite() && hz > 0.0)) {
                 return Err(SettingsError::new(field, "must be a positive number"));
             }
+        }
+        if self.candidates.clips == 0 {
+            return Err(SettingsError::new("candidates.clips", "must be at least 1"));
+        }
+        if self.candidates.neighbours < self.sets.max_size {
+            return Err(SettingsError::new(
+                "candidates.neighbours",
+                "must be at least sets.max_size",
+            ));
         }
         let rerank = match &self.rerank {
             None => None,

@@ -597,6 +597,13 @@ components:
         sets: {type: integer, nullable: true}
         built_at: {type: string, nullable: true}
         build_seconds: {type: number, nullable: true}
+        peak_bytes:
+          type: integer
+          nullable: true
+          description: >-
+            The most heap the last build needed (clips read, pipeline, stored generation)
+            above what the server held when it started; null for a generation loaded at
+            start-up
         last_error: {type: string, nullable: true}
         builds: {type: integer, description: Builds completed since the server started}
     Error:

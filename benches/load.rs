@@ -15,6 +15,17 @@
 //!
 //! ```text
 //! cargo bench --bench load [-- --seconds 20 --clients 8 --rate 300]
+//! cargo bench --bench load -- --scale 64 --data-dir /tmp/load-64x   # 22,400 clips
+//! ```
+//!
+//! `--scale N` stores the sample and N - 1 noisy copies of it (the index
+//! bench's copies: +-0.5 degrees on every rotation channel, written back as
+//! BVH text), uploaded 50 to a request. With `--data-dir`, the data folder
+//! is kept, and a later run that finds the collection complete there skips
+//! the upload and the first build. The queries are always the 350 sample
+//! clips in turn: 19 to 466 frames (0.6 to 15.5 s), a mix of lengths.
+//!
+//! ```text
 //! ```
 
 use std::path::Path;
@@ -36,6 +47,12 @@ struct Args {
     /// Searches per second offered in all by the open loop.
     #[arg(long, default_value_t = 300.0)]
     rate: f64,
+    /// Copies of the sample in the collection (1: the sample alone).
+    #[arg(long, default_value_t = 1)]
+    scale: usize,
+    /// Keep the server's data folder here (reused when already complete).
+    #[arg(long)]
+    data_dir: Option<std::path::PathBuf>,
     /// Passed by `cargo bench`; ignored.
     #[arg(long, hide = true)]
     bench: bool,
@@ -149,12 +166,65 @@ async fn status(http: &reqwest::Client, base: &str) -> serde_json::Value {
         .unwrap()
 }
 
+/// The sample and `scale - 1` noisy copies of it, 50 files to a request.
+async fn upload_copies(
+    http: &reqwest::Client,
+    base: &str,
+    files: &[std::path::PathBuf],
+    scale: usize,
+) {
+    use rand::SeedableRng;
+    let sample: Vec<motiondb::core::bvh::Clip> = files
+        .iter()
+        .map(|f| {
+            motiondb::core::bvh::parse(&std::fs::read(f).unwrap(), &Default::default()).unwrap()
+        })
+        .collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let started = Instant::now();
+    let mut bytes = 0usize;
+    for t in 0..scale {
+        for (i, chunk) in sample.chunks(50).enumerate() {
+            let mut form = reqwest::multipart::Form::new();
+            for (j, c) in chunk.iter().enumerate() {
+                let body = if t == 0 {
+                    std::fs::read(&files[i * 50 + j]).unwrap()
+                } else {
+                    motiondb::core::bvh::write(&c.jittered(&mut rng, 0.5)).into_bytes()
+                };
+                bytes += body.len();
+                form = form.part(
+                    "file",
+                    reqwest::multipart::Part::bytes(body).file_name(format!("{t}-{i}-{j}.bvh")),
+                );
+            }
+            let r = http
+                .post(format!("{base}/collections/load/clips"))
+                .multipart(form)
+                .send()
+                .await
+                .unwrap();
+            assert!(r.status().is_success(), "upload: {}", r.status());
+        }
+        if scale > 1 {
+            eprintln!(
+                "copy {}/{scale} stored ({:.0} MB in {:.0} s)",
+                t + 1,
+                bytes as f64 / 1e6,
+                started.elapsed().as_secs_f64()
+            );
+        }
+    }
+}
+
 #[tokio::main]
 async fn main() {
     let Args {
         seconds,
         clients,
         rate,
+        scale,
+        data_dir,
         ..
     } = clap::Parser::parse();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
@@ -170,25 +240,35 @@ async fn main() {
         .collect();
 
     let tmp = tempfile::tempdir().unwrap();
-    let app = Application::build(Config::for_data_dir(tmp.path().join("data")))
-        .await
-        .unwrap();
+    let data = data_dir.unwrap_or_else(|| tmp.path().join("data"));
+    let mut config = Config::for_data_dir(data);
+    // Uploading copies takes minutes: no builds of the half-stored collection.
+    if scale > 1 {
+        config.rebuild_debounce = Duration::from_secs(10);
+    }
+    let app = Application::build(config).await.unwrap();
     let base = format!("http://{}", app.local_addr());
     tokio::spawn(app.run_until(std::future::pending()));
     let http = reqwest::Client::new();
-    for (i, chunk) in bodies.chunks(50).enumerate() {
-        let mut form = reqwest::multipart::Form::new();
-        for (j, b) in chunk.iter().enumerate() {
-            form = form.part(
-                "file",
-                reqwest::multipart::Part::bytes(b.to_vec()).file_name(format!("{i}-{j}.bvh")),
-            );
-        }
-        http.post(format!("{base}/collections/load/clips"))
-            .multipart(form)
-            .send()
-            .await
-            .unwrap();
+    let stored = http
+        .get(format!("{base}/collections/load"))
+        .send()
+        .await
+        .unwrap();
+    let have = if stored.status().is_success() {
+        stored.json::<serde_json::Value>().await.unwrap()["clips"]
+            .as_u64()
+            .unwrap_or(0) as usize
+    } else {
+        0
+    };
+    let want = bodies.len() * scale.max(1);
+    if have != want {
+        assert_eq!(
+            have, 0,
+            "the data folder holds {have} clips, not {want}: use another"
+        );
+        upload_copies(&http, &base, &files, scale.max(1)).await;
     }
     loop {
         let s = status(&http, &base).await;
@@ -197,9 +277,13 @@ async fn main() {
         }
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
+    let s = status(&http, &base).await;
     println!(
-        "{} clips indexed; {clients} clients, {seconds} s per run, {} threads",
-        bodies.len(),
+        "{want} clips indexed ({} frames, {} sets, build {:.1} s, peak heap {:.0} MiB); {clients} clients, {seconds} s per run, {} threads",
+        s["frames"],
+        s["sets"],
+        s["build_seconds"].as_f64().unwrap_or(f64::NAN),
+        s["peak_bytes"].as_f64().unwrap_or(f64::NAN) / (1024.0 * 1024.0),
         rayon::current_num_threads()
     );
 

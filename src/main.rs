@@ -8,6 +8,10 @@ use motiondb::config::{LogFormat, ServeArgs};
 use motiondb::service::{Application, shutdown_signal, telemetry};
 use tracing_subscriber::util::SubscriberInitExt;
 
+/// Counts heap bytes so each index build reports its peak (`peak_bytes`).
+#[global_allocator]
+static ALLOC: motiondb::service::allocator::Counting = motiondb::service::allocator::Counting;
+
 #[derive(Parser)]
 #[command(
     name = "motiondb",
@@ -106,6 +110,7 @@ fn main() -> std::process::ExitCode {
         }
         Command::Serve(args) => {
             motiondb::service::allocator::limit_malloc_arenas();
+            motiondb::service::allocator::counting_installed();
             init_tracing(args.log_format);
             let config = match args.check() {
                 Ok(c) => c,

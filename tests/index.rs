@@ -239,9 +239,9 @@ fn motion_sets_from_motion_word_neighbours_agree_with_the_sets_from_the_full_mat
 
 #[test]
 fn a_twice_the_sample_collection_builds_and_its_candidate_answers_keep_the_full_scans_top_10() {
-    // 700 clips: more than the 300 candidate clips and the 201 a build's
-    // neighbour lists cover, so both the sets and the queries go through
-    // the motion words.
+    // 700 clips: more than the 200 word candidates and the 201 clips a
+    // build's neighbour lists cover, so both the sets and the queries go
+    // through the candidate stage.
     let sample = whole_sample();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
     let mut clips = sample.clone();

@@ -71,6 +71,10 @@ pub struct Served {
     pub revision: u64,
     pub built_at: String,
     pub build_seconds: f64,
+    /// The most heap the build needed above what the server held when it
+    /// started (`None` for a generation loaded at start-up, or without the
+    /// counting allocator).
+    pub peak_bytes: Option<u64>,
     /// Store ids of the index's clips, in index order.
     pub clip_ids: Vec<u64>,
     pub names: Vec<String>,
@@ -171,6 +175,7 @@ impl Indexer {
                             revision: p.revision,
                             built_at: p.built_at.clone(),
                             build_seconds: p.build_seconds,
+                            peak_bytes: None,
                             clip_ids,
                             names,
                             index,
@@ -303,6 +308,8 @@ impl Indexer {
         let Ok(Some(rec)) = self.store.collection(name) else {
             return skipped;
         };
+        // From here to the stored generation: what the build needs.
+        let watch = super::allocator::PeakWatch::start();
         let clips = match self.store.all_clips(&rec) {
             Ok(c) => c,
             Err(e) => return self.fail(name, e.to_string()),
@@ -378,6 +385,7 @@ impl Indexer {
             revision: pointer.revision,
             built_at: pointer.built_at,
             build_seconds: seconds,
+            peak_bytes: watch.peak_bytes().map(|b| b as u64),
             clip_ids: ids,
             names,
             index,

@@ -311,6 +311,7 @@ pub async fn index_status(
         "sets": stats.as_ref().map(|s| s.sets),
         "built_at": served.as_ref().map(|s| s.built_at.clone()),
         "build_seconds": served.as_ref().map(|s| s.build_seconds),
+        "peak_bytes": served.as_ref().and_then(|s| s.peak_bytes),
         "last_error": status.last_error,
         "builds": status.builds,
     })))

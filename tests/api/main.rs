@@ -8,6 +8,10 @@ mod support;
 
 mod helpers;
 
+/// As in `motiondb serve`: builds report their peak heap (`peak_bytes`).
+#[global_allocator]
+static ALLOC: motiondb::service::allocator::Counting = motiondb::service::allocator::Counting;
+
 mod auth;
 mod client;
 mod clips;

@@ -30,6 +30,7 @@ async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_k
     // The served default debounce (1 s), not the tests' 200 ms: the burst
     // check is about the default, and a debug build's 50-clip batches can
     // be more than 200 ms apart on a busy machine.
+    motiondb::service::allocator::counting_installed();
     let app = spawn_app_configured(|c| c.rebuild_debounce = Duration::from_millis(1000)).await;
     let files = bandai(350);
     for chunk in files.chunks(50) {
@@ -50,6 +51,10 @@ async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_k
         "a burst of uploads gives one or two builds: {status}"
     );
     assert!(status["sets"].as_u64().unwrap() > 0 && status["landmarks"].as_u64().unwrap() > 0);
+    // The build's peak heap: at least the 350 clips it read (74 MB of text,
+    // about 29 MB parsed), far below a GiB.
+    let peak = status["peak_bytes"].as_u64().unwrap();
+    assert!((20 << 20..1 << 30).contains(&peak), "peak_bytes {peak}");
 
     let (_, list) = app.get_json("/collections/sample/clips?limit=1000").await;
     let clips = list["clips"].as_array().unwrap();

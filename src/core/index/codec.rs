@@ -274,7 +274,10 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     }
     let costs = CostModel::new(&centres).map_err(|e| IndexError::Corrupt(e.to_string()))?;
     let priority = (0..n_clips as u64).map(|i| mix(settings.seed, i)).collect();
-    let lookup = Lookup::new(&strings, &sets)?;
+    let lookup = match &rerank {
+        Some(r) => Lookup::new(&strings, &sets, &r.coords, &r.starts)?,
+        None => Lookup::new(&strings, &sets, &coords, &clip_start)?,
+    };
     let stats = BuildStats {
         clips: v[0],
         frames: v[1],

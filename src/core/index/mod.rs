@@ -28,7 +28,7 @@ use rayon::prelude::*;
 
 use crate::core::bvh::{Clip, Skeleton};
 use crate::core::cluster::{self, ClusterError};
-use crate::core::embed::{self, EmbedError, Embedding};
+use crate::core::embed::{self, EmbedError, Embedding, NearestPoints};
 use crate::core::features::{CheckedFeatureParams, FeatureError, FeatureLayout};
 use crate::core::hmm::{self, GaussianHmm, HmmError, HmmParams};
 use crate::core::matrix::Rows;
@@ -138,20 +138,56 @@ pub struct Index {
     stats: BuildStats,
 }
 
-/// What the candidate stage reads: the motion-word index of the strings
-/// and, per clip, the sets that hold it.
+/// What the candidate stage reads: the motion-word index of the strings,
+/// each set's summary (its medoid's sequence summary) and, per clip, the
+/// sets that hold it.
 struct Lookup {
     words: WordIndex,
+    /// Every clip's summary, and every set's (its medoid's).
+    clip_summaries: NearestPoints,
+    set_summaries: NearestPoints,
+    summary_cols: usize,
     /// Clip `c`'s sets are `set_ids[set_start[c]..set_start[c + 1]]`, ascending.
     set_start: Vec<usize>,
     set_ids: Vec<u32>,
 }
 
 impl Lookup {
-    fn new(strings: &[MotionString], sets: &[MotionSet]) -> Result<Lookup, IndexError> {
+    /// `ranking` and `starts`: every clip's ranking sequence, clip after
+    /// clip (`starts[i]..starts[i + 1]`).
+    fn new(
+        strings: &[MotionString],
+        sets: &[MotionSet],
+        ranking: &Rows,
+        starts: &[usize],
+    ) -> Result<Lookup, IndexError> {
         let symbols: Vec<&[u32]> = strings.iter().map(|s| s.symbols()).collect();
         let words = WordIndex::build(&symbols)?;
         let n = strings.len();
+        if starts.len() != n + 1 {
+            return Err(IndexError::Corrupt("ranking sequences per clip".into()));
+        }
+        let cols = 3 * ranking.cols();
+        let mut all = Vec::with_capacity(n * cols);
+        for i in 0..n {
+            all.extend(summary(&ranking.slice_rows(starts[i], starts[i + 1])));
+        }
+        if all.iter().any(|v| !v.is_finite()) {
+            return Err(IndexError::Corrupt("a clip's summary is not finite".into()));
+        }
+        let clips = Rows::new(all, cols).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+        let mut medoids = Vec::with_capacity(sets.len());
+        for set in sets {
+            if set.medoid >= n {
+                return Err(IndexError::Corrupt(format!(
+                    "set medoid {} of {n} clips",
+                    set.medoid
+                )));
+            }
+            medoids.push(set.medoid);
+        }
+        let set_summaries = NearestPoints::new(clips.select(&medoids));
+        let clip_summaries = NearestPoints::new(clips);
         let mut count = vec![0usize; n + 1];
         for set in sets {
             for &m in &set.members {
@@ -175,14 +211,74 @@ impl Lookup {
         }
         Ok(Lookup {
             words,
+            clip_summaries,
+            set_summaries,
+            summary_cols: cols,
             set_start: count,
             set_ids,
         })
     }
 
+    /// The `clips` clips (`exclude` left out) and the `sets` sets whose
+    /// summaries are nearest to the query sequence's.
+    fn nearest(
+        &self,
+        query: &Rows,
+        clips: usize,
+        sets: usize,
+        exclude: Option<usize>,
+    ) -> (Vec<usize>, Vec<usize>) {
+        let Ok(q) = Rows::new(summary(query), self.summary_cols) else {
+            return (Vec::new(), Vec::new());
+        };
+        let mut near_clips: Vec<usize> = if clips == 0 {
+            Vec::new()
+        } else {
+            self.clip_summaries.nearest(&q, clips + 1)[0]
+                .iter()
+                .map(|&(c, _)| c)
+                .filter(|&c| Some(c) != exclude)
+                .collect()
+        };
+        near_clips.truncate(clips);
+        let near_sets = if sets == 0 {
+            Vec::new()
+        } else {
+            self.set_summaries.nearest(&q, sets)[0]
+                .iter()
+                .map(|&(s, _)| s)
+                .collect()
+        };
+        (near_clips, near_sets)
+    }
+
     fn sets_of(&self, clip: usize) -> &[u32] {
         &self.set_ids[self.set_start[clip]..self.set_start[clip + 1]]
     }
+}
+
+/// A fixed-length summary of a sequence `(rows, d)`: the mean of all rows,
+/// of the first half and of the second half (`3 d` values; the middle row
+/// of an odd count in both halves, so one row is its own summary thrice).
+fn summary(seq: &Rows) -> Vec<f64> {
+    let (n, d) = (seq.rows(), seq.cols());
+    let mean = |a: usize, b: usize| -> Vec<f64> {
+        let mut m = vec![0.0; d];
+        if b > a {
+            for r in a..b {
+                for (s, v) in m.iter_mut().zip(seq.row(r)) {
+                    *s += v;
+                }
+            }
+            let inv = 1.0 / (b - a) as f64;
+            m.iter_mut().for_each(|s| *s *= inv);
+        }
+        m
+    };
+    let mut out = mean(0, n);
+    out.extend(mean(0, n.div_ceil(2)));
+    out.extend(mean(n / 2, n));
+    out
 }
 
 /// How much of the index a query reads.
@@ -227,7 +323,7 @@ pub struct Answer {
     /// from the first (the pose pipeline's rate, `embedding.hz`).
     pub coords: Rows,
     pub stride: usize,
-    /// Clips the candidate stage kept (`None`: every set was scored).
+    /// Sets the candidate stage kept and scored (`None`: every set).
     pub candidates: Option<usize>,
     /// The sets scored, best score first.
     pub sets: Vec<SetHit>,
@@ -386,7 +482,10 @@ pub fn build(
     clock.lap("rerank");
     progress(Stage::Hmms, 1.0);
 
-    let lookup = Lookup::new(&strings, &sets)?;
+    let lookup = match &rerank {
+        Some(r) => Lookup::new(&strings, &sets, &r.coords, &r.starts)?,
+        None => Lookup::new(&strings, &sets, &coords, &clip_start)?,
+    };
     let stats = BuildStats {
         clips: clips.len(),
         frames: total,
@@ -604,6 +703,23 @@ impl Index {
             .saturating_sub(1)
     }
 
+    /// The clips sharing most motion words with `symbols` (a motion string
+    /// of this index's clusters), best first, at most `limit`.
+    pub fn word_candidates(
+        &self,
+        symbols: &[u32],
+        limit: usize,
+        exclude: Option<usize>,
+    ) -> Result<Vec<usize>, IndexError> {
+        Ok(self
+            .lookup
+            .words
+            .rank(symbols, limit, exclude, &self.priority)?
+            .into_iter()
+            .map(|(c, _)| c)
+            .collect())
+    }
+
     /// Ranks the sets and clips for `query` that the candidate stage
     /// keeps; `exclude` leaves one clip out of the answer (a stored clip
     /// asking for its neighbours).
@@ -632,33 +748,45 @@ impl Index {
         let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
         clock.lap("string");
 
-        // The sets to score: every set, or those holding the clips that
-        // share most motion words with the query.
-        let n = self.strings.len();
-        let limit = self.settings.candidates.clips;
-        let kept: Option<Vec<usize>> = match scan {
-            Scan::Candidates if n > limit => Some(
-                self.lookup
-                    .words
-                    .rank(string.symbols(), limit, exclude, &self.priority)?
-                    .into_iter()
-                    .map(|(c, _)| c)
-                    .collect(),
-            ),
-            _ => None,
+        // The query's ranking sequence: the re-ranking features, or the
+        // pose embedding without re-ranking.
+        let ranking = match &self.rerank {
+            Some(r) => {
+                Some(r.embed_query(query, Some((&self.features, &self.layout, &full_rate)))?)
+            }
+            None => None,
         };
-        let scored: Vec<usize> = match &kept {
-            None => (0..self.sets.len()).collect(),
-            Some(clips) => {
+        clock.lap("ranking");
+
+        // The sets to score: every set, or those holding the clips that
+        // share most motion words with the query and those whose medoids'
+        // summaries are nearest to its. Words are coarse (a little noise
+        // can change a string); summaries are not, but near-duplicates
+        // crowd a list of clips, which is why they rank sets.
+        let c = &self.settings.candidates;
+        let scored: Vec<usize> = match scan {
+            Scan::Candidates if self.strings.len() > c.clips + c.nearest => {
+                let (near_clips, near_sets) = self.lookup.nearest(
+                    ranking.as_ref().unwrap_or(&coords),
+                    c.nearest,
+                    c.sets,
+                    exclude,
+                );
+                let mut clips = self.word_candidates(string.symbols(), c.clips, exclude)?;
+                clips.extend(near_clips);
                 let mut s: Vec<usize> = clips
-                    .iter()
-                    .flat_map(|&c| self.lookup.sets_of(c).iter().map(|&s| s as usize))
+                    .into_iter()
+                    .flat_map(|c| self.lookup.sets_of(c).iter().map(|&s| s as usize))
                     .collect();
+                s.extend(near_sets);
                 s.sort_unstable();
                 s.dedup();
                 s
             }
+            _ => (0..self.sets.len()).collect(),
         };
+        let kept = (scored.len() < self.sets.len()).then_some(scored.len());
+        let n = self.strings.len();
         clock.lap("words");
 
         // Score the sets' HMMs; a set is ranked by its log-likelihood per frame.
@@ -689,7 +817,7 @@ impl Index {
 
         // Levenshtein distance of the query to every clip of a scored set,
         // computed once.
-        let dist: Vec<f64> = match &kept {
+        let dist: Vec<f64> = match kept {
             None => strings::distances_to(&string, &self.strings, &self.costs)?,
             Some(_) => {
                 let mut members: Vec<usize> = scored
@@ -746,12 +874,11 @@ impl Index {
             }
         }
         clock.lap("levenshtein");
-        if let Some(r) = &self.rerank {
-            let q = r.embed_query(query, Some((&self.features, &self.layout, &full_rate)))?;
+        if let (Some(r), Some(q)) = (&self.rerank, &ranking) {
             let n = r.candidates.min(clips.len());
             let head = &mut clips[..n];
             let ids: Vec<usize> = head.iter().map(|h| h.clip).collect();
-            for (h, d) in head.iter_mut().zip(r.distances(&q, &ids)) {
+            for (h, d) in head.iter_mut().zip(r.distances(q, &ids)) {
                 h.dtw = Some(d);
             }
             head.sort_by(|a, b| {
@@ -769,7 +896,7 @@ impl Index {
             string: string.symbols().to_vec(),
             coords,
             stride,
-            candidates: kept.map(|k| k.len()),
+            candidates: kept,
             sets,
             clips,
             seconds: clock.laps,

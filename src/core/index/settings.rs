@@ -119,6 +119,16 @@ pub struct CandidateSettings {
     /// ones sharing most motion words with it, and the Levenshtein
     /// distance of those sets' members only.
     pub clips: usize,
+    /// And the sets holding this many clips nearest to the query by a
+    /// summary of the ranking sequence (the re-ranking features, or the
+    /// pose embedding without re-ranking): the mean of the whole sequence
+    /// and of each half. Motion words are coarse, a summary is not: near
+    /// duplicates whose strings a little noise has changed are found by
+    /// their summaries.
+    pub nearest: usize,
+    /// And this many sets whose medoids' summaries are nearest to the
+    /// query's: near-duplicates crowd a list of clips, not of sets.
+    pub sets: usize,
     /// A build computes each clip's exact Levenshtein distance to this many
     /// clips, picked by motion words, and forms the motion sets from the
     /// nearest of them instead of the clip-by-clip matrix.
@@ -128,7 +138,9 @@ pub struct CandidateSettings {
 impl Default for CandidateSettings {
     fn default() -> Self {
         CandidateSettings {
-            clips: 300,
+            clips: 200,
+            nearest: 100,
+            sets: 100,
             neighbours: 200,
         }
     }
@@ -374,8 +386,11 @@ impl IndexSettings {
                 return Err(SettingsError::new(field, "must be a positive number"));
             }
         }
-        if self.candidates.clips == 0 {
-            return Err(SettingsError::new("candidates.clips", "must be at least 1"));
+        if self.candidates.clips + self.candidates.nearest == 0 {
+            return Err(SettingsError::new(
+                "candidates",
+                "clips and nearest cannot both be 0",
+            ));
         }
         if self.candidates.neighbours < self.sets.max_size {
             return Err(SettingsError::new(

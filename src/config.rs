@@ -6,7 +6,7 @@ use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
-use crate::service::auth::{ApiKey, KeyError, Keys};
+use crate::keys::{ApiKey, KeyError, Keys};
 
 /// `motiondb serve` flags; each also reads an environment variable.
 #[derive(Debug, Clone, clap::Args)]

@@ -8,11 +8,14 @@
 //!   their durable key layout.
 //! - `service`: the axum HTTP API over the store.
 //! - `config`: flags and environment variables, checked once.
+//! - `keys`: API keys (digests, constant-time compare), parsed by `config`
+//!   and checked by `service::auth`.
 //! - `client`: `motiondb import` / `export`, an HTTP client of the API.
 
 pub mod client;
 pub mod config;
 pub mod core;
 pub mod evaluate;
+pub mod keys;
 pub mod service;
 pub mod store;

@@ -7,14 +7,13 @@
 //! - **open**: `GET /healthz` (probes carry no secrets), the web page `/`
 //!   and its files under `/assets/` (the page asks for a key itself);
 //! - **read**: every other `GET`, and `POST /collections/{c}/search` and
-//!   `POST /positions` (they store nothing)
-//!   (a query: it stores nothing);
+//!   `POST /positions` (they store nothing);
 //! - **write**: every other `PUT`, `POST` and `DELETE`.
 //!
 //! With a write key (`MOTIONDB_API_KEY`) writes need it; with a read key
-//! (`MOTIONDB_READ_KEY`) reads need either key. Keys are kept only as
-//! SHA-256 digests and compared in constant time, so neither the digest
-//! compare nor the key's length leaks through timing.
+//! (`MOTIONDB_READ_KEY`) reads need either key. The keys themselves
+//! (`crate::keys`) are kept only as SHA-256 digests and compared in
+//! constant time.
 
 use std::net::SocketAddr;
 use std::sync::Arc;
@@ -23,69 +22,9 @@ use axum::extract::{MatchedPath, Request, State};
 use axum::http::{HeaderValue, Method, StatusCode, header};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
-use sha2::{Digest, Sha256};
 
 use super::error::AppError;
-
-/// A key, held as its SHA-256 digest. `Debug` never shows it.
-#[derive(Clone, PartialEq, Eq)]
-pub struct ApiKey([u8; 32]);
-
-impl std::fmt::Debug for ApiKey {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("ApiKey(..)")
-    }
-}
-
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum KeyError {
-    #[error("is shorter than {} characters", ApiKey::MIN_LEN)]
-    TooShort,
-    #[error("is longer than {} characters", ApiKey::MAX_LEN)]
-    TooLong,
-    #[error("holds a character that is not visible ASCII (a Bearer token cannot carry it)")]
-    BadChar,
-}
-
-impl ApiKey {
-    /// Shorter keys can be guessed; `openssl rand -hex 32` gives 64.
-    pub const MIN_LEN: usize = 16;
-    pub const MAX_LEN: usize = 4096;
-
-    pub fn parse(secret: &str) -> Result<ApiKey, KeyError> {
-        if secret.len() < Self::MIN_LEN {
-            return Err(KeyError::TooShort);
-        }
-        if secret.len() > Self::MAX_LEN {
-            return Err(KeyError::TooLong);
-        }
-        if !secret.bytes().all(|b| b.is_ascii_graphic()) {
-            return Err(KeyError::BadChar);
-        }
-        Ok(ApiKey(Sha256::digest(secret.as_bytes()).into()))
-    }
-
-    /// Hashing first makes the compare independent of the presented
-    /// token's length; the digests are then compared without early exit.
-    pub fn matches(&self, token: &[u8]) -> bool {
-        let digest: [u8; 32] = Sha256::digest(token).into();
-        constant_time_eq(&self.0, &digest)
-    }
-}
-
-fn constant_time_eq(a: &[u8; 32], b: &[u8; 32]) -> bool {
-    let diff = a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y));
-    // Keeps the optimiser from turning the fold into an early-exit compare.
-    std::hint::black_box(diff) == 0
-}
-
-/// The keys a server was started with. Without a write key there is no
-/// read key either (`Config` refuses that combination).
-#[derive(Debug, Clone, Default)]
-pub struct Keys {
-    pub write: Option<ApiKey>,
-    pub read: Option<ApiKey>,
-}
+use crate::keys::Keys;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Access {
@@ -272,19 +211,5 @@ mod tests {
             };
             assert_eq!(classify(&m, path), expected, "{method} {path}");
         }
-    }
-
-    #[test]
-    fn keys_compare_by_content_and_never_show_in_debug() {
-        let k = ApiKey::parse("0123456789abcdef").unwrap();
-        assert!(k.matches(b"0123456789abcdef"));
-        assert!(!k.matches(b"0123456789abcdeF"));
-        assert!(!k.matches(b""));
-        assert_eq!(format!("{k:?}"), "ApiKey(..)");
-        assert_eq!(ApiKey::parse("short"), Err(KeyError::TooShort));
-        assert_eq!(
-            ApiKey::parse("0123456789abcdef ghij"),
-            Err(KeyError::BadChar)
-        );
     }
 }

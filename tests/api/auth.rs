@@ -2,7 +2,7 @@
 
 use clap::Parser;
 use motiondb::config::{Config, Cors, ServeArgs};
-use motiondb::service::auth::{ApiKey, Keys};
+use motiondb::keys::{ApiKey, Keys};
 
 use crate::helpers::*;
 

@@ -1,22 +1,31 @@
-//! `GET /metrics` in the Prometheus text exposition format (0.0.4),
-//! written by hand: a few counters and histograms need no crate.
+//! `GET /metrics` in the Prometheus text exposition format (0.0.4), encoded
+//! by `prometheus-client`.
 //!
 //! Request figures are labelled by route template (axum's `MatchedPath`),
 //! never by the raw path, and by a method from a fixed list, so a client
 //! cannot grow the label set: unknown paths share the route `unmatched`,
-//! unknown methods the method `OTHER`. Collection figures are read from the
-//! store and the indexer at scrape time.
+//! unknown methods the method `OTHER`. Collection and build figures are read
+//! from the store and the indexer at scrape time, by a collector that writes
+//! them in the order it is given.
 
-use std::collections::{BTreeMap, HashMap};
-use std::fmt::Write;
-use std::sync::Mutex;
+use std::fmt;
 
 use axum::extract::State;
 use axum::http::{Method, header};
 use axum::response::IntoResponse;
+use prometheus_client::collector::Collector;
+use prometheus_client::encoding::{
+    DescriptorEncoder, EncodeLabelSet, EncodeMetric, prometheus_text,
+};
+use prometheus_client::metrics::MetricType;
+use prometheus_client::metrics::counter::{ConstCounter, Counter};
+use prometheus_client::metrics::family::Family;
+use prometheus_client::metrics::gauge::{ConstGauge, Gauge};
+use prometheus_client::metrics::histogram;
+use prometheus_client::registry::Registry;
 
 use super::AppState;
-use super::error::AppResult;
+use super::error::{AppError, AppResult};
 use super::indexer::{BuildTotals, State as IndexState};
 
 /// The route label of requests that matched no route.
@@ -31,45 +40,18 @@ pub const BUILD_BOUNDS: &[f64] = &[
     0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0, 600.0,
 ];
 
-/// A Prometheus histogram: per-bucket counts (not yet cumulative), sum, count.
+/// A histogram with fixed bounds (`+Inf` is implicit). Clones share their
+/// counts, as `prometheus-client`'s metrics do.
 #[derive(Debug, Clone)]
-pub struct Histogram {
-    bounds: &'static [f64],
-    counts: Vec<u64>,
-    sum: f64,
-    count: u64,
-}
+pub struct Histogram(histogram::Histogram);
 
 impl Histogram {
     pub fn new(bounds: &'static [f64]) -> Histogram {
-        Histogram {
-            bounds,
-            counts: vec![0; bounds.len()],
-            sum: 0.0,
-            count: 0,
-        }
+        Histogram(histogram::Histogram::new(bounds.iter().copied()))
     }
 
-    pub fn observe(&mut self, v: f64) {
-        if let Some(i) = self.bounds.iter().position(|&b| v <= b) {
-            self.counts[i] += 1;
-        }
-        self.sum += v;
-        self.count += 1;
-    }
-
-    /// `name_bucket`, `name_sum` and `name_count` lines; `labels` is empty or
-    /// ends in a comma.
-    fn render(&self, out: &mut String, name: &str, labels: &str) {
-        let mut cumulative = 0;
-        for (b, c) in self.bounds.iter().zip(&self.counts) {
-            cumulative += c;
-            let _ = writeln!(out, "{name}_bucket{{{labels}le=\"{b}\"}} {cumulative}");
-        }
-        let _ = writeln!(out, "{name}_bucket{{{labels}le=\"+Inf\"}} {}", self.count);
-        let bare = labels.trim_end_matches(',');
-        let _ = writeln!(out, "{name}_sum{{{bare}}} {}", self.sum);
-        let _ = writeln!(out, "{name}_count{{{bare}}} {}", self.count);
+    pub fn observe(&self, v: f64) {
+        self.0.observe(v);
     }
 }
 
@@ -79,17 +61,37 @@ impl Default for Histogram {
     }
 }
 
-struct RouteStats {
-    by_status: BTreeMap<u16, u64>,
-    latency: Histogram,
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RequestLabels {
+    route: String,
+    method: &'static str,
+    status: u16,
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct RouteLabels {
+    route: String,
+    method: &'static str,
+}
+
+fn latency_histogram() -> histogram::Histogram {
+    histogram::Histogram::new(LATENCY_BOUNDS.iter().copied())
 }
 
 /// Request counters, shared by the telemetry middleware (which records)
 /// and the `/metrics` handler (which renders).
-#[derive(Default)]
 pub struct Metrics {
-    // route template -> method -> figures
-    requests: Mutex<HashMap<String, BTreeMap<&'static str, RouteStats>>>,
+    requests: Family<RequestLabels, Counter>,
+    latency: Family<RouteLabels, histogram::Histogram, fn() -> histogram::Histogram>,
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Metrics {
+            requests: Family::default(),
+            latency: Family::new_with_constructor(latency_histogram),
+        }
+    }
 }
 
 /// The method label: one of a fixed list.
@@ -104,64 +106,37 @@ fn method_label(m: &Method) -> &'static str {
 
 impl Metrics {
     pub fn record(&self, route: Option<&str>, method: &Method, status: u16, seconds: f64) {
-        let route = route.unwrap_or(UNMATCHED);
-        let mut map = self.requests.lock().unwrap_or_else(|e| e.into_inner());
-        if !map.contains_key(route) {
-            map.insert(route.to_owned(), BTreeMap::new());
-        }
-        let Some(methods) = map.get_mut(route) else {
-            return;
-        };
-        let stats = methods
-            .entry(method_label(method))
-            .or_insert_with(|| RouteStats {
-                by_status: BTreeMap::new(),
-                latency: Histogram::new(LATENCY_BOUNDS),
-            });
-        *stats.by_status.entry(status).or_insert(0) += 1;
-        stats.latency.observe(seconds);
+        let route = route.unwrap_or(UNMATCHED).to_owned();
+        let method = method_label(method);
+        self.requests
+            .get_or_create(&RequestLabels {
+                route: route.clone(),
+                method,
+                status,
+            })
+            .inc();
+        self.latency
+            .get_or_create(&RouteLabels { route, method })
+            .observe(seconds);
     }
 
-    fn render_requests(&self, out: &mut String) {
-        let map = self.requests.lock().unwrap_or_else(|e| e.into_inner());
-        let mut routes: Vec<(&String, &BTreeMap<&'static str, RouteStats>)> = map.iter().collect();
-        routes.sort_by(|a, b| a.0.cmp(b.0));
-        family(
-            out,
-            "motiondb_http_requests_total",
-            "counter",
-            "HTTP requests answered, by route template, method and status.",
+    /// The request families (the registry adds the `.` ending each help).
+    fn register(&self, registry: &mut Registry) {
+        registry.register(
+            "motiondb_http_requests",
+            "HTTP requests answered, by route template, method and status",
+            self.requests.clone(),
         );
-        for (route, methods) in &routes {
-            for (method, s) in methods.iter() {
-                for (status, n) in &s.by_status {
-                    let _ = writeln!(
-                        out,
-                        "motiondb_http_requests_total{{route=\"{}\",method=\"{method}\",status=\"{status}\"}} {n}",
-                        escape(route)
-                    );
-                }
-            }
-        }
-        family(
-            out,
+        registry.register(
             "motiondb_http_request_duration_seconds",
-            "histogram",
-            "Time from the request's arrival to its response headers, by route template and method.",
+            "Time from the request's arrival to its response headers, by route template and method",
+            self.latency.clone(),
         );
-        for (route, methods) in &routes {
-            for (method, s) in methods.iter() {
-                s.latency.render(
-                    out,
-                    "motiondb_http_request_duration_seconds",
-                    &format!("route=\"{}\",method=\"{method}\",", escape(route)),
-                );
-            }
-        }
     }
 }
 
 /// One collection's figures at scrape time.
+#[derive(Debug)]
 pub struct CollectionFigures {
     pub name: String,
     pub clips: u64,
@@ -179,130 +154,138 @@ const STATES: &[(IndexState, &str)] = &[
     (IndexState::Failed, "failed"),
 ];
 
-fn family(out: &mut String, name: &str, kind: &str, help: &str) {
-    let _ = writeln!(out, "# HELP {name} {help}");
-    let _ = writeln!(out, "# TYPE {name} {kind}");
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct OutcomeLabel {
+    outcome: &'static str,
 }
 
-/// A gauge family with samples per collection: `samples` answers a
-/// collection's samples, each an optional second label (name, value) after
-/// `collection` and its value; none leaves the collection out.
-fn per_collection<I>(
-    out: &mut String,
-    collections: &[CollectionFigures],
-    name: &str,
-    help: &str,
-    samples: impl Fn(&CollectionFigures) -> I,
-) where
-    I: IntoIterator<Item = (Option<(&'static str, &'static str)>, u64)>,
-{
-    family(out, name, "gauge", help);
-    for c in collections {
-        for (label, value) in samples(c) {
-            let extra = label.map_or(String::new(), |(k, v)| format!(",{k}=\"{v}\""));
-            let _ = writeln!(
-                out,
-                "{name}{{collection=\"{}\"{extra}}} {value}",
-                escape(&c.name)
-            );
+/// The figures read at scrape time, written in the order they are given
+/// (a `Family` would write its samples in hash order).
+#[derive(Debug)]
+struct ScrapeFigures {
+    collections: Vec<CollectionFigures>,
+    builds: BuildTotals,
+}
+
+impl ScrapeFigures {
+    /// A gauge family with one sample per collection (none leaves the
+    /// collection out).
+    fn per_collection(
+        &self,
+        encoder: &mut DescriptorEncoder,
+        name: &str,
+        help: &str,
+        value: impl Fn(&CollectionFigures) -> Option<u64>,
+    ) -> fmt::Result {
+        let mut family = encoder.encode_descriptor(name, help, None, MetricType::Gauge)?;
+        for c in &self.collections {
+            if let Some(v) = value(c) {
+                let labels = [("collection", c.name.as_str())];
+                ConstGauge::new(gauge_value(v)).encode(family.encode_family(&labels)?)?;
+            }
         }
+        Ok(())
     }
 }
 
-/// A label value as the format wants it: `\`, `"` and newlines escaped.
-fn escape(v: &str) -> String {
-    v.replace('\\', "\\\\")
-        .replace('"', "\\\"")
-        .replace('\n', "\\n")
+/// Gauges are `i64`; a count past `i64::MAX` is shown as that.
+fn gauge_value(v: u64) -> i64 {
+    i64::try_from(v).unwrap_or(i64::MAX)
+}
+
+impl Collector for ScrapeFigures {
+    fn encode(&self, mut encoder: DescriptorEncoder) -> fmt::Result {
+        let count = u64::try_from(self.collections.len()).unwrap_or(u64::MAX);
+        let family = encoder.encode_descriptor(
+            "motiondb_collections",
+            "Collections stored.",
+            None,
+            MetricType::Gauge,
+        )?;
+        ConstGauge::new(gauge_value(count)).encode(family)?;
+        self.per_collection(
+            &mut encoder,
+            "motiondb_collection_clips",
+            "Clips stored per collection.",
+            |c| Some(c.clips),
+        )?;
+        self.per_collection(
+            &mut encoder,
+            "motiondb_collection_frames",
+            "Frames stored per collection.",
+            |c| Some(c.frames),
+        )?;
+        self.per_collection(
+            &mut encoder,
+            "motiondb_index_generation",
+            "The index generation each collection serves (absent while none is served).",
+            |c| c.generation,
+        )?;
+        let mut family = encoder.encode_descriptor(
+            "motiondb_index_state",
+            "1 for each collection's current index state, 0 for the others.",
+            None,
+            MetricType::Gauge,
+        )?;
+        for c in &self.collections {
+            for (s, state) in STATES {
+                let labels = [("collection", c.name.as_str()), ("state", *state)];
+                ConstGauge::new(i64::from(c.state == *s)).encode(family.encode_family(&labels)?)?;
+            }
+        }
+
+        let mut family = encoder.encode_descriptor(
+            "motiondb_index_builds",
+            "Index builds since the server started, by outcome.",
+            None,
+            MetricType::Counter,
+        )?;
+        for (outcome, n) in [
+            ("succeeded", self.builds.succeeded),
+            ("failed", self.builds.failed),
+        ] {
+            ConstCounter::new(n).encode(family.encode_family(&OutcomeLabel { outcome })?)?;
+        }
+        let family = encoder.encode_descriptor(
+            "motiondb_index_build_duration_seconds",
+            "Duration of successful index builds (pipeline and stored generation).",
+            None,
+            MetricType::Histogram,
+        )?;
+        self.builds.seconds.0.encode(family)
+    }
+}
+
+#[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
+struct VersionLabel {
+    version: &'static str,
 }
 
 /// The whole exposition: pure, so the handler only gathers.
 pub fn render(
     metrics: &Metrics,
-    collections: &[CollectionFigures],
-    builds: &BuildTotals,
-) -> String {
-    let mut out = String::new();
-    family(
-        &mut out,
+    collections: Vec<CollectionFigures>,
+    builds: BuildTotals,
+) -> Result<String, fmt::Error> {
+    let mut registry = Registry::default();
+    let info = Family::<VersionLabel, Gauge>::default();
+    info.get_or_create(&VersionLabel {
+        version: env!("CARGO_PKG_VERSION"),
+    })
+    .set(1);
+    registry.register(
         "motiondb_build_info",
-        "gauge",
-        "The running version (always 1).",
+        "The running version (always 1)",
+        info,
     );
-    let _ = writeln!(
-        out,
-        "motiondb_build_info{{version=\"{}\"}} 1",
-        env!("CARGO_PKG_VERSION")
-    );
-    metrics.render_requests(&mut out);
-
-    family(
-        &mut out,
-        "motiondb_collections",
-        "gauge",
-        "Collections stored.",
-    );
-    let _ = writeln!(out, "motiondb_collections {}", collections.len());
-    per_collection(
-        &mut out,
+    metrics.register(&mut registry);
+    registry.register_collector(Box::new(ScrapeFigures {
         collections,
-        "motiondb_collection_clips",
-        "Clips stored per collection.",
-        |c| [(None, c.clips)],
-    );
-    per_collection(
-        &mut out,
-        collections,
-        "motiondb_collection_frames",
-        "Frames stored per collection.",
-        |c| [(None, c.frames)],
-    );
-    per_collection(
-        &mut out,
-        collections,
-        "motiondb_index_generation",
-        "The index generation each collection serves (absent while none is served).",
-        |c| c.generation.map(|g| (None, g)),
-    );
-    per_collection(
-        &mut out,
-        collections,
-        "motiondb_index_state",
-        "1 for each collection's current index state, 0 for the others.",
-        |c| {
-            let current = c.state;
-            STATES
-                .iter()
-                .map(move |(s, label)| (Some(("state", *label)), u64::from(current == *s)))
-        },
-    );
-
-    family(
-        &mut out,
-        "motiondb_index_builds_total",
-        "counter",
-        "Index builds since the server started, by outcome.",
-    );
-    let _ = writeln!(
-        out,
-        "motiondb_index_builds_total{{outcome=\"succeeded\"}} {}",
-        builds.succeeded
-    );
-    let _ = writeln!(
-        out,
-        "motiondb_index_builds_total{{outcome=\"failed\"}} {}",
-        builds.failed
-    );
-    family(
-        &mut out,
-        "motiondb_index_build_duration_seconds",
-        "histogram",
-        "Duration of successful index builds (pipeline and stored generation).",
-    );
-    builds
-        .seconds
-        .render(&mut out, "motiondb_index_build_duration_seconds", "");
-    out
+        builds,
+    }));
+    let mut out = String::new();
+    prometheus_text::encode(&mut out, &registry)?;
+    Ok(out)
 }
 
 pub async fn metrics(State(state): State<AppState>) -> AppResult<impl IntoResponse> {
@@ -317,12 +300,10 @@ pub async fn metrics(State(state): State<AppState>) -> AppResult<impl IntoRespon
             name: r.name,
         })
         .collect();
-    let text = render(&state.metrics, &collections, &state.indexer.build_totals());
+    let text = render(&state.metrics, collections, state.indexer.build_totals())
+        .map_err(|e| AppError::internal("encoding the metrics", e))?;
     Ok((
-        [(
-            header::CONTENT_TYPE,
-            "text/plain; version=0.0.4; charset=utf-8",
-        )],
+        [(header::CONTENT_TYPE, prometheus_text::CONTENT_TYPE)],
         text,
     ))
 }
@@ -331,20 +312,38 @@ pub async fn metrics(State(state): State<AppState>) -> AppResult<impl IntoRespon
 mod tests {
     use super::*;
 
+    fn render_requests(m: &Metrics) -> String {
+        let mut registry = Registry::default();
+        m.register(&mut registry);
+        let mut out = String::new();
+        prometheus_text::encode(&mut out, &registry).unwrap();
+        out
+    }
+
     #[test]
     fn a_histogram_renders_cumulative_buckets_ending_in_its_count() {
-        let mut h = Histogram::new(&[0.1, 1.0]);
+        let builds = BuildTotals {
+            seconds: Histogram::new(&[0.1, 1.0]),
+            ..BuildTotals::default()
+        };
         for v in [0.05, 0.5, 0.7, 5.0] {
-            h.observe(v);
+            builds.seconds.observe(v);
         }
-        let mut out = String::new();
-        h.render(&mut out, "x", "a=\"b\",");
-        let lines: Vec<&str> = out.lines().collect();
-        assert_eq!(lines[0], "x_bucket{a=\"b\",le=\"0.1\"} 1");
-        assert_eq!(lines[1], "x_bucket{a=\"b\",le=\"1\"} 3");
-        assert_eq!(lines[2], "x_bucket{a=\"b\",le=\"+Inf\"} 4");
-        assert_eq!(lines[3], "x_sum{a=\"b\"} 6.25");
-        assert_eq!(lines[4], "x_count{a=\"b\"} 4");
+        let text = render(&Metrics::default(), Vec::new(), builds).unwrap();
+        let start = text
+            .find("motiondb_index_build_duration_seconds_bucket")
+            .unwrap();
+        let lines: Vec<&str> = text[start..].lines().collect();
+        assert_eq!(
+            lines,
+            [
+                "motiondb_index_build_duration_seconds_bucket{le=\"0.1\"} 1",
+                "motiondb_index_build_duration_seconds_bucket{le=\"1\"} 3",
+                "motiondb_index_build_duration_seconds_bucket{le=\"+Inf\"} 4",
+                "motiondb_index_build_duration_seconds_sum 6.25",
+                "motiondb_index_build_duration_seconds_count 4",
+            ]
+        );
     }
 
     #[test]
@@ -356,11 +355,11 @@ mod tests {
             state,
             generation,
         };
-        let collections = [
+        let collections = vec![
             figures("a\"b", 2, IndexState::Ready, Some(3)),
             figures("c", 0, IndexState::Empty, None),
         ];
-        let text = render(&Metrics::default(), &collections, &BuildTotals::default());
+        let text = render(&Metrics::default(), collections, BuildTotals::default()).unwrap();
         let start = text.find("# HELP motiondb_collection_clips").unwrap();
         let end = text.find("# HELP motiondb_index_builds_total").unwrap();
         let expected = r#"# HELP motiondb_collection_clips Clips stored per collection.
@@ -388,6 +387,33 @@ motiondb_index_state{collection="c",state="ready"} 0
 motiondb_index_state{collection="c",state="failed"} 0
 "#;
         assert_eq!(&text[start..end], expected);
+        assert!(text.starts_with("# HELP motiondb_build_info"), "{text}");
+        assert!(
+            text.contains("# TYPE motiondb_index_builds_total counter\nmotiondb_index_builds_total{outcome=\"succeeded\"} 0\nmotiondb_index_builds_total{outcome=\"failed\"} 0\n"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn requests_are_counted_by_route_method_and_status() {
+        let m = Metrics::default();
+        m.record(Some("/healthz"), &Method::GET, 200, 0.002);
+        m.record(Some("/healthz"), &Method::GET, 200, 0.02);
+        let out = render_requests(&m);
+        assert!(out.contains("# HELP motiondb_http_requests_total HTTP requests answered, by route template, method and status.\n# TYPE motiondb_http_requests_total counter\n"), "{out}");
+        assert!(
+            out.contains(
+                "motiondb_http_requests_total{route=\"/healthz\",method=\"GET\",status=\"200\"} 2"
+            ),
+            "{out}"
+        );
+        assert!(out.contains("motiondb_http_request_duration_seconds_bucket{route=\"/healthz\",method=\"GET\",le=\"0.0025\"} 1"), "{out}");
+        assert!(
+            out.contains(
+                "motiondb_http_request_duration_seconds_count{route=\"/healthz\",method=\"GET\"} 2"
+            ),
+            "{out}"
+        );
     }
 
     #[test]
@@ -395,8 +421,7 @@ motiondb_index_state{collection="c",state="failed"} 0
         let m = Metrics::default();
         m.record(None, &Method::from_bytes(b"BREW").unwrap(), 404, 0.001);
         m.record(None, &Method::from_bytes(b"STEEP").unwrap(), 404, 0.001);
-        let mut out = String::new();
-        m.render_requests(&mut out);
+        let out = render_requests(&m);
         assert!(out.contains("motiondb_http_requests_total{route=\"unmatched\",method=\"OTHER\",status=\"404\"} 2"), "{out}");
     }
 }

@@ -24,13 +24,21 @@ use bytes::Bytes;
 use motiondb::config::Config;
 use motiondb::service::Application;
 
-fn arg(name: &str, default: u64) -> u64 {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+/// Search load against the server in this process.
+#[derive(clap::Parser)]
+struct Args {
+    /// Seconds of each load phase.
+    #[arg(long, default_value_t = 20)]
+    seconds: u64,
+    /// HTTP clients.
+    #[arg(long, default_value_t = 8)]
+    clients: usize,
+    /// Searches per second offered in all by the open loop.
+    #[arg(long, default_value_t = 300.0)]
+    rate: f64,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
 }
 
 struct Run {
@@ -143,9 +151,12 @@ async fn status(http: &reqwest::Client, base: &str) -> serde_json::Value {
 
 #[tokio::main]
 async fn main() {
-    let seconds = arg("--seconds", 20);
-    let clients = arg("--clients", 8) as usize;
-    let rate = arg("--rate", 300) as f64;
+    let Args {
+        seconds,
+        clients,
+        rate,
+        ..
+    } = clap::Parser::parse();
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
     let mut files: Vec<_> = std::fs::read_dir(&dir)
         .expect("bandai-sample")

@@ -39,13 +39,18 @@ const COLLECTION: &str = "mixed";
 /// New clips the uploader keeps before it deletes its oldest.
 const KEEP_NEW: usize = 30;
 
-fn arg(name: &str, default: u64) -> u64 {
-    let args: Vec<String> = std::env::args().collect();
-    args.iter()
-        .position(|a| a == name)
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+/// Mixed load against the server binary.
+#[derive(clap::Parser)]
+struct Args {
+    /// Seconds of mixed load after the sample is indexed.
+    #[arg(long, default_value_t = 300)]
+    seconds: u64,
+    /// Concurrent search clients.
+    #[arg(long, default_value_t = 4)]
+    searchers: u64,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
 }
 
 /// Latencies in milliseconds and errors of one kind of request.
@@ -209,8 +214,9 @@ async fn status(load: &Load) -> Value {
 
 #[tokio::main]
 async fn main() {
-    let seconds = arg("--seconds", 300);
-    let searchers = arg("--searchers", 4);
+    let Args {
+        seconds, searchers, ..
+    } = clap::Parser::parse();
     let clips: Vec<Vec<u8>> = support::data::bandai(350)
         .into_iter()
         .map(|(_, b)| b)

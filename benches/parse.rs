@@ -11,18 +11,25 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use clap::Parser;
 use motiondb::core::bvh::{ParseLimits, parse};
 
 const RUNS: usize = 7;
 
+/// Parser throughput on a folder of .bvh files.
+#[derive(Parser)]
+struct Args {
+    /// Folder of .bvh files (default: ../shared/data/bandai-sample).
+    dir: Option<PathBuf>,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
+}
+
 fn main() {
-    let dir = std::env::args()
-        .skip(1)
-        .find(|a| !a.starts_with('-'))
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample")
-        });
+    let dir = Args::parse().dir.unwrap_or_else(|| {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample")
+    });
     let mut paths: Vec<PathBuf> = match std::fs::read_dir(&dir) {
         Ok(entries) => entries
             .filter_map(|e| e.ok().map(|e| e.path()))

@@ -121,7 +121,7 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     const name = want || (collections[0] && collections[0].name) || null;
     if (name) s.value = name;
     if (name !== state.collection || !state.shown) await selectCollection(name);
-    if (!name) notice('Create a collection to start: type a name and press Create.');
+    if (!name) notice('Drop .bvh files to start (they go into a new collection, default), or type a name and press Create.');
   }
 
   async function selectCollection(name) {
@@ -284,10 +284,21 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     return { li, bar, result };
   }
 
+  // The first upload on a fresh server needs no collection first: it goes
+  // into one named `default`, created (an empty PUT keeps the settings of
+  // one that exists) and selected.
+  const FIRST_COLLECTION = 'default';
+
   async function uploadFiles(files) {
     if (!state.collection) {
-      notice('Create or pick a collection before uploading.', 'error');
-      return;
+      try {
+        await Api.call('putCollection', { params: { collection: FIRST_COLLECTION } });
+      } catch (err) {
+        notice(`Cannot create the collection ${FIRST_COLLECTION}: ${describe(err)}`, 'error');
+        return;
+      }
+      await loadCollections(FIRST_COLLECTION);
+      notice(`No collection was picked: the files go into a new collection, ${FIRST_COLLECTION}.`);
     }
     const collection = state.collection;
     const list = $('upload-list');

@@ -254,6 +254,49 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
     app.stop().await;
 }
 
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn on_a_fresh_server_files_dropped_before_any_collection_go_into_a_new_default_one() {
+    let app = app().await;
+    let b = Browser::start(1280, 800).await;
+    b.goto(&format!("{}/", app.base)).await;
+    b.wait_for(
+        "the page to say there is no collection",
+        WAIT,
+        "return document.readyState === 'complete' && document.getElementById('collection-select').disabled && document.getElementById('library-list').textContent.includes('No collection');",
+    )
+    .await;
+
+    let files = sample(&["dataset-2_walk_normal_001.bvh"]);
+    b.send_keys(&b.find("#upload-input").await, &paths(&files))
+        .await;
+    b.wait_for(
+        "the file stored",
+        WAIT,
+        "return document.querySelectorAll('#upload-list li[data-status=stored]').length === 1;",
+    )
+    .await;
+    b.wait_for(
+        "the new collection picked, with its clip in the library",
+        WAIT,
+        "return document.getElementById('collection-select').value === 'default' && document.querySelectorAll('#library-list button.clip').length === 1;",
+    )
+    .await;
+
+    let (status, body) = app.get_json("/collections").await;
+    assert_eq!(status, 200);
+    let names: Vec<&str> = body["collections"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["default"], "{body}");
+    assert_eq!(body["collections"][0]["clips"], 1, "{body}");
+    assert_eq!(page_errors(&b).await, json!([]), "the page met no errors");
+    drop(b);
+    app.stop().await;
+}
+
 /// The README's screenshot: all but one sample clip stored, the one left
 /// out as the query. Run by hand (`-- --ignored`); it writes docs/search.png.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

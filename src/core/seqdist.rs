@@ -20,19 +20,11 @@
 //!   cost: `dtw * (1 + tempo_weight * ln(s_a / s_b)^2)`. Scale-free in the
 //!   features, so it means the same for any feature weighting.
 //!
-//! Measured on the Bandai sample (5 folds, seeds 0-2, features
-//! `FeatureParams::reranking()` at 15 Hz; `examples/seqdist_sweep.rs`):
-//! the default (band 0.1, no tempo cue) gives P@10 0.848, mAP 0.737,
-//! cross-style P@10 0.813. Neither cue is on by default:
-//! - a penalty on excess steps only lowers every metric (P@10 0.838, 0.830,
-//!   0.823, 0.815 for 300, 1000, 2000, 4000);
-//! - charging the forced `|n - m|` steps as well raises them (1000: 0.870 /
-//!   0.753 / 0.847; 4000: 0.905 / 0.786 / 0.887), but all of that gain is
-//!   the clip-length difference, which on this sample follows the content
-//!   (the takes were cut per action) and on real clips follows how they
-//!   were cut: not recommended;
-//! - the speed-ratio term lowers them (0.5: 0.832 / 0.679 / 0.789).
-//! Band 0.05 and 0.2 give 0.856 / 0.730 and 0.822 / 0.717.
+//! Neither cue is on by default: on the Bandai sample the step penalty and
+//! the speed ratio lower every metric, and charging the forced `|n - m|`
+//! steps gains only through clip lengths, which follow how the takes were
+//! cut (docs/EVALUATION.md has the sweep, `examples/seqdist_sweep.rs`
+//! reruns it).
 //!
 //! Local cost: squared Euclidean distance between two rows. Step pattern
 //! "symmetric2" (diagonal twice the local cost, horizontal or vertical

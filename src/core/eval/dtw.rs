@@ -10,13 +10,10 @@
 //! scaled to the two lengths), widened where the line is steep so the band
 //! stays connected; the end cell is always reachable.
 //!
-//! Measured on the Bandai sample (5 folds, heading kept, 15 Hz, P@10 /
-//! mAP): the band about the unscaled diagonal widened to `|n - m|` gives
-//! 0.61 / 0.47 (clips of 37 and 230 frames then warp freely, and a short
-//! "raise a hand" matches the start of a long "wave"); the scaled band gives
-//! 0.68 / 0.54 with Euclidean and 0.70 / 0.56 with squared Euclidean local
-//! cost; 0.05 beats 0.1 beats 0.2 (narrower is better here). 30 Hz gives
-//! the same figures as 15 Hz. Clips are resampled (nearest frame) to
+//! The band is scaled to the two lengths because the unscaled one lets a
+//! short "raise a hand" match the start of a long "wave"; squared
+//! Euclidean local cost and a narrow band measured best
+//! (docs/EVALUATION.md). Clips are resampled (nearest frame) to
 //! `resample_hz` before matching; 15 Hz is every 2nd frame at 30 fps.
 //! The whole database is ranked (AP@100 needs more than the nearest
 //! neighbour), so lower-bound pruning would not help and is not done.

@@ -22,22 +22,9 @@
 //! holding a relevant clip, over `min(100, relevant clips in the
 //! database)`; queries without any relevant clip are left out of `map`.
 //!
-//! Measured on the Bandai sample (content as label, style as fine label,
-//! 5 folds, seeds 0-2 agree within 0.003): the descriptor gives P@1 0.997,
-//! P@10 0.666, mAP 0.550, which matches an independent implementation's
-//! 0.997 / 0.667 / 0.55, so folds, relevance, tie-breaking and `map` agree
-//! with it. Its cross-style figures (P@10 0.77 descriptor, 0.93 DTW) are
-//! not reproduced: here 0.686 and 0.701. From full 350 x 350 distance
-//! matrices, no variant of the protocol tried gives them: removing only the
-//! query's own cell (descriptor 0.53), leaving one style out with all takes
-//! of the other styles in the database (0.70), removing only same-style
-//! clips of other contents (0.81), precision among the other-style clips of
-//! the plain top 10 (0.72). Every DTW variant tried (bands, costs,
-//! normalisations, heading, positions, velocities, 15 or 30 Hz) stays
-//! between 0.52 and 0.78 cross-style P@10. The main confusions are "raise
-//! a hand" with "wave that hand" and "walk" with "run": pairs that differ
-//! in pace and repetition more than in poses, which a descriptor ignores
-//! and DTW warps away (wave clips are 180-250 frames, raise clips 37-142).
+//! The protocol agrees with an independent implementation's on the
+//! descriptor baseline, not on its cross-style figures;
+//! docs/EVALUATION.md has the comparison and the variants tried.
 //!
 //! Adding a method: implement [`Retriever`] (build an index on the training
 //! clips) returning a [`RetrievalIndex`] whose `query` answers a

@@ -60,6 +60,7 @@ paths:
       operationId: bodyPositions
       requestBody:
         required: true
+        description: A BVH file. Its grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`).
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
@@ -147,7 +148,7 @@ paths:
         description: Index settings as a JSON object; an empty body keeps the current (or default) settings.
         content:
           application/json:
-            schema: {type: object, additionalProperties: true}
+            schema: {$ref: "#/components/schemas/Settings"}
       responses:
         "200":
           description: The collection existed; its settings were replaced
@@ -180,7 +181,7 @@ paths:
       operationId: listClips
       parameters:
         - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 1000, default: 50}}
-        - {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}}
+        - {name: offset, in: query, schema: {type: integer, minimum: 0, maximum: 18446744073709551615, default: 0}, description: Clips to skip (at most 2^64 - 1)}
         - {name: name, in: query, schema: {type: string}, description: "Only clips whose name contains this, case ignored; `total` counts the matches"}
       responses:
         "200":
@@ -214,6 +215,7 @@ paths:
         - {name: name, in: query, schema: {type: string, maxLength: 255}, description: The clip's name}
       requestBody:
         required: true
+        description: One BVH file, or several as multipart file fields. A BVH file's grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`), and a clip whose skeleton differs from the collection's 422.
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
@@ -344,6 +346,7 @@ paths:
       operationId: search
       requestBody:
         required: true
+        description: A BVH file (the query). Its grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`).
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
@@ -439,7 +442,7 @@ components:
       description: The write key (`MOTIONDB_API_KEY`) or, for reads, the read key (`MOTIONDB_READ_KEY`)
   parameters:
     Limit: {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Motion sets to answer}
-    Offset: {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}, description: Sets to skip}
+    Offset: {name: offset, in: query, schema: {type: integer, minimum: 0, maximum: 18446744073709551615, default: 0}, description: Sets to skip (at most 2^64 - 1)}
     Members: {name: members, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Clips shown per set}
     MinScore: {name: min_score, in: query, schema: {type: number}, description: Leave out sets scoring below this log-likelihood per frame}
     Path: {name: path, in: query, schema: {type: boolean, default: false}, description: "Also answer `query.path`: the query's embedded frames, for drawing its path through the pose space"}
@@ -513,6 +516,105 @@ components:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
   schemas:
+    Settings:
+      type: object
+      additionalProperties: false
+      description: |
+        Index settings: overrides of a preset, object by object (a field left
+        out keeps the preset's value). Unknown keys answer 400 at any depth.
+        Besides the bounds below the server checks combinations (400 naming
+        the field): a feature weight only when its block is on (a weight of a
+        block that is off is not read); `embedding.landmarks` at least
+        `embedding.dims + 2`;
+        `pca` needs `features.encoding` `sin_cos`; `clusters.sample_size` at
+        least `40 + 2 * clusters.k`; `features` need angles or positions;
+        `rerank.dims` and `embedding.dims` at most the feature dimensions of
+        the clips (at build time).
+      properties:
+        preset: {type: string, enum: [default, paper]}
+        features: {$ref: "#/components/schemas/FeatureSettings"}
+        embedding:
+          type: object
+          additionalProperties: false
+          properties:
+            method: {type: string, enum: [laplacian, pca, mds]}
+            dims: {type: integer, minimum: 1, maximum: 256}
+            landmarks: {type: integer, minimum: 3, maximum: 50000}
+            knn: {type: integer, minimum: 1, maximum: 1000}
+            kernel:
+              description: "The kernel width `c` of `exp(-d / (2c))`: fixed, or the median k-NN distance times a scale. Known issue: the override is merged key by key into the preset's kernel, so the other variant than the preset's (`fixed` on `default`, `median_knn` on `paper`) answers 400 (docs/CONTRACT.md)"
+              oneOf:
+                - type: object
+                  additionalProperties: false
+                  required: [fixed]
+                  properties:
+                    fixed: {type: number, exclusiveMinimum: true, minimum: 0}
+                - type: object
+                  additionalProperties: false
+                  required: [median_knn]
+                  properties:
+                    median_knn: {type: number, exclusiveMinimum: true, minimum: 0}
+            nystrom_k: {type: integer, minimum: 1, maximum: 1000}
+            hz: {type: number, nullable: true, exclusiveMinimum: true, minimum: 0, description: "Frames per second the pose pipeline sees; null: every frame"}
+        clusters:
+          type: object
+          additionalProperties: false
+          properties:
+            k: {type: integer, minimum: 1, maximum: 18446744073709551615}
+            samples: {type: integer, minimum: 1, maximum: 18446744073709551615}
+            sample_size: {type: integer, nullable: true, minimum: 42, maximum: 18446744073709551615}
+        strings:
+          type: object
+          additionalProperties: false
+          properties:
+            min_run: {type: integer, minimum: 1, maximum: 18446744073709551615}
+        sets:
+          type: object
+          additionalProperties: false
+          properties:
+            max_size: {type: integer, minimum: 1, maximum: 18446744073709551615}
+            quantile: {type: number, exclusiveMinimum: true, minimum: 0, maximum: 1}
+            merge_jaccard: {type: number, nullable: true, exclusiveMinimum: true, minimum: 0, maximum: 1}
+        hmm:
+          type: object
+          additionalProperties: false
+          properties:
+            states: {type: integer, minimum: 1, maximum: 999, description: "At most 999: the HMMs' transition and initial floors (0.001) must stay below 1 / states"}
+            max_iters: {type: integer, minimum: 0, maximum: 18446744073709551615}
+            hz: {type: number, nullable: true, exclusiveMinimum: true, minimum: 0, description: "Frames per second the HMMs see; null: every frame"}
+        rerank:
+          type: object
+          nullable: true
+          additionalProperties: false
+          description: "The DTW re-ranking stage; null: the sets in HMM order (the paper)"
+          properties:
+            candidates: {type: integer, minimum: 1, maximum: 18446744073709551615}
+            features: {$ref: "#/components/schemas/FeatureSettings"}
+            dims: {type: integer, minimum: 1, maximum: 256}
+            hz: {type: number, exclusiveMinimum: true, minimum: 0}
+            distance:
+              type: object
+              additionalProperties: false
+              properties:
+                band: {type: number, minimum: 0, maximum: 1}
+                step_penalty: {type: number, minimum: 0}
+                charge_length: {type: boolean}
+                tempo_weight: {type: number, minimum: 0}
+        seed: {type: integer, minimum: 0, maximum: 18446744073709551615}
+    FeatureSettings:
+      type: object
+      additionalProperties: false
+      properties:
+        angles: {type: boolean}
+        encoding: {type: string, enum: [degrees, sin_cos]}
+        drop_heading: {type: boolean}
+        angle_weight: {type: number, exclusiveMinimum: true, minimum: 0}
+        positions: {type: boolean}
+        position_weight: {type: number, exclusiveMinimum: true, minimum: 0}
+        velocities: {type: boolean}
+        velocity_weight: {type: number, exclusiveMinimum: true, minimum: 0}
+        root_motion: {type: boolean}
+        root_motion_weight: {type: number, exclusiveMinimum: true, minimum: 0}
     SearchAnswer:
       type: object
       required: [generation, query, sets, clips]

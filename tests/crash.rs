@@ -467,12 +467,12 @@ async fn wait_ready(
 ) -> Result<Option<u64>, String> {
     let url = format!("{base}/collections/{COLLECTION}/index");
     let (_, at_start) = get_json(http, &url).await?;
-    if let Some(before) = served_before {
-        if at_start["generation"].as_u64().is_none_or(|g| g < before) {
-            return Err(format!(
-                "generation {before} was served before the kill; at start-up the status is {at_start}"
-            ));
-        }
+    if let Some(before) = served_before
+        && at_start["generation"].as_u64().is_none_or(|g| g < before)
+    {
+        return Err(format!(
+            "generation {before} was served before the kill; at start-up the status is {at_start}"
+        ));
     }
     let clips = coll["clips"].as_u64().unwrap_or(0);
     if clips < 2 {

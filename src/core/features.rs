@@ -1053,8 +1053,8 @@ pub(crate) mod tests {
             let h = (30.0 + 2.0 * f as f64).to_radians();
             set_rotation(&mut clip, 1, f, &axis_rotation(1, h.to_degrees()));
             let s = f * sk.channel_count + 6;
-            for k in 0..3 {
-                clip.motion[s + k] = p[k] as f32;
+            for (slot, v) in clip.motion[s..s + 3].iter_mut().zip(p) {
+                *slot = v as f32;
             }
             let mid = h + 1.0_f64.to_radians();
             p[0] += speed * clip.frame_time * mid.sin();

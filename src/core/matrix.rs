@@ -23,7 +23,7 @@ pub struct ShapeError {
 impl Rows {
     /// Wraps a row-major buffer of `len / cols` rows.
     pub fn new(data: Vec<f64>, cols: usize) -> Result<Self, ShapeError> {
-        if cols == 0 || data.len() % cols != 0 {
+        if cols == 0 || !data.len().is_multiple_of(cols) {
             return Err(ShapeError {
                 len: data.len(),
                 cols,

@@ -30,17 +30,19 @@ pub struct ErrorBody {
     pub reason: Option<&'static str>,
 }
 
+/// The body is boxed so that a `Result<_, AppError>` stays small (clippy's
+/// `result_large_err`): errors are rare, `Ok` values are passed everywhere.
 #[derive(Debug, Clone)]
 pub struct AppError {
     pub status: StatusCode,
-    pub body: ErrorBody,
+    pub body: Box<ErrorBody>,
 }
 
 impl AppError {
     pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> AppError {
         AppError {
             status,
-            body: ErrorBody {
+            body: Box::new(ErrorBody {
                 code,
                 message: message.into(),
                 line: None,
@@ -49,7 +51,7 @@ impl AppError {
                 file: None,
                 field: None,
                 reason: None,
-            },
+            }),
         }
     }
 

@@ -26,7 +26,7 @@ async fn each_malformed_bvh_upload_answers_400_with_its_line_and_stores_nothing(
             good.replacen("Xrotation", "Wrotation", 1).into_bytes(),
             "unknown_channel",
         ),
-        ("truncated", good[..good.len() / 2].as_bytes().to_vec(), ""),
+        ("truncated", good.as_bytes()[..good.len() / 2].to_vec(), ""),
         (
             "bad frame time",
             good.replace("Frame Time:", "Frame Time: -").into_bytes(),

@@ -65,9 +65,9 @@ async fn run(app: &TestApp, cases: &[Case]) -> Vec<String> {
         );
         if got != (c.status, c.code)
             || !ct.starts_with("application/json")
-            || !body["error"]["message"]
+            || body["error"]["message"]
                 .as_str()
-                .is_some_and(|m| !m.is_empty())
+                .is_none_or(|m| m.is_empty())
         {
             wrong.push(format!(
                 "{}: expected {} {}, got {} {} ({ct}) {}",
@@ -352,7 +352,7 @@ fn cases() -> Vec<Case> {
                 .header("content-type", "multipart/form-data")
                 .body(multipart("XYZ", "name=\"file\"; filename=\"a.bvh\"", &text)),
         );
-        cases.push(case("POST", path, 400, "invalid_multipart").what("truncated").header("content-type", mp("XYZ")).body(format!("--XYZ\r\nContent-Disposition: form-data; name=\"file\"; filename=\"a.bvh\"\r\n\r\nHIER")));
+        cases.push(case("POST", path, 400, "invalid_multipart").what("truncated").header("content-type", mp("XYZ")).body("--XYZ\r\nContent-Disposition: form-data; name=\"file\"; filename=\"a.bvh\"\r\n\r\nHIER".to_string()));
         cases.push(
             case("POST", path, 400, "invalid_multipart")
                 .what("not multipart")

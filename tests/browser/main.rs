@@ -1,6 +1,6 @@
 //! The web page in real headless Chromium (Debian's `chromium` and
-//! `chromium-driver`; `.ci/run` installs them): a server on port 0 with a
-//! fresh data folder, driven the way a person would use the page.
+//! `chromium-driver`; `scripts/test` installs them): a server on port 0
+//! with a fresh data folder, driven the way a person would use the page.
 //!
 //! `cargo test --test browser -- --ignored` also rewrites the README's
 //! screenshot (docs/search.png) from the whole sample.

@@ -34,7 +34,7 @@ fn binary(path: &str) -> PathBuf {
     assert!(
         p.exists(),
         "{path} is missing: the browser tests need Debian's Chromium and its driver. \
-         Install them with `apt-get install -y chromium chromium-driver` (.ci/run does this when they are missing)."
+         Install them with `apt-get install -y chromium chromium-driver` (scripts/test does this when they are missing)."
     );
     p.to_path_buf()
 }

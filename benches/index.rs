@@ -250,11 +250,18 @@ fn child_scale(times: usize) {
     let mut served = Vec::new();
     let mut full = Vec::new();
     let (mut kept, mut total, mut scored) = (0usize, 0usize, 0usize);
+    let mut stage_ms: Vec<(&str, f64)> = Vec::new();
     for &q in &queries {
         let t = Instant::now();
         let a = index.query(&clips[q], Some(q)).unwrap();
         served.push(t.elapsed().as_secs_f64() * 1e3);
         scored += a.sets.len();
+        for (i, (name, s)) in a.seconds.iter().enumerate() {
+            match stage_ms.get_mut(i) {
+                Some(st) => st.1 += s * 1e3 / queries.len() as f64,
+                None => stage_ms.push((name, s * 1e3 / queries.len() as f64)),
+            }
+        }
         let t = Instant::now();
         let f = index.query_with(&clips[q], Some(q), Scan::Full).unwrap();
         full.push(t.elapsed().as_secs_f64() * 1e3);
@@ -279,4 +286,9 @@ fn child_scale(times: usize) {
         index.sets().len(),
         scored as f64 / queries.len() as f64,
     );
+    let per: Vec<String> = stage_ms
+        .iter()
+        .map(|(n, s)| format!("{n} {s:.2}"))
+        .collect();
+    println!("\tquery stages (mean ms): {}", per.join(", "));
 }

@@ -1,7 +1,7 @@
 //! Motion words: the candidate stage that keeps a query's cost from growing
 //! with the library.
 //!
-//! Owns: an inverted index from the n-grams of motion-string symbols
+//! Owns: an inverted index from the 2- and 3-grams of motion-string symbols
 //! ("motion words", as in Müller's and Sedmidubsky's retrieval systems) to
 //! the clips that contain them, and the ranking of clips by how many rare
 //! words they share with a query. Must not: perform IO, or know how the
@@ -71,10 +71,15 @@ fn pack(w: &[u32]) -> u64 {
     key
 }
 
-/// The words of one symbol sequence with their counts, ascending by key.
+/// The words of one symbol sequence with their counts, ascending by key:
+/// its 2- and 3-grams, or its one symbol when it has only one. Single
+/// symbols of longer strings are left out: their posting lists are the
+/// longest (a pose cluster is visited by a large share of all clips) and
+/// they say least about a motion, which is a sequence.
 fn words_of(symbols: &[u32]) -> Vec<(u64, u32)> {
     let mut keys: Vec<u64> = Vec::with_capacity(symbols.len() * MAX_WORD);
-    for n in 1..=MAX_WORD {
+    let shortest = if symbols.len() == 1 { 1 } else { 2 };
+    for n in shortest..=MAX_WORD {
         // A window with a symbol too large to pack is no word (the build
         // refuses such symbols, so no clip could share it).
         keys.extend(
@@ -307,7 +312,7 @@ mod tests {
     #[test]
     fn the_limit_keeps_the_best_and_ties_follow_the_priority() {
         // Four identical clips tie; the priority decides which two are kept.
-        let strings = vec![
+        let strings = [
             vec![1, 2, 3],
             vec![1, 2, 3],
             vec![1, 2, 3],

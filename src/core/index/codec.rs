@@ -275,8 +275,8 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     let costs = CostModel::new(&centres).map_err(|e| IndexError::Corrupt(e.to_string()))?;
     let priority = (0..n_clips as u64).map(|i| mix(settings.seed, i)).collect();
     let lookup = match &rerank {
-        Some(r) => Lookup::new(&strings, &sets, &r.coords, &r.starts)?,
-        None => Lookup::new(&strings, &sets, &coords, &clip_start)?,
+        Some(r) => Lookup::new(&strings, &sets, &r.coords, &r.starts, &settings)?,
+        None => Lookup::new(&strings, &sets, &coords, &clip_start, &settings)?,
     };
     let stats = BuildStats {
         clips: v[0],

@@ -139,34 +139,31 @@ pub struct Index {
 }
 
 /// What the candidate stage reads: the motion-word index of the strings,
-/// each set's summary (its medoid's sequence summary) and, per clip, the
-/// sets that hold it.
+/// the clips' and sets' sequence summaries and, per clip, the sets that
+/// hold it.
 struct Lookup {
     words: WordIndex,
-    /// Every clip's summary, and every set's (its medoid's).
-    clip_summaries: NearestPoints,
-    set_summaries: NearestPoints,
-    summary_cols: usize,
+    /// `None` where queries scan everything (no more clips than the
+    /// candidate lists hold).
+    summaries: Option<Summaries>,
     /// Clip `c`'s sets are `set_ids[set_start[c]..set_start[c + 1]]`, ascending.
     set_start: Vec<usize>,
     set_ids: Vec<u32>,
 }
 
-impl Lookup {
-    /// `ranking` and `starts`: every clip's ranking sequence, clip after
-    /// clip (`starts[i]..starts[i + 1]`).
-    fn new(
-        strings: &[MotionString],
-        sets: &[MotionSet],
-        ranking: &Rows,
-        starts: &[usize],
-    ) -> Result<Lookup, IndexError> {
-        let symbols: Vec<&[u32]> = strings.iter().map(|s| s.symbols()).collect();
-        let words = WordIndex::build(&symbols)?;
-        let n = strings.len();
-        if starts.len() != n + 1 {
-            return Err(IndexError::Corrupt("ranking sequences per clip".into()));
-        }
+/// Every clip's summary and every set's (its medoid's), searched in their
+/// first `SUMMARY_DIMS` principal axes: there the nearest-point search's
+/// bound is tight, and a candidate list needs no more.
+struct Summaries {
+    clips: NearestPoints,
+    sets: NearestPoints,
+    cols: usize,
+    pca: Embedding,
+}
+
+impl Summaries {
+    fn new(sets: &[MotionSet], ranking: &Rows, starts: &[usize]) -> Result<Summaries, IndexError> {
+        let n = starts.len() - 1;
         let cols = 3 * ranking.cols();
         let mut all = Vec::with_capacity(n * cols);
         for i in 0..n {
@@ -175,7 +172,17 @@ impl Lookup {
         if all.iter().any(|v| !v.is_finite()) {
             return Err(IndexError::Corrupt("a clip's summary is not finite".into()));
         }
-        let clips = Rows::new(all, cols).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+        let raw = Rows::new(all, cols).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+        let params = embed::EmbedParams {
+            method: embed::Method::Pca,
+            dims: SUMMARY_DIMS.min(cols),
+            landmarks: 4000,
+            seed: 0,
+            ..embed::EmbedParams::default()
+        }
+        .check()
+        .map_err(|e| IndexError::Corrupt(e.to_string()))?;
+        let fitted = embed::fit(&raw, &params)?;
         let mut medoids = Vec::with_capacity(sets.len());
         for set in sets {
             if set.medoid >= n {
@@ -186,8 +193,69 @@ impl Lookup {
             }
             medoids.push(set.medoid);
         }
-        let set_summaries = NearestPoints::new(clips.select(&medoids));
-        let clip_summaries = NearestPoints::new(clips);
+        Ok(Summaries {
+            sets: NearestPoints::new(fitted.coords.select(&medoids)),
+            clips: NearestPoints::new(fitted.coords),
+            cols,
+            pca: fitted.embedding,
+        })
+    }
+
+    /// The `clips` clips (`exclude` left out) and the `sets` sets whose
+    /// summaries are nearest to the query sequence's.
+    fn nearest(
+        &self,
+        query: &Rows,
+        clips: usize,
+        sets: usize,
+        exclude: Option<usize>,
+    ) -> Result<(Vec<usize>, Vec<usize>), IndexError> {
+        let q =
+            Rows::new(summary(query), self.cols).map_err(|e| IndexError::Query(e.to_string()))?;
+        let q = self.pca.embed(&q)?;
+        let mut near_clips: Vec<usize> = if clips == 0 {
+            Vec::new()
+        } else {
+            self.clips.nearest(&q, clips + 1)[0]
+                .iter()
+                .map(|&(c, _)| c)
+                .filter(|&c| Some(c) != exclude)
+                .collect()
+        };
+        near_clips.truncate(clips);
+        let near_sets = if sets == 0 {
+            Vec::new()
+        } else {
+            self.sets.nearest(&q, sets)[0]
+                .iter()
+                .map(|&(s, _)| s)
+                .collect()
+        };
+        Ok((near_clips, near_sets))
+    }
+}
+
+impl Lookup {
+    /// `ranking` and `starts`: every clip's ranking sequence, clip after
+    /// clip (`starts[i]..starts[i + 1]`).
+    fn new(
+        strings: &[MotionString],
+        sets: &[MotionSet],
+        ranking: &Rows,
+        starts: &[usize],
+        settings: &IndexSettings,
+    ) -> Result<Lookup, IndexError> {
+        let symbols: Vec<&[u32]> = strings.iter().map(|s| s.symbols()).collect();
+        let words = WordIndex::build(&symbols)?;
+        let n = strings.len();
+        if starts.len() != n + 1 {
+            return Err(IndexError::Corrupt("ranking sequences per clip".into()));
+        }
+        let summaries = if scans_everything(settings, n) {
+            None
+        } else {
+            Some(Summaries::new(sets, ranking, starts)?)
+        };
         let mut count = vec![0usize; n + 1];
         for set in sets {
             for &m in &set.members {
@@ -211,51 +279,25 @@ impl Lookup {
         }
         Ok(Lookup {
             words,
-            clip_summaries,
-            set_summaries,
-            summary_cols: cols,
+            summaries,
             set_start: count,
             set_ids,
         })
-    }
-
-    /// The `clips` clips (`exclude` left out) and the `sets` sets whose
-    /// summaries are nearest to the query sequence's.
-    fn nearest(
-        &self,
-        query: &Rows,
-        clips: usize,
-        sets: usize,
-        exclude: Option<usize>,
-    ) -> (Vec<usize>, Vec<usize>) {
-        let Ok(q) = Rows::new(summary(query), self.summary_cols) else {
-            return (Vec::new(), Vec::new());
-        };
-        let mut near_clips: Vec<usize> = if clips == 0 {
-            Vec::new()
-        } else {
-            self.clip_summaries.nearest(&q, clips + 1)[0]
-                .iter()
-                .map(|&(c, _)| c)
-                .filter(|&c| Some(c) != exclude)
-                .collect()
-        };
-        near_clips.truncate(clips);
-        let near_sets = if sets == 0 {
-            Vec::new()
-        } else {
-            self.set_summaries.nearest(&q, sets)[0]
-                .iter()
-                .map(|&(s, _)| s)
-                .collect()
-        };
-        (near_clips, near_sets)
     }
 
     fn sets_of(&self, clip: usize) -> &[u32] {
         &self.set_ids[self.set_start[clip]..self.set_start[clip + 1]]
     }
 }
+
+/// Whether a collection of `clips` clips is small enough that the
+/// candidate lists would cover it: its queries then score every set.
+fn scans_everything(settings: &IndexSettings, clips: usize) -> bool {
+    clips <= settings.candidates.clips + settings.candidates.nearest
+}
+
+/// Principal axes of the clip summaries that the candidate stage searches.
+const SUMMARY_DIMS: usize = 16;
 
 /// A fixed-length summary of a sequence `(rows, d)`: the mean of all rows,
 /// of the first half and of the second half (`3 d` values; the middle row
@@ -483,8 +525,8 @@ pub fn build(
     progress(Stage::Hmms, 1.0);
 
     let lookup = match &rerank {
-        Some(r) => Lookup::new(&strings, &sets, &r.coords, &r.starts)?,
-        None => Lookup::new(&strings, &sets, &coords, &clip_start)?,
+        Some(r) => Lookup::new(&strings, &sets, &r.coords, &r.starts, &settings.settings)?,
+        None => Lookup::new(&strings, &sets, &coords, &clip_start, &settings.settings)?,
     };
     let stats = BuildStats {
         clips: clips.len(),
@@ -765,14 +807,18 @@ impl Index {
         // crowd a list of clips, which is why they rank sets.
         let c = &self.settings.candidates;
         let scored: Vec<usize> = match scan {
-            Scan::Candidates if self.strings.len() > c.clips + c.nearest => {
-                let (near_clips, near_sets) = self.lookup.nearest(
-                    ranking.as_ref().unwrap_or(&coords),
-                    c.nearest,
-                    c.sets,
-                    exclude,
-                );
+            Scan::Candidates if self.lookup.summaries.is_some() => {
                 let mut clips = self.word_candidates(string.symbols(), c.clips, exclude)?;
+                clock.lap("words");
+                let (near_clips, near_sets) = match &self.lookup.summaries {
+                    Some(sm) => sm.nearest(
+                        ranking.as_ref().unwrap_or(&coords),
+                        c.nearest,
+                        c.sets,
+                        exclude,
+                    )?,
+                    None => (Vec::new(), Vec::new()),
+                };
                 clips.extend(near_clips);
                 let mut s: Vec<usize> = clips
                     .into_iter()
@@ -787,7 +833,7 @@ impl Index {
         };
         let kept = (scored.len() < self.sets.len()).then_some(scored.len());
         let n = self.strings.len();
-        clock.lap("words");
+        clock.lap("summaries");
 
         // Score the sets' HMMs; a set is ranked by its log-likelihood per frame.
         let hmm_view = every_nth(

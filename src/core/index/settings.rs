@@ -139,8 +139,8 @@ impl Default for CandidateSettings {
     fn default() -> Self {
         CandidateSettings {
             clips: 200,
-            nearest: 100,
-            sets: 100,
+            nearest: 200,
+            sets: 150,
             neighbours: 200,
         }
     }

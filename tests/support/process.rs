@@ -25,6 +25,22 @@ impl ServerProcess {
         log: &Path,
         debounce_ms: u64,
     ) -> Result<ServerProcess, String> {
+        Self::start_binary(
+            Path::new(env!("CARGO_BIN_EXE_motiondb")),
+            data_dir,
+            log,
+            debounce_ms,
+        )
+        .await
+    }
+
+    /// `start` with another build of the binary (a benchmark comparing two).
+    pub async fn start_binary(
+        binary: &Path,
+        data_dir: &Path,
+        log: &Path,
+        debounce_ms: u64,
+    ) -> Result<ServerProcess, String> {
         let addr_file = data_dir.with_extension("addr");
         let _ = std::fs::remove_file(&addr_file);
         let out = std::fs::OpenOptions::new()
@@ -33,7 +49,7 @@ impl ServerProcess {
             .open(log)
             .map_err(|e| format!("log {}: {e}", log.display()))?;
         let err = out.try_clone().map_err(|e| e.to_string())?;
-        let child = Command::new(env!("CARGO_BIN_EXE_motiondb"))
+        let child = Command::new(binary)
             .arg("serve")
             .env("MOTIONDB_ADDR", "127.0.0.1:0")
             .env("MOTIONDB_DATA_DIR", data_dir)
@@ -45,7 +61,7 @@ impl ServerProcess {
             .stdout(out)
             .stderr(err)
             .spawn()
-            .map_err(|e| format!("cannot start {}: {e}", env!("CARGO_BIN_EXE_motiondb")))?;
+            .map_err(|e| format!("cannot start {}: {e}", binary.display()))?;
         let mut server = ServerProcess {
             child,
             base: String::new(),
@@ -84,9 +100,32 @@ impl ServerProcess {
 
     /// Resident memory of the server process in KiB (`VmRSS`).
     pub fn rss_kib(&self) -> Option<u64> {
+        self.status_kib("VmRSS:")
+    }
+
+    /// The most resident memory the server process has had, in KiB (`VmHWM`).
+    pub fn peak_rss_kib(&self) -> Option<u64> {
+        self.status_kib("VmHWM:")
+    }
+
+    fn status_kib(&self, field: &str) -> Option<u64> {
         let status = std::fs::read_to_string(format!("/proc/{}/status", self.pid())).ok()?;
-        let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+        let line = status.lines().find(|l| l.starts_with(field))?;
         line.split_whitespace().nth(1)?.parse().ok()
+    }
+
+    /// CPU seconds the server process has used so far (user + system).
+    pub fn cpu_seconds(&self) -> Option<f64> {
+        let stat = std::fs::read_to_string(format!("/proc/{}/stat", self.pid())).ok()?;
+        // Fields after the command name, which is in parentheses: utime and
+        // stime are the 12th and 13th of them, in clock ticks.
+        let rest = &stat[stat.rfind(')')? + 2..];
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        let ticks: u64 =
+            fields.get(11)?.parse::<u64>().ok()? + fields.get(12)?.parse::<u64>().ok()?;
+        // SAFETY: sysconf has no preconditions.
+        let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+        (hz > 0).then(|| ticks as f64 / hz as f64)
     }
 
     pub fn log_tail(&self, lines: usize) -> String {

@@ -10,7 +10,7 @@
 //! every download against the clip's SHA-256 before it writes the file.
 
 use std::collections::HashSet;
-use std::io::{IsTerminal, Write};
+use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -28,9 +28,19 @@ pub struct ImportArgs {
     pub dir: PathBuf,
     #[command(flatten)]
     pub remote: RemoteArgs,
-    /// Uploads in flight at once.
-    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u16).range(1..=64))]
+    /// Uploads in flight at once (default: this machine's available
+    /// parallelism, from 2 to 8).
+    #[arg(long, default_value_t = default_jobs(), value_parser = clap::value_parser!(u16).range(1..=64))]
     pub jobs: u16,
+}
+
+/// `--jobs` when not given: one upload per core, so that reading and
+/// hashing files here and parsing them on the server overlap; at least 2
+/// (one request is parsed while another is stored), at most 8 (a server
+/// stores one transaction at a time, so more in flight only waits).
+pub fn default_jobs() -> u16 {
+    let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+    u16::try_from(cores.clamp(2, 8)).unwrap_or(2)
 }
 
 /// `motiondb export` flags.
@@ -564,64 +574,76 @@ pub async fn export(
     Ok(summary)
 }
 
-/// A one-line progress bar on standard error, redrawn in place when it is
-/// a terminal and silent otherwise (logs and pipes get the summary only).
+/// A progress bar on standard error (`indicatif`), drawn when standard
+/// error is a terminal and silent otherwise (logs and pipes get the summary
+/// only).
 pub struct Progress {
     enabled: bool,
-    label: &'static str,
-    total: usize,
-    done: usize,
+    bar: indicatif::ProgressBar,
+    /// What the bar shows after the position, read when it is drawn (a
+    /// message set apart from the position could be drawn a file behind).
+    counts: std::sync::Arc<std::sync::Mutex<String>>,
 }
 
 impl Progress {
     pub fn stderr() -> Progress {
         Progress {
             enabled: std::io::stderr().is_terminal(),
-            label: "",
-            total: 0,
-            done: 0,
+            ..Progress::hidden()
         }
     }
 
     pub fn hidden() -> Progress {
         Progress {
             enabled: false,
-            label: "",
-            total: 0,
-            done: 0,
+            bar: indicatif::ProgressBar::hidden(),
+            counts: Default::default(),
         }
     }
 
     fn start(&mut self, label: &'static str, total: usize) {
-        self.label = label;
-        self.total = total;
-        self.done = 0;
+        let total = u64::try_from(total).unwrap_or(u64::MAX);
+        self.bar = if self.enabled && total > 0 {
+            indicatif::ProgressBar::with_draw_target(
+                Some(total),
+                indicatif::ProgressDrawTarget::stderr(),
+            )
+        } else {
+            indicatif::ProgressBar::hidden()
+        };
+        let counts = self.counts.clone();
+        let style = indicatif::ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} {counts} ({elapsed}, {rate}, {eta} left)",
+        )
+        .map(|style| {
+            style
+                .progress_chars("=> ")
+                .with_key(
+                    "counts",
+                    move |_: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = w.write_str(&counts.lock().unwrap_or_else(|e| e.into_inner()));
+                    },
+                )
+                .with_key(
+                    "rate",
+                    |s: &indicatif::ProgressState, w: &mut dyn std::fmt::Write| {
+                        let _ = write!(w, "{:.0} files/s", s.per_sec());
+                    },
+                )
+        });
+        if let Ok(style) = style {
+            self.bar.set_style(style);
+        }
+        self.bar.set_prefix(label);
     }
 
     fn tick(&mut self, counts: &str) {
-        self.done += 1;
-        if !self.enabled {
-            return;
-        }
-        const WIDTH: usize = 30;
-        let filled = (self.done * WIDTH)
-            .checked_div(self.total)
-            .unwrap_or(WIDTH)
-            .min(WIDTH);
-        let bar = format!("{}{}", "=".repeat(filled), " ".repeat(WIDTH - filled));
-        let mut err = std::io::stderr().lock();
-        let _ = write!(
-            err,
-            "\r{} [{bar}] {}/{} {counts}\x1b[K",
-            self.label, self.done, self.total
-        );
-        let _ = err.flush();
+        counts.clone_into(&mut self.counts.lock().unwrap_or_else(|e| e.into_inner()));
+        self.bar.inc(1);
     }
 
     fn finish(&mut self) {
-        if self.enabled && self.total > 0 {
-            let _ = writeln!(std::io::stderr());
-        }
+        self.bar.finish();
     }
 }
 

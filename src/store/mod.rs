@@ -713,7 +713,14 @@ impl Store {
         let generation = tokio::task::spawn_blocking(move || this.write_chunks(&name, data))
             .await
             .map_err(|e| StoreError::Task(e.to_string()))??;
-        let Some((id, generation, chunks, bytes, sha256)) = generation else {
+        let Some(WrittenChunks {
+            collection_id: id,
+            generation,
+            chunks,
+            bytes,
+            sha256,
+        }) = generation
+        else {
             return Ok(None);
         };
         self.flush().await?;
@@ -748,7 +755,7 @@ impl Store {
         &self,
         collection: &str,
         data: Vec<u8>,
-    ) -> Result<Option<(u64, u64, u32, u64, String)>, StoreError> {
+    ) -> Result<Option<WrittenChunks>, StoreError> {
         // Hand out the generation number first, so two builds never share one.
         let reserved = self
             .collections
@@ -772,8 +779,14 @@ impl Store {
             chunks = n + 1;
         }
         self.index.apply_batch(batch)?;
-        let sha = hex::encode(sha2::Sha256::digest(&data));
-        Ok(Some((id, generation, chunks, data.len() as u64, sha)))
+        let sha256 = hex::encode(sha2::Sha256::digest(&data));
+        Ok(Some(WrittenChunks {
+            collection_id: id,
+            generation,
+            chunks,
+            bytes: data.len() as u64,
+            sha256,
+        }))
     }
 
     /// The current generation's bytes, checked against the stored length and
@@ -942,4 +955,13 @@ fn next_id(meta: &TransactionalTree, key: &[u8]) -> TxResult<u64> {
     };
     meta.insert(key, &(current + 1).to_be_bytes())?;
     Ok(current)
+}
+
+/// A generation's chunks, written and not yet pointed at.
+struct WrittenChunks {
+    collection_id: u64,
+    generation: u64,
+    chunks: u32,
+    bytes: u64,
+    sha256: String,
 }

@@ -246,6 +246,18 @@ fn child_scale(times: usize) {
     // drawn with a seed; each leaves its own stored copy out.
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
     let n_sample = clips.len() / times;
+    let n_clips = clips.len();
+    // A server holds the index, not the clips it was built from: keep only
+    // the sample (the queries) and give the rest back, so queries run in a
+    // process of the served size, not beside gigabytes of freed clips.
+    let mut clips = clips;
+    clips.truncate(n_sample);
+    clips.shrink_to_fit();
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free heap pages to the system.
+    unsafe {
+        libc::malloc_trim(0);
+    }
     let queries: Vec<usize> = (0..200).map(|_| rng.gen_range(0..n_sample)).collect();
     let mut served = Vec::new();
     let mut full = Vec::new();
@@ -278,7 +290,7 @@ fn child_scale(times: usize) {
     };
     println!(
         "{times}x\t{}\t{frames}\t{secs:.1}\t{}\t{peak:.0}\t{bytes:.0}\t{:.2}\t{p99:.2}\t{:.2}\t{:.4}\t{}\t{:.0}",
-        clips.len(),
+        n_clips,
         stages.join(","),
         median(&mut served),
         median(&mut full),

@@ -217,8 +217,13 @@ async fn upload_copies(
     }
 }
 
+/// As in `motiondb serve`: the status shows each build's peak heap.
+#[global_allocator]
+static ALLOC: motiondb::service::allocator::Counting = motiondb::service::allocator::Counting;
+
 #[tokio::main]
 async fn main() {
+    motiondb::service::allocator::counting_installed();
     let Args {
         seconds,
         clients,

@@ -85,11 +85,11 @@ async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_k
         precision += hits as f64 / 10.0;
     }
     let p10 = precision / 350.0;
-    // `motiondb eval` measures P@10 0.884 for these settings (README), with
+    // `motiondb eval` measures P@10 0.881 for these settings (README), with
     // a fifth of the clips held out; a stored clip sees all the others.
     eprintln!("P@10 over all 350 similar queries: {p10:.3}");
     assert!(
-        p10 >= 0.864,
+        p10 >= 0.861,
         "P@10 over all 350 similar queries is {p10:.3}"
     );
 

@@ -31,7 +31,7 @@ use std::time::Instant;
 
 use clap::Parser;
 use motiondb::core::bvh::{self, ParseLimits};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rayon::prelude::*;
 
 use support::process::ServerProcess;
@@ -70,19 +70,9 @@ fn write_file(dir: &Path, samples: &[(String, Vec<u8>)], i: usize) -> u64 {
     let text = if copy == 0 {
         bytes.clone()
     } else {
-        let mut clip = bvh::parse(bytes, &ParseLimits::default()).expect("sample clip parses");
-        let rotation: Vec<bool> = clip
-            .skeleton
-            .joints
-            .iter()
-            .flat_map(|j| j.channels.iter().map(|c| c.is_rotation()))
-            .collect();
+        let clip = bvh::parse(bytes, &ParseLimits::default()).expect("sample clip parses");
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(i as u64);
-        for (k, v) in clip.motion.iter_mut().enumerate() {
-            if rotation[k % rotation.len()] {
-                *v += rng.gen_range(-0.5f32..0.5);
-            }
-        }
+        let clip = clip.jittered(&mut rng, 0.5);
         bvh::write(&clip).into_bytes()
     };
     std::fs::write(&path, &text).expect("write file");

@@ -6,9 +6,8 @@ use motiondb::core::bvh::{Clip, ParseLimits, parse};
 use motiondb::core::index::{Index, IndexSettings, Preset, Scan, build};
 use rand::SeedableRng;
 
-/// Two takes of every content x style cell of the Bandai sample (140 clips),
-/// with their content labels.
-fn sample() -> (Vec<Clip>, Vec<String>) {
+/// The Bandai sample's 350 files, in name order.
+fn sample_files() -> Vec<std::path::PathBuf> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
     assert!(
         dir.is_dir(),
@@ -20,15 +19,25 @@ fn sample() -> (Vec<Clip>, Vec<String>) {
         .map(|e| e.unwrap().path())
         .collect();
     files.sort();
+    files
+}
+
+fn read_clip(f: &Path) -> Clip {
+    parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap()
+}
+
+/// Two takes of every content x style cell of the Bandai sample (140 clips),
+/// with their content labels.
+fn sample() -> (Vec<Clip>, Vec<String>) {
     let mut clips = Vec::new();
     let mut labels = Vec::new();
-    for f in files {
+    for f in sample_files() {
         let stem = f.file_stem().unwrap().to_string_lossy().into_owned();
         let fields: Vec<&str> = stem.split('_').collect();
         if !(fields[3] == "001" || fields[3] == "002") {
             continue;
         }
-        clips.push(parse(&std::fs::read(&f).unwrap(), &ParseLimits::default()).unwrap());
+        clips.push(read_clip(&f));
         labels.push(fields[1].to_owned());
     }
     assert_eq!(clips.len(), 140);
@@ -178,21 +187,7 @@ fn a_query_with_another_skeleton_is_an_error() {
 
 /// Every clip of the Bandai sample (350), in file order.
 fn whole_sample() -> Vec<Clip> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
-    assert!(
-        dir.is_dir(),
-        "test data folder {} is missing",
-        dir.display()
-    );
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
-    files
-        .iter()
-        .map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap())
-        .collect()
+    sample_files().iter().map(|f| read_clip(f)).collect()
 }
 
 fn build_json(clips: &[Clip], json: serde_json::Value) -> Index {

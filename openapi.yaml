@@ -542,7 +542,7 @@ components:
             landmarks: {type: integer, minimum: 3, maximum: 50000}
             knn: {type: integer, minimum: 1, maximum: 1000}
             kernel:
-              description: "The kernel width `c` of `exp(-d / (2c))`: fixed, or the median k-NN distance times a scale. Known issue: the override is merged key by key into the preset's kernel, so the other variant than the preset's (`fixed` on `default`, `median_knn` on `paper`) answers 400 (docs/CONTRACT.md)"
+              description: "The kernel width `c` of `exp(-d / (2c))`: fixed, or the median k-NN distance times a scale; either variant may replace the preset's"
               oneOf:
                 - type: object
                   additionalProperties: false

@@ -447,9 +447,19 @@ impl IndexSettings {
     }
 }
 
-/// Overlays `patch` on `base`, object by object.
+/// Overlays `patch` on `base`, object by object. A one-key object patched
+/// with another one-key object of a different key is replaced, not merged:
+/// that is an enum of serde's external tagging changing variant
+/// (`{"median_knn": 20}` to `{"fixed": 5}`), and a merge would hold both.
+/// (A one-field struct patched with another key is still refused, as an
+/// unknown field.)
 fn merge(base: &mut serde_json::Value, patch: &serde_json::Value) {
     match (base, patch) {
+        (serde_json::Value::Object(b), serde_json::Value::Object(p))
+            if b.len() == 1 && p.len() == 1 && b.keys().ne(p.keys()) =>
+        {
+            *b = p.clone();
+        }
         (serde_json::Value::Object(b), serde_json::Value::Object(p)) => {
             for (k, v) in p {
                 match b.get_mut(k) {
@@ -500,5 +510,30 @@ impl SettingsError {
             field: field.to_owned(),
             message: message.into(),
         }
+    }
+}
+
+#[cfg(test)]
+mod merge_tests {
+    use super::*;
+
+    #[test]
+    fn an_override_may_change_the_kernel_to_the_other_variant() {
+        let s =
+            IndexSettings::from_json(&serde_json::json!({"embedding": {"kernel": {"fixed": 5.0}}}))
+                .unwrap();
+        assert_eq!(s.embedding.kernel, Kernel::Fixed(5.0));
+        let s = IndexSettings::from_json(
+            &serde_json::json!({"preset": "paper", "embedding": {"kernel": {"median_knn": 3.0}}}),
+        )
+        .unwrap();
+        assert_eq!(s.embedding.kernel, Kernel::MedianKnn(3.0));
+        // Another field of a one-field struct is still an unknown field.
+        assert!(
+            IndexSettings::from_json(&serde_json::json!({"strings": {"min_runs": 2}})).is_err()
+        );
+        // Fields of larger objects still merge.
+        let s = IndexSettings::from_json(&serde_json::json!({"clusters": {"k": 60}})).unwrap();
+        assert_eq!((s.clusters.k, s.clusters.samples), (60, 50));
     }
 }

@@ -600,6 +600,21 @@ components:
                 step_penalty: {type: number, minimum: 0}
                 charge_length: {type: boolean}
                 tempo_weight: {type: number, minimum: 0}
+        candidates:
+          type: object
+          additionalProperties: false
+          description: >-
+            The candidate stage of a large collection: a query scores the sets holding the
+            `clips` clips that share most motion words with it and the `nearest` clips nearest
+            by a summary of its ranking sequence, and the `sets` sets whose medoids' summaries
+            are nearest; a collection of at most `clips + nearest` clips is scanned whole. A
+            build forms the motion sets from each clip's exact distance to the `neighbours`
+            clips sharing most motion words with it (at least `sets.max_size`)
+          properties:
+            clips: {type: integer, minimum: 0, maximum: 18446744073709551615}
+            nearest: {type: integer, minimum: 0, maximum: 18446744073709551615}
+            sets: {type: integer, minimum: 0, maximum: 18446744073709551615}
+            neighbours: {type: integer, minimum: 1, maximum: 18446744073709551615}
         seed: {type: integer, minimum: 0, maximum: 18446744073709551615}
     FeatureSettings:
       type: object

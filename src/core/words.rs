@@ -29,7 +29,7 @@
 //! query sums its words in sorted order; ties are broken by a priority the
 //! caller gives (never by clip order).
 
-/// The longest word: 1-, 2- and 3-grams of symbols.
+/// The longest word: 3 symbols.
 pub const MAX_WORD: usize = 3;
 
 /// Symbols must fit 20 bits so that a 3-gram packs into a `u64` key.
@@ -166,20 +166,6 @@ impl WordIndex {
             offsets,
             postings,
         })
-    }
-
-    pub fn clips(&self) -> usize {
-        self.clips
-    }
-
-    /// Number of distinct words and of postings (for stats).
-    pub fn size(&self) -> (usize, usize) {
-        (self.words.len(), self.postings.len())
-    }
-
-    /// Bytes held by the index.
-    pub fn bytes(&self) -> usize {
-        self.words.len() * 8 + self.idf.len() * 4 + self.offsets.len() * 4 + self.postings.len() * 8
     }
 
     /// Every clip sharing a word with `symbols`, with its score, best

@@ -338,14 +338,6 @@ impl NearestPoints {
         }
     }
 
-    pub fn len(&self) -> usize {
-        self.index.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.index.len() == 0
-    }
-
     /// The `k` nearest points of each query row, nearest first (ties to
     /// the lower index), with their squared distances.
     pub fn nearest(&self, queries: &Rows, k: usize) -> Vec<Vec<(usize, f64)>> {

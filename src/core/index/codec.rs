@@ -2,7 +2,7 @@
 //! with bounds checks so damaged bytes are an error, never a panic.
 
 use super::rerank::Rerank;
-use super::{BuildStats, Index, IndexError, IndexSettings, Lookup, mix};
+use super::{BuildStats, Index, IndexError, IndexSettings, Lookup, mix, word_index};
 use crate::core::bvh::binary::{decode_clip, encode_clip};
 use crate::core::bvh::{Clip, Skeleton};
 use crate::core::embed::Embedding;
@@ -274,10 +274,14 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     }
     let costs = CostModel::new(&centres).map_err(|e| IndexError::Corrupt(e.to_string()))?;
     let priority = (0..n_clips as u64).map(|i| mix(settings.seed, i)).collect();
-    let lookup = match &rerank {
-        Some(r) => Lookup::new(&strings, &sets, &r.coords, &r.starts, &settings)?,
-        None => Lookup::new(&strings, &sets, &coords, &clip_start, &settings)?,
-    };
+    let lookup = Lookup::new(
+        word_index(&strings)?,
+        &strings,
+        &sets,
+        rerank.as_ref(),
+        (&coords, &clip_start),
+        &settings,
+    )?;
     let stats = BuildStats {
         clips: v[0],
         frames: v[1],

@@ -235,18 +235,28 @@ impl Summaries {
     }
 }
 
+/// The motion-word index of `strings` (clip `i` is string `i`).
+fn word_index(strings: &[MotionString]) -> Result<WordIndex, IndexError> {
+    let symbols: Vec<&[u32]> = strings.iter().map(|s| s.symbols()).collect();
+    Ok(WordIndex::build(&symbols)?)
+}
+
 impl Lookup {
-    /// `ranking` and `starts`: every clip's ranking sequence, clip after
-    /// clip (`starts[i]..starts[i + 1]`).
+    /// The clips' ranking sequences are the re-ranking stage's (`rerank`),
+    /// or the pose embedding `coords` (clip `i` at rows `clip_start[i]..`)
+    /// without one.
     fn new(
+        words: WordIndex,
         strings: &[MotionString],
         sets: &[MotionSet],
-        ranking: &Rows,
-        starts: &[usize],
+        rerank: Option<&rerank::Rerank>,
+        (coords, clip_start): (&Rows, &[usize]),
         settings: &IndexSettings,
     ) -> Result<Lookup, IndexError> {
-        let symbols: Vec<&[u32]> = strings.iter().map(|s| s.symbols()).collect();
-        let words = WordIndex::build(&symbols)?;
+        let (ranking, starts) = match rerank {
+            Some(r) => (&r.coords, r.starts.as_slice()),
+            None => (coords, clip_start),
+        };
         let n = strings.len();
         if starts.len() != n + 1 {
             return Err(IndexError::Corrupt("ranking sequences per clip".into()));
@@ -481,7 +491,8 @@ pub fn build(
     clock.lap("strings");
 
     progress(Stage::Sets, Stage::Sets.start());
-    let sets = motion_sets(&strings, &costs, &priority, settings)?;
+    let words = word_index(&strings)?;
+    let sets = motion_sets(&strings, &words, &costs, &priority, settings)?;
     clock.lap("sets");
 
     progress(Stage::Hmms, Stage::Hmms.start());
@@ -524,10 +535,14 @@ pub fn build(
     clock.lap("rerank");
     progress(Stage::Hmms, 1.0);
 
-    let lookup = match &rerank {
-        Some(r) => Lookup::new(&strings, &sets, &r.coords, &r.starts, &settings.settings)?,
-        None => Lookup::new(&strings, &sets, &coords, &clip_start, &settings.settings)?,
-    };
+    let lookup = Lookup::new(
+        words,
+        &strings,
+        &sets,
+        rerank.as_ref(),
+        (&coords, &clip_start),
+        &settings.settings,
+    )?;
     let stats = BuildStats {
         clips: clips.len(),
         frames: total,
@@ -564,6 +579,7 @@ pub fn build(
 /// clips, so the two agree wherever the words find those.
 fn motion_sets(
     strings: &[MotionString],
+    words: &WordIndex,
     costs: &CostModel,
     priority: &[u64],
     settings: &CheckedSettings,
@@ -574,8 +590,6 @@ fn motion_sets(
         let dist = strings::distance_matrix(strings, costs)?;
         return Ok(sets::build_sets(&dist, n, &settings.sets)?);
     }
-    let symbols: Vec<&[u32]> = strings.iter().map(|s| s.symbols()).collect();
-    let words = WordIndex::build(&symbols)?;
     let keep = settings.sets.max_size().max(settings.sets.min_size()) - 1;
     let neighbours: sets::Neighbours = (0..n)
         .into_par_iter()
@@ -806,19 +820,16 @@ impl Index {
         // can change a string); summaries are not, but near-duplicates
         // crowd a list of clips, which is why they rank sets.
         let c = &self.settings.candidates;
-        let scored: Vec<usize> = match scan {
-            Scan::Candidates if self.lookup.summaries.is_some() => {
+        let scored: Vec<usize> = match (scan, &self.lookup.summaries) {
+            (Scan::Candidates, Some(summaries)) => {
                 let mut clips = self.word_candidates(string.symbols(), c.clips, exclude)?;
                 clock.lap("words");
-                let (near_clips, near_sets) = match &self.lookup.summaries {
-                    Some(sm) => sm.nearest(
-                        ranking.as_ref().unwrap_or(&coords),
-                        c.nearest,
-                        c.sets,
-                        exclude,
-                    )?,
-                    None => (Vec::new(), Vec::new()),
-                };
+                let (near_clips, near_sets) = summaries.nearest(
+                    ranking.as_ref().unwrap_or(&coords),
+                    c.nearest,
+                    c.sets,
+                    exclude,
+                )?;
                 clips.extend(near_clips);
                 let mut s: Vec<usize> = clips
                     .into_iter()

@@ -273,16 +273,10 @@ pub async fn similar(
 ) -> AppResult<Response> {
     let p = q.check()?;
     let rec = state.collection(&path.collection)?;
-    let stored = state.store.clip(&rec, path.id.0)?.ok_or_else(|| {
-        AppError::not_found(
-            "clip_not_found",
-            format!(
-                "no clip {} in collection {:?}",
-                ClipId::render(path.id.0),
-                path.collection.as_str()
-            ),
-        )
-    })?;
+    let stored = state
+        .store
+        .clip(&rec, path.id.0)?
+        .ok_or_else(|| super::routes::clip_not_found(&path))?;
     let served = served(&state, &path.collection)?;
     answer(&state, &rec, served, stored.clip, Some(path.id.0), p).await
 }

@@ -11,6 +11,7 @@ pub mod hmm;
 pub mod index;
 pub mod matrix;
 pub mod playback;
+pub mod rig;
 pub mod seqdist;
 pub mod sets;
 pub mod strings;

@@ -348,16 +348,8 @@ fn joints_renamed_to_nonsense_map_by_structure_to_the_same_joints() {
     .iter()
     .map(|f| (f.to_string(), bandai(f)))
     .collect();
-    for f in [
-        "pybvh__cmu_12_01_walk.bvh",
-        "deep-motion-editing__example.bvh",
-        "bvh11__131_01.bvh",
-        "bvh-python__test_freebvh.bvh",
-        "bvh-toolbox__walk01.bvh",
-        "pybvh__bvh_test2.bvh",
-        "PyMO__AV_8Walk_Meredith_HVHA_Rep1.bvh",
-    ] {
-        cases.push((f.to_string(), corpus(f)));
+    for (file, _, _) in HUMANS {
+        cases.push((file.to_string(), corpus(file)));
     }
     for (file, clip) in cases {
         let by_names = map_clip(&clip, None).unwrap();

@@ -31,7 +31,8 @@
 //!   longest consecutive bones are the thigh and shin (upper arm and
 //!   forearm). Left and right come from side tokens in the names when there
 //!   are any, else from the pose (the character's left is `up x forward`,
-//!   forward from ankle to toe), else a documented guess (`SideSource`).
+//!   forward from ankle to toe, or the way the knees bend when the foot
+//!   points along the shin), else a documented guess (`SideSource`).
 //! - In both modes the trunk is derived the same way: chest = the joint
 //!   where the two arms meet, pelvis = where the legs and the chest meet,
 //!   spine = the joint between them nearest half-way, neck = the first joint
@@ -279,7 +280,7 @@ pub enum SideSource {
     /// Side words in the joint names (`Left`, `L_`, `_R`...).
     Names,
     /// The pose: the left hip lies towards `up x forward`, forward being
-    /// the direction from the ankles to the toes.
+    /// the direction from the ankles to the toes (or the knees' bend).
     Pose,
     /// Nothing told: the limb that comes first in the file is called left.
     Guess,

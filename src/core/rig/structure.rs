@@ -455,8 +455,9 @@ fn head_of(tree: &Tree, chest: usize, head_leaf: usize) -> usize {
 }
 
 /// Sides from the pose: per frame, forward is the mean direction from the
-/// ankles to the toes (the ankle's End Site when the leg has no toe) with
-/// the up component removed, left is `up x forward`. Returns whether to swap
+/// ankles to the toes (the ankle's End Site when the leg has no toe; none
+/// when that runs along the shin, and then the direction the knees bend)
+/// with the up component removed, left is `up x forward`. Returns whether to swap
 /// the legs and the arms, or `None` when the pose does not tell.
 fn pose_sides(
     poses: &Poses,
@@ -492,16 +493,32 @@ fn pose_sides(
         }
         let up = [up_v[0] / up_n, up_v[1] / up_n, up_v[2] / up_n];
         let mut fwd = [0.0; 3];
+        let mut knees = [0.0; 3];
         for leg in legs {
-            let ankle = leg[2]?;
+            let (hip, knee, ankle) = (leg[0]?, leg[1]?, leg[2]?);
             let toe = match leg[3] {
-                Some(t) => p[t],
-                None => tips[ankle]?,
+                Some(t) => Some(p[t]),
+                None => tips[ankle],
             };
-            let d = sub(toe, p[ankle]);
-            for k in 0..3 {
-                fwd[k] += d[k];
+            // A foot tip along the shin (an End Site pointing down, as in
+            // bvhio) says nothing about facing.
+            let shin = sub(p[ankle], p[knee]);
+            if let Some(toe) = toe {
+                let d = sub(toe, p[ankle]);
+                let cos = dot(d, shin) / (dot(d, d) * dot(shin, shin)).sqrt();
+                if cos.abs() < 0.8 {
+                    for k in 0..3 {
+                        fwd[k] += d[k];
+                    }
+                }
             }
+            // Knees bend forward: the knee ahead of the hip-ankle line.
+            for k in 0..3 {
+                knees[k] += p[knee][k] - 0.5 * (p[hip][k] + p[ankle][k]);
+            }
+        }
+        if dot(fwd, fwd) < 1e-12 * dot(shin_scale(p, legs), shin_scale(p, legs)) {
+            fwd = knees;
         }
         let along = dot(fwd, up);
         for k in 0..3 {
@@ -525,4 +542,12 @@ fn pose_sides(
         return None;
     }
     Some((legs_swap, arms_swap))
+}
+
+/// A length to compare foot directions with: the first leg's shin.
+fn shin_scale(p: &[[f64; 3]], legs: &[[Option<usize>; 4]; 2]) -> [f64; 3] {
+    match (legs[0][1], legs[0][2]) {
+        (Some(k), Some(a)) => [p[a][0] - p[k][0], p[a][1] - p[k][1], p[a][2] - p[k][2]],
+        _ => [0.0; 3],
+    }
 }

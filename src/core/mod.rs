@@ -10,6 +10,7 @@ pub mod features;
 pub mod hmm;
 pub mod index;
 pub mod matrix;
+pub mod nearest;
 pub mod playback;
 pub mod rig;
 pub mod seqdist;

@@ -322,34 +322,5 @@ impl Embedding {
     }
 }
 
-/// Exact nearest neighbours by squared Euclidean distance among a fixed set
-/// of points: the landmark search (a PCA lower bound prunes, the survivors
-/// get exact distances), offered for any points, e.g. clips' summaries.
-pub struct NearestPoints {
-    index: LandmarkIndex,
-}
-
-impl NearestPoints {
-    /// `points`: `(n, d)`, finite (a non-finite point is never a neighbour
-    /// of anything finite, so callers check first).
-    pub fn new(points: Rows) -> NearestPoints {
-        NearestPoints {
-            index: LandmarkIndex::new(points, Metric::SqEuclidean),
-        }
-    }
-
-    /// The `k` nearest points of each query row, nearest first (ties to
-    /// the lower index), with their squared distances.
-    pub fn nearest(&self, queries: &Rows, k: usize) -> Vec<Vec<(usize, f64)>> {
-        let nb = self.index.nearest(queries, k, false);
-        (0..queries.rows())
-            .map(|i| {
-                let (idx, dist) = nb.row(i);
-                idx.iter().copied().zip(dist.iter().copied()).collect()
-            })
-            .collect()
-    }
-}
-
 #[cfg(test)]
 mod tests;

@@ -28,7 +28,8 @@ use rayon::prelude::*;
 
 use crate::core::bvh::{Clip, Skeleton};
 use crate::core::cluster::{self, ClusterError};
-use crate::core::embed::{self, EmbedError, Embedding, NearestPoints};
+use crate::core::embed::{self, EmbedError, Embedding};
+use crate::core::nearest::NearestPoints;
 use crate::core::features::{CheckedFeatureParams, FeatureError, FeatureLayout};
 use crate::core::hmm::{self, GaussianHmm, HmmError, HmmParams};
 use crate::core::matrix::Rows;
@@ -213,24 +214,18 @@ impl Summaries {
         let q =
             Rows::new(summary(query), self.cols).map_err(|e| IndexError::Query(e.to_string()))?;
         let q = self.pca.embed(&q)?;
-        let mut near_clips: Vec<usize> = if clips == 0 {
-            Vec::new()
-        } else {
-            self.clips.nearest(&q, clips + 1)[0]
-                .iter()
-                .map(|&(c, _)| c)
-                .filter(|&c| Some(c) != exclude)
-                .collect()
-        };
-        near_clips.truncate(clips);
-        let near_sets = if sets == 0 {
-            Vec::new()
-        } else {
-            self.sets.nearest(&q, sets)[0]
-                .iter()
-                .map(|&(s, _)| s)
-                .collect()
-        };
+        let near_clips = self
+            .clips
+            .nearest(q.row(0), clips, exclude)
+            .into_iter()
+            .map(|(c, _)| c)
+            .collect();
+        let near_sets = self
+            .sets
+            .nearest(q.row(0), sets, None)
+            .into_iter()
+            .map(|(s, _)| s)
+            .collect();
         Ok((near_clips, near_sets))
     }
 }

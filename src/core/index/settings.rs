@@ -139,7 +139,7 @@ impl Default for CandidateSettings {
     fn default() -> Self {
         CandidateSettings {
             clips: 200,
-            nearest: 200,
+            nearest: 300,
             sets: 150,
             neighbours: 200,
         }

@@ -109,7 +109,6 @@ fn main() -> std::process::ExitCode {
             }
         }
         Command::Serve(args) => {
-            motiondb::service::allocator::limit_malloc_arenas();
             motiondb::service::allocator::counting_installed();
             init_tracing(args.log_format);
             let config = match args.check() {

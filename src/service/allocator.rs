@@ -1,34 +1,36 @@
-//! glibc's malloc, tamed for a server that rebuilds indexes all day, and
-//! counted, so that each build reports the most heap it needed.
+//! The global allocator of the server: mimalloc, told to give a build's
+//! freed memory back when the build ends, and counted, so that each build
+//! reports the most heap it needed.
 //!
-//! glibc gives threads their own arenas, up to 8 per core, and an arena
-//! returns freed memory to the system only from its top. A rebuild allocates
-//! hundreds of MiB of short-lived matrices on whichever blocking and rayon
-//! threads run it, so every rebuild could leave a new arena's worth of
-//! fragments behind. Measured with `cargo bench --bench mixed` (5 minutes of
-//! searches, listings and uploads with 81-110 rebuilds): resident memory grew
-//! from 671 to 970 MiB (1.45 x) with the default arenas and stayed at
-//! 453-463 MiB (1.02 x) with two. The cost is a shared lock on the hot
-//! allocation paths, which the search load benchmark does not show.
+//! Why not glibc's malloc: a search allocates and frees a few hundred
+//! buffers of all sizes (up to a few hundred KiB at 30 hours of clips) on
+//! whichever thread runs it. Under 8 concurrent clients glibc spent about a
+//! fifth of the server's CPU in `_int_malloc` and its consolidation (perf,
+//! `cargo bench --bench load -- --scale 64`), and mimalloc answered 30 %
+//! more searches per second in the same session (docs/PERFORMANCE.md).
+//!
+//! Why a collection after each build: a rebuild allocates hundreds of MiB
+//! of short-lived matrices. With mimalloc's purge delay alone (1 s) the
+//! server's resident memory grew 1.21 x over 5 minutes of constant
+//! rebuilds (`cargo bench --bench mixed`, limit 1.2 x). A delay of 0 kept
+//! it flat (0.95 x) but cost searches about a quarter of their rate (every
+//! query's freed buffers went back to the system and faulted in again);
+//! collecting once after each build keeps the delay for searches.
 
-use std::alloc::{GlobalAlloc, Layout, System};
+use std::alloc::{GlobalAlloc, Layout};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 
-/// Limits glibc to two malloc arenas unless `MALLOC_ARENA_MAX` is set (glibc
-/// reads that itself). Call it before any thread starts: threads that
-/// already have an arena keep it.
-pub fn limit_malloc_arenas() {
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    if std::env::var_os("MALLOC_ARENA_MAX").is_none() {
-        // SAFETY: mallopt only sets a malloc tunable; it takes no pointers
-        // and is safe to call at any time.
-        unsafe {
-            libc::mallopt(libc::M_ARENA_MAX, 2);
-        }
-    }
+use mimalloc::MiMalloc as Inner;
+
+/// Returns the pages of freed memory to the system now, instead of after
+/// mimalloc's purge delay. The indexer calls it after each build: a build
+/// frees hundreds of MiB at once, searches free a few at a time.
+pub fn release_freed_memory() {
+    // SAFETY: mi_collect only frees what no allocation holds.
+    unsafe { libmimalloc_sys::mi_collect(true) };
 }
 
-/// The system allocator, counting the bytes it holds for the program, so a
+/// mimalloc, counting the bytes it holds for the program, so a
 /// build can report the most heap it needed (`peak_bytes` in a
 /// collection's index status). `motiondb serve` installs it as the global
 /// allocator; a program that does not (a test or benchmark binary) reads
@@ -49,12 +51,12 @@ fn grew(by: usize) {
     }
 }
 
-// SAFETY: every call is forwarded to `System` unchanged; the counters are
+// SAFETY: every call is forwarded to mimalloc unchanged; the counters are
 // only arithmetic on the sizes the caller passes.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         // SAFETY: forwarded with the caller's layout.
-        let p = unsafe { System.alloc(layout) };
+        let p = unsafe { Inner.alloc(layout) };
         if !p.is_null() {
             grew(layout.size());
         }
@@ -63,7 +65,7 @@ unsafe impl GlobalAlloc for Counting {
 
     unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
         // SAFETY: forwarded with the caller's layout.
-        let p = unsafe { System.alloc_zeroed(layout) };
+        let p = unsafe { Inner.alloc_zeroed(layout) };
         if !p.is_null() {
             grew(layout.size());
         }
@@ -71,14 +73,14 @@ unsafe impl GlobalAlloc for Counting {
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        // SAFETY: `ptr` came from this allocator (so from `System`) with `layout`.
-        unsafe { System.dealloc(ptr, layout) };
+        // SAFETY: `ptr` came from this allocator (so from mimalloc) with `layout`.
+        unsafe { Inner.dealloc(ptr, layout) };
         LIVE.fetch_sub(layout.size(), Ordering::Relaxed);
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        // SAFETY: forwarded unchanged; `ptr` came from `System` with `layout`.
-        let p = unsafe { System.realloc(ptr, layout, new_size) };
+        // SAFETY: forwarded unchanged; `ptr` came from mimalloc with `layout`.
+        let p = unsafe { Inner.realloc(ptr, layout, new_size) };
         if !p.is_null() {
             if new_size >= layout.size() {
                 grew(new_size - layout.size());

@@ -23,14 +23,40 @@ use crate::core::bvh::Clip;
 use crate::core::index::{self, Index, IndexSettings, Stage};
 use crate::store::Store;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum State {
     Empty,
     Queued,
     Building,
     Ready,
     Failed,
+}
+
+impl State {
+    pub const ALL: [State; 5] = [
+        State::Empty,
+        State::Queued,
+        State::Building,
+        State::Ready,
+        State::Failed,
+    ];
+
+    /// The name in the index status, the metrics and error messages.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            State::Empty => "empty",
+            State::Queued => "queued",
+            State::Building => "building",
+            State::Ready => "ready",
+            State::Failed => "failed",
+        }
+    }
+}
+
+impl serde::Serialize for State {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(self.as_str())
+    }
 }
 
 /// What `GET /collections/{c}/index` shows, besides the served index.
@@ -394,6 +420,9 @@ impl Indexer {
             .write()
             .unwrap_or_else(|e| e.into_inner())
             .insert(name.to_owned(), Arc::new(served));
+        // The build's matrices (and, unless a query still holds it, the
+        // replaced generation) are free now: hand their pages back.
+        super::allocator::release_freed_memory();
         let queued_again = self
             .queue
             .lock()

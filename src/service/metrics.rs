@@ -146,14 +146,6 @@ pub struct CollectionFigures {
     pub generation: Option<u64>,
 }
 
-const STATES: &[(IndexState, &str)] = &[
-    (IndexState::Empty, "empty"),
-    (IndexState::Queued, "queued"),
-    (IndexState::Building, "building"),
-    (IndexState::Ready, "ready"),
-    (IndexState::Failed, "failed"),
-];
-
 #[derive(Debug, Clone, Hash, PartialEq, Eq, EncodeLabelSet)]
 struct OutcomeLabel {
     outcome: &'static str,
@@ -228,9 +220,9 @@ impl Collector for ScrapeFigures {
             MetricType::Gauge,
         )?;
         for c in &self.collections {
-            for (s, state) in STATES {
-                let labels = [("collection", c.name.as_str()), ("state", *state)];
-                ConstGauge::new(i64::from(c.state == *s)).encode(family.encode_family(&labels)?)?;
+            for s in IndexState::ALL {
+                let labels = [("collection", c.name.as_str()), ("state", s.as_str())];
+                ConstGauge::new(i64::from(c.state == s)).encode(family.encode_family(&labels)?)?;
             }
         }
 

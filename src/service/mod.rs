@@ -7,6 +7,7 @@
 pub mod allocator;
 pub mod auth;
 pub mod body;
+mod compute;
 pub mod error;
 pub mod extract;
 pub mod indexer;
@@ -45,6 +46,8 @@ pub struct AppState {
     pub config: Arc<Config>,
     pub parse_limits: ParseLimits,
     pub metrics: Arc<metrics::Metrics>,
+    /// Where queries run (not the blocking pool; see `compute`).
+    pub queries: Arc<compute::QueryPool>,
 }
 
 impl AppState {
@@ -321,6 +324,7 @@ impl Application {
             config: Arc::new(config),
             parse_limits: ParseLimits::default(),
             metrics: Arc::default(),
+            queries: Arc::default(),
         };
         let app = Application { listener, state };
         if let Some(path) = &app.state.config.addr_file {

@@ -72,11 +72,7 @@ impl SearchParams {
 /// The served index, or 409 with the collection's state.
 fn served(state: &AppState, name: &CollectionName) -> AppResult<std::sync::Arc<Served>> {
     state.indexer.current(name.as_str()).ok_or_else(|| {
-        let s = state.indexer.status(name.as_str());
-        let state_name = serde_json::to_value(s.state)
-            .ok()
-            .and_then(|v| v.as_str().map(str::to_owned))
-            .unwrap_or_default();
+        let state_name = state.indexer.status(name.as_str()).state.as_str();
         AppError::new(
             StatusCode::CONFLICT,
             "index_not_ready",
@@ -158,7 +154,7 @@ struct ClipView<'a> {
     dtw: Option<f64>,
 }
 
-/// Runs the query on the blocking pool and shapes the answer.
+/// Runs the query on the query pool and shapes the answer.
 async fn answer(
     state: &AppState,
     rec: &CollectionRecord,
@@ -168,19 +164,20 @@ async fn answer(
     p: Checked,
 ) -> AppResult<Response> {
     let s = served.clone();
-    let result = tokio::task::spawn_blocking(move || {
-        let skip = exclude.and_then(|id| s.clip_ids.iter().position(|&c| c == id));
-        s.index.query(&clip, skip)
-    })
-    .await
-    .map_err(|e| AppError::internal("query task", e))?
-    .map_err(|e| {
-        AppError::new(
-            StatusCode::UNPROCESSABLE_ENTITY,
-            "query_failed",
-            e.to_string(),
-        )
-    })?;
+    let result = state
+        .queries
+        .run(move || {
+            let skip = exclude.and_then(|id| s.clip_ids.iter().position(|&c| c == id));
+            s.index.query(&clip, skip)
+        })
+        .await?
+        .map_err(|e| {
+            AppError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "query_failed",
+                e.to_string(),
+            )
+        })?;
     // Clips deleted since the build are left out of the answer. Every
     // change bumps the revision, so an unchanged collection needs no lookups.
     let unchanged = rec.revision == served.revision;

@@ -50,6 +50,10 @@ struct Args {
     /// Copies of the sample in the collection (1: the sample alone).
     #[arg(long, default_value_t = 1)]
     scale: usize,
+    /// Only the two search runs: no forced rebuild with uploads (which
+    /// costs a kept data folder a rebuild at the next start).
+    #[arg(long)]
+    searches_only: bool,
     /// Keep the server's data folder here (reused when already complete).
     #[arg(long)]
     data_dir: Option<std::path::PathBuf>,
@@ -229,6 +233,7 @@ async fn main() {
         clients,
         rate,
         scale,
+        searches_only,
         data_dir,
         ..
     } = clap::Parser::parse();
@@ -268,6 +273,8 @@ async fn main() {
         0
     };
     let want = bodies.len() * scale.max(1);
+    // A kept folder holds the last run's rebuild-phase uploads too.
+    let have = have - delete_extras(&http, &base).await;
     if have != want {
         assert_eq!(
             have, 0,
@@ -301,6 +308,9 @@ async fn main() {
     searches(&http, &url, &bodies, clients, seconds, Some(rate))
         .await
         .report(&format!("open loop at {rate:.0}/s"));
+    if searches_only {
+        return;
+    }
 
     // Uploads during a rebuild: each new clip (a sample clip with k + 1 blank lines
     // appended, so its bytes are new) must be answered while the
@@ -351,4 +361,37 @@ async fn main() {
     uploads.report(&format!(
         "uploads while rebuilding ({during} answered with the build running before and after)"
     ));
+    delete_extras(&http, &base).await;
+}
+
+/// Deletes the clips that the rebuild phase uploaded (named `extra-K`), so
+/// a kept data folder holds the same collection for the next run; answers
+/// how many it deleted.
+async fn delete_extras(http: &reqwest::Client, base: &str) -> usize {
+    let mut deleted = 0;
+    loop {
+        let page: serde_json::Value = http
+            .get(format!(
+                "{base}/collections/load/clips?name=extra-&limit=1000"
+            ))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap_or_default();
+        let Some(clips) = page["clips"].as_array().filter(|c| !c.is_empty()) else {
+            return deleted;
+        };
+        for c in clips {
+            let id = c["id"].as_str().expect("a clip id");
+            let r = http
+                .delete(format!("{base}/collections/load/clips/{id}"))
+                .send()
+                .await
+                .unwrap();
+            assert!(r.status().is_success(), "delete {id}: {}", r.status());
+            deleted += 1;
+        }
+    }
 }

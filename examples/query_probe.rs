@@ -1,0 +1,136 @@
+//! Query cost at scale, quickly (a probe, not a test): builds the scaling
+//! bench's `N`x collection once and keeps its index (and the full scan's
+//! top 10 of every query) in a cache folder (built with the settings of
+//! `MOTIONDB_BENCH_SETTINGS`, like the index bench, when set), so that a change to the query
+//! path is measured in seconds instead of a build's minute. Prints the
+//! median, p99 and mean per stage over the 350 sample clips (each leaving
+//! its own stored copy out) and the candidate stage's recall of the full
+//! scan's top 10. Delete the cache after a change to the build or format.
+//!
+//! ```text
+//! cargo run --release --example query_probe -- 64 /tmp/probe-64x
+//! ```
+
+use std::path::Path;
+use std::time::Instant;
+
+use motiondb::core::bvh::{Clip, ParseLimits, parse};
+use motiondb::core::index::{Index, IndexSettings, Scan, build};
+use rand::SeedableRng;
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let times: usize = args.get(1).and_then(|v| v.parse().ok()).unwrap_or(64);
+    let cache = Path::new(args.get(2).map_or("/tmp/probe-cache", String::as_str)).to_owned();
+    std::fs::create_dir_all(&cache).unwrap();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
+    assert!(dir.is_dir(), "{} is missing", dir.display());
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let sample: Vec<Clip> = files
+        .iter()
+        .map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap())
+        .collect();
+
+    let index_file = cache.join(format!("index-{times}x.bin"));
+    let index = match std::fs::read(&index_file) {
+        Ok(bytes) => Index::from_bytes(&bytes).unwrap(),
+        Err(_) => {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+            let mut clips = Vec::new();
+            for t in 0..times {
+                for c in &sample {
+                    clips.push(if t > 0 {
+                        c.jittered(&mut rng, 0.5)
+                    } else {
+                        c.clone()
+                    });
+                }
+            }
+            let refs: Vec<&Clip> = clips.iter().collect();
+            let settings = match std::env::var("MOTIONDB_BENCH_SETTINGS") {
+                Ok(j) => IndexSettings::from_json(&serde_json::from_str(&j).unwrap()).unwrap(),
+                Err(_) => IndexSettings::default(),
+            };
+            let settings = settings.check().unwrap();
+            let t = Instant::now();
+            let index = build(&refs, &settings, &|_, _| {}).unwrap();
+            eprintln!("built in {:.1} s", t.elapsed().as_secs_f64());
+            std::fs::write(&index_file, index.to_bytes()).unwrap();
+            index
+        }
+    };
+
+    let full_file = cache.join(format!("full-top10-{times}x.txt"));
+    let full: Vec<Vec<usize>> = match std::fs::read_to_string(&full_file) {
+        Ok(text) => text
+            .lines()
+            .map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect())
+            .collect(),
+        Err(_) => {
+            let tops: Vec<Vec<usize>> = sample
+                .iter()
+                .enumerate()
+                .map(|(q, c)| {
+                    let a = index.query_with(c, Some(q), Scan::Full).unwrap();
+                    a.clips.iter().take(10).map(|h| h.clip).collect()
+                })
+                .collect();
+            let text: Vec<String> = tops
+                .iter()
+                .map(|t| {
+                    t.iter()
+                        .map(ToString::to_string)
+                        .collect::<Vec<_>>()
+                        .join(" ")
+                })
+                .collect();
+            std::fs::write(&full_file, text.join("\n")).unwrap();
+            tops
+        }
+    };
+
+    let rounds: usize = args.get(3).and_then(|v| v.parse().ok()).unwrap_or(2);
+    let mut ms = Vec::new();
+    let mut stages: Vec<(&'static str, f64)> = Vec::new();
+    let (mut kept, mut total, mut scored) = (0usize, 0usize, 0usize);
+    for round in 0..rounds {
+        for (q, c) in sample.iter().enumerate() {
+            let t = Instant::now();
+            let a = index.query(c, Some(q)).unwrap();
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            for (i, (name, s)) in a.seconds.iter().enumerate() {
+                match stages.get_mut(i) {
+                    Some(st) => st.1 += s * 1e3,
+                    None => stages.push((name, s * 1e3)),
+                }
+            }
+            if round == 0 {
+                scored += a.sets.len();
+                let top: Vec<usize> = a.clips.iter().take(10).map(|h| h.clip).collect();
+                for h in &full[q] {
+                    total += 1;
+                    kept += usize::from(top.contains(h));
+                }
+            }
+        }
+    }
+    let n = ms.len() as f64;
+    ms.sort_by(f64::total_cmp);
+    let per: Vec<String> = stages
+        .iter()
+        .map(|(name, s)| format!("{name} {:.2}", s / n))
+        .collect();
+    println!(
+        "{times}x: median {:.2} ms, p99 {:.2} ms, mean {:.2} ms; recall@10 {:.4}; sets scored {:.0}",
+        ms[ms.len() / 2],
+        ms[ms.len() * 99 / 100],
+        ms.iter().sum::<f64>() / n,
+        kept as f64 / total.max(1) as f64,
+        scored as f64 / sample.len() as f64,
+    );
+    println!("  stages (mean ms): {}", per.join(", "));
+}

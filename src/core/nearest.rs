@@ -217,7 +217,13 @@ mod tests {
 
     #[test]
     fn answers_what_a_full_scan_answers() {
-        for (n, d, hubs) in [(1, 3, 0), (7, 2, 0), (500, 4, 0), (2000, 16, 30), (3000, 8, 3)] {
+        for (n, d, hubs) in [
+            (1, 3, 0),
+            (7, 2, 0),
+            (500, 4, 0),
+            (2000, 16, 30),
+            (3000, 8, 3),
+        ] {
             let points = cloud(n, d, hubs, n as u64);
             let index = NearestPoints::new(points.clone());
             let queries = cloud(20, d, hubs, 99);

@@ -23,6 +23,11 @@ use motiondb::core::bvh::{Clip, ParseLimits, parse};
 use motiondb::core::index::{IndexSettings, Preset, Scan, build};
 use rand::{Rng, SeedableRng};
 
+/// The server's allocator, so that build and query figures are those of
+/// `motiondb serve`.
+#[global_allocator]
+static ALLOC: motiondb::service::allocator::Counting = motiondb::service::allocator::Counting;
+
 fn load() -> Vec<Clip> {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
     assert!(dir.is_dir(), "{} is missing", dir.display());
@@ -253,11 +258,7 @@ fn child_scale(times: usize) {
     let mut clips = clips;
     clips.truncate(n_sample);
     clips.shrink_to_fit();
-    #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: malloc_trim only returns free heap pages to the system.
-    unsafe {
-        libc::malloc_trim(0);
-    }
+    motiondb::service::allocator::release_freed_memory();
     let queries: Vec<usize> = (0..200).map(|_| rng.gen_range(0..n_sample)).collect();
     let mut served = Vec::new();
     let mut full = Vec::new();

@@ -16,10 +16,13 @@
 //! clips that `Scan::Full` ranks in the top 10 that the served query also
 //! ranks in its top 10.
 
-use std::path::Path;
+#[path = "../tests/support/data.rs"]
+#[allow(dead_code)]
+mod data;
+
 use std::time::Instant;
 
-use motiondb::core::bvh::{Clip, ParseLimits, parse};
+use motiondb::core::bvh::Clip;
 use motiondb::core::index::{IndexSettings, Preset, Scan, build};
 use rand::{Rng, SeedableRng};
 
@@ -29,34 +32,13 @@ use rand::{Rng, SeedableRng};
 static ALLOC: motiondb::service::allocator::Counting = motiondb::service::allocator::Counting;
 
 fn load() -> Vec<Clip> {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
-    assert!(dir.is_dir(), "{} is missing", dir.display());
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
-    files
-        .iter()
-        .map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap())
-        .collect()
+    data::bandai_clips()
 }
 
-/// `times` copies of every clip; copies after the first get uniform noise
-/// of +-0.5 degrees on every rotation channel.
+/// The scaling collection: `times` copies of the sample, noisy after the
+/// first (`data::noisy_copies`).
 fn scaled(clips: &[Clip], times: usize) -> Vec<Clip> {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-    let mut out = Vec::with_capacity(clips.len() * times);
-    for t in 0..times {
-        for c in clips {
-            out.push(if t > 0 {
-                c.jittered(&mut rng, 0.5)
-            } else {
-                c.clone()
-            });
-        }
-    }
-    out
+    data::noisy_copies(clips, times)
 }
 
 fn peak_rss_mib() -> f64 {

@@ -7,9 +7,11 @@
 //! cargo run --release --example candidate_probe -- 16
 //! ```
 
-use std::path::Path;
+#[path = "../tests/support/data.rs"]
+#[allow(dead_code)]
+mod data;
 
-use motiondb::core::bvh::{Clip, ParseLimits, parse};
+use motiondb::core::bvh::Clip;
 use motiondb::core::index::{IndexSettings, Scan, build};
 use rand::{Rng, SeedableRng};
 
@@ -18,27 +20,12 @@ fn main() {
         .nth(1)
         .and_then(|v| v.parse().ok())
         .unwrap_or(16);
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
+    let names: Vec<String> = data::bandai(usize::MAX)
+        .into_iter()
+        .map(|(name, _)| name)
         .collect();
-    files.sort();
-    let sample: Vec<Clip> = files
-        .iter()
-        .map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap())
-        .collect();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-    let mut clips = Vec::new();
-    for t in 0..times {
-        for c in &sample {
-            clips.push(if t > 0 {
-                c.jittered(&mut rng, 0.5)
-            } else {
-                c.clone()
-            });
-        }
-    }
+    let sample = data::bandai_clips();
+    let clips = data::noisy_copies(&sample, times);
     let settings = match std::env::var("MOTIONDB_BENCH_SETTINGS") {
         Ok(j) => IndexSettings::from_json(&serde_json::from_str(&j).unwrap()).unwrap(),
         Err(_) => IndexSettings::default(),
@@ -81,7 +68,7 @@ fn main() {
             let head_pos = f.clips.iter().position(|x| x.clip == h.clip).unwrap();
             println!(
                 "q {q} ({}): full #{pos} clip {} (copy of {}) words rank {wr:?} (limit {limit}); its sets (full rank, best member word rank): {best_set_words:?}; brought by set at full rank {}, dtw {:?}",
-                files[q].file_name().unwrap().to_string_lossy(),
+                names[q],
                 h.clip,
                 h.clip % sample.len(),
                 set_rank(h.set),

@@ -11,45 +11,28 @@
 //! cargo run --release --example query_probe -- 64 /tmp/probe-64x
 //! ```
 
+#[path = "../tests/support/data.rs"]
+#[allow(dead_code)]
+mod data;
+
 use std::path::Path;
 use std::time::Instant;
 
-use motiondb::core::bvh::{Clip, ParseLimits, parse};
+use motiondb::core::bvh::Clip;
 use motiondb::core::index::{Index, IndexSettings, Scan, build};
-use rand::SeedableRng;
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let times: usize = args.get(1).and_then(|v| v.parse().ok()).unwrap_or(64);
     let cache = Path::new(args.get(2).map_or("/tmp/probe-cache", String::as_str)).to_owned();
     std::fs::create_dir_all(&cache).unwrap();
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
-    assert!(dir.is_dir(), "{} is missing", dir.display());
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
-    let sample: Vec<Clip> = files
-        .iter()
-        .map(|f| parse(&std::fs::read(f).unwrap(), &ParseLimits::default()).unwrap())
-        .collect();
+    let sample = data::bandai_clips();
 
     let index_file = cache.join(format!("index-{times}x.bin"));
     let index = match std::fs::read(&index_file) {
         Ok(bytes) => Index::from_bytes(&bytes).unwrap(),
         Err(_) => {
-            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-            let mut clips = Vec::new();
-            for t in 0..times {
-                for c in &sample {
-                    clips.push(if t > 0 {
-                        c.jittered(&mut rng, 0.5)
-                    } else {
-                        c.clone()
-                    });
-                }
-            }
+            let clips = data::noisy_copies(&sample, times);
             let refs: Vec<&Clip> = clips.iter().collect();
             let settings = match std::env::var("MOTIONDB_BENCH_SETTINGS") {
                 Ok(j) => IndexSettings::from_json(&serde_json::from_str(&j).unwrap()).unwrap(),

@@ -37,3 +37,36 @@ pub fn bandai(n: usize) -> Vec<(String, Vec<u8>)> {
 pub fn corpus(name: &str) -> Vec<u8> {
     std::fs::read(shared_data("bvh-corpus").join(name)).expect("read corpus file")
 }
+
+/// The 350 sample clips, parsed, in file-name order.
+pub fn bandai_clips() -> Vec<motiondb::core::bvh::Clip> {
+    let limits = motiondb::core::bvh::ParseLimits::default();
+    bandai(usize::MAX)
+        .into_iter()
+        .map(|(name, bytes)| {
+            motiondb::core::bvh::parse(&bytes, &limits).unwrap_or_else(|e| panic!("{name}: {e}"))
+        })
+        .collect()
+}
+
+/// `times` copies of `clips` (the scaling bench's collection): the first
+/// copy as given, later ones with uniform noise of +-0.5 degrees on every
+/// rotation channel (seeded), so no two frames are equal.
+pub fn noisy_copies(
+    clips: &[motiondb::core::bvh::Clip],
+    times: usize,
+) -> Vec<motiondb::core::bvh::Clip> {
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let mut out = Vec::with_capacity(clips.len() * times);
+    for t in 0..times {
+        for c in clips {
+            out.push(if t > 0 {
+                c.jittered(&mut rng, 0.5)
+            } else {
+                c.clone()
+            });
+        }
+    }
+    out
+}

@@ -613,15 +613,7 @@ impl<F: Fn(usize) -> Option<C>> Builder<'_, F> {
         if !self.options.shuffle_orders {
             return [2, 0, 1];
         }
-        const ORDERS: [[usize; 3]; 6] = [
-            [0, 1, 2],
-            [0, 2, 1],
-            [1, 0, 2],
-            [1, 2, 0],
-            [2, 0, 1],
-            [2, 1, 0],
-        ];
-        ORDERS[self.rng.gen_range(0..6)]
+        super::rotation::EULER_ORDERS[self.rng.gen_range(0..6)]
     }
 
     fn rest_rotation(&mut self) -> Mat3 {

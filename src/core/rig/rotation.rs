@@ -10,6 +10,17 @@ pub type Mat3 = [[f64; 3]; 3];
 
 pub(crate) const IDENTITY: Mat3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
 
+/// The six orders of three distinct axes (0 = X, 1 = Y, 2 = Z), first
+/// channel first.
+pub const EULER_ORDERS: [[usize; 3]; 6] = [
+    [0, 1, 2],
+    [0, 2, 1],
+    [1, 0, 2],
+    [1, 2, 0],
+    [2, 0, 1],
+    [2, 1, 0],
+];
+
 pub(crate) fn mul(a: &Mat3, b: &Mat3) -> Mat3 {
     let mut out = [[0.0; 3]; 3];
     for (r, row) in out.iter_mut().enumerate() {
@@ -107,14 +118,7 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    pub(crate) const ORDERS: [[usize; 3]; 6] = [
-        [0, 1, 2],
-        [0, 2, 1],
-        [1, 0, 2],
-        [1, 2, 0],
-        [2, 0, 1],
-        [2, 1, 0],
-    ];
+    use super::EULER_ORDERS as ORDERS;
 
     fn max_diff(a: &Mat3, b: &Mat3) -> f64 {
         (0..9)

@@ -10,6 +10,18 @@
 //! thread, its parallel sections go to that worker's deque (stolen only by
 //! an idle worker), and builds never hold it up; the operating system
 //! shares the cores between this pool and a build's.
+//!
+//! At most one query per thread, and one more, is in the pool at a time;
+//! the others wait in a FIFO semaphore. A rayon worker that waits for its
+//! half of a join takes any job it can find, a queued query too, so with
+//! every waiting query in the pool a short query could sit behind a whole
+//! long one that its own worker picked up in the middle of it. The one
+//! extra is that spare job: a waiting worker finds something to do, and no
+//! more than one query can be caught behind it. At 64x the sample, 8
+//! closed-loop clients (alternating 15 s runs): one extra 429 and 459
+//! searches/s, p99 42 and 40 ms, max 69 and 65 ms; no limit 483 and 362/s
+//! (456-473 earlier), p99 53-63 ms, max 129-204 ms; one per thread 325-396
+//! searches/s, p99 39-51 ms; two per thread 457 and 453/s, p99 46 and 48 ms.
 
 use std::panic::AssertUnwindSafe;
 
@@ -17,6 +29,8 @@ use super::error::AppError;
 
 pub struct QueryPool {
     pool: rayon::ThreadPool,
+    /// One permit per thread and one more: the queries inside the pool.
+    running: std::sync::Arc<tokio::sync::Semaphore>,
 }
 
 impl QueryPool {
@@ -27,7 +41,10 @@ impl QueryPool {
             .thread_name(|i| format!("query-{i}"))
             .build()
             .expect("a rayon pool of a few threads starts");
-        QueryPool { pool }
+        QueryPool {
+            pool,
+            running: std::sync::Arc::new(tokio::sync::Semaphore::new(threads + 1)),
+        }
     }
 
     /// Runs `work` on the pool and answers its result; a panic in `work`
@@ -37,9 +54,14 @@ impl QueryPool {
         T: Send + 'static,
         F: FnOnce() -> T + Send + 'static,
     {
+        let permit = std::sync::Arc::clone(&self.running)
+            .acquire_owned()
+            .await
+            .map_err(|e| AppError::internal("query pool", e))?;
         let (tx, rx) = tokio::sync::oneshot::channel();
         self.pool.spawn(move || {
             let result = std::panic::catch_unwind(AssertUnwindSafe(work));
+            drop(permit);
             // The request may have gone (client closed): nothing to tell.
             let _ = tx.send(result);
         });

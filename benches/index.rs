@@ -31,16 +31,6 @@ use rand::{Rng, SeedableRng};
 #[global_allocator]
 static ALLOC: motiondb::service::allocator::Counting = motiondb::service::allocator::Counting;
 
-fn load() -> Vec<Clip> {
-    data::bandai_clips()
-}
-
-/// The scaling collection: `times` copies of the sample, noisy after the
-/// first (`data::noisy_copies`).
-fn scaled(clips: &[Clip], times: usize) -> Vec<Clip> {
-    data::noisy_copies(clips, times)
-}
-
 fn peak_rss_mib() -> f64 {
     let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
     status
@@ -86,9 +76,14 @@ fn cpu_seconds() -> f64 {
         .map_or(f64::NAN, |(u, s)| (u + s) / 100.0)
 }
 
-fn median(v: &mut [f64]) -> f64 {
+/// The value `pct` percent of the way up `v` (sorting it): `v[len * pct / 100]`.
+fn percentile(v: &mut [f64], pct: usize) -> f64 {
     v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    v[v.len() * pct / 100]
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    percentile(v, 50)
 }
 
 fn main() {
@@ -98,7 +93,7 @@ fn main() {
         child_scale(times);
         return;
     }
-    let clips = load();
+    let clips = data::bandai_clips();
     let frames: usize = clips.iter().map(|c| c.frames).sum();
     println!(
         "index build, default settings, {} clips, {frames} frames, {} threads",
@@ -138,11 +133,7 @@ fn main() {
         times.push(t.elapsed().as_secs_f64() * 1e3);
         assert!(!a.clips.is_empty());
     }
-    let p90 = {
-        let mut t = times.clone();
-        t.sort_by(f64::total_cmp);
-        t[t.len() * 9 / 10]
-    };
+    let p90 = percentile(&mut times.clone(), 90);
     println!(
         "query ({} frames, {} sets): median {:.2} ms, p90 {p90:.2} ms",
         q.frames,
@@ -216,8 +207,8 @@ fn main() {
 
 /// One size of the scaling table, in its own process.
 fn child_scale(times: usize) {
-    let sample = load();
-    let clips = scaled(&sample, times);
+    let sample = data::bandai_clips();
+    let clips = data::noisy_copies(&sample, times);
     drop(sample);
     let frames: usize = clips.iter().map(|c| c.frames).sum();
     let (index, secs) = build_once(&clips);
@@ -266,11 +257,7 @@ fn child_scale(times: usize) {
             kept += usize::from(top.contains(&h.clip));
         }
     }
-    let p99 = {
-        let mut t = served.clone();
-        t.sort_by(f64::total_cmp);
-        t[t.len() * 99 / 100]
-    };
+    let p99 = percentile(&mut served.clone(), 99);
     println!(
         "{times}x\t{}\t{frames}\t{secs:.1}\t{}\t{peak:.0}\t{bytes:.0}\t{:.2}\t{p99:.2}\t{:.2}\t{:.4}\t{}\t{:.0}",
         n_clips,

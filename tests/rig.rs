@@ -7,7 +7,9 @@
 //! canonical positions and survive the BVH writer. A missing data folder
 //! fails the tests, never skips them.
 
-use std::path::{Path, PathBuf};
+#[path = "support/data.rs"]
+#[allow(dead_code)]
+mod data;
 
 use motiondb::core::bvh::{Clip, ParseLimits, parse, positions_of_frames, write};
 use motiondb::core::rig::{
@@ -16,20 +18,8 @@ use motiondb::core::rig::{
     map_clip, map_skeleton, retarget,
 };
 
-fn data_dir(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/data")
-        .join(name);
-    assert!(
-        dir.is_dir(),
-        "the data folder {} is missing: these tests need the shared BVH data (see shared/data/README.md)",
-        dir.display()
-    );
-    dir
-}
-
 fn load(folder: &str, file: &str) -> Clip {
-    let path = data_dir(folder).join(file);
+    let path = data::shared_data(folder).join(file);
     let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     parse(&bytes, &ParseLimits::default()).unwrap_or_else(|e| panic!("{file}: {e}"))
 }
@@ -301,7 +291,7 @@ const BANDAI_JOINTS: [(C, &str); JOINT_COUNT] = [
 ];
 
 fn bandai_files() -> Vec<String> {
-    let dir = data_dir("bandai-sample");
+    let dir = data::shared_data("bandai-sample");
     let mut out: Vec<String> = std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())

@@ -79,12 +79,17 @@ fn main() {
     let rounds: usize = args.get(3).and_then(|v| v.parse().ok()).unwrap_or(2);
     let mut ms = Vec::new();
     let mut stages: Vec<(&'static str, f64)> = Vec::new();
+    let mut per_query: Vec<(f64, Vec<f64>)> = Vec::new();
     let (mut kept, mut total, mut scored) = (0usize, 0usize, 0usize);
     for round in 0..rounds {
         for (q, c) in sample.iter().enumerate() {
             let t = Instant::now();
             let a = index.query(c, Some(q)).unwrap();
             ms.push(t.elapsed().as_secs_f64() * 1e3);
+            per_query.push((
+                *ms.last().unwrap(),
+                a.seconds.iter().map(|(_, s)| s * 1e3).collect(),
+            ));
             for (i, (name, s)) in a.seconds.iter().enumerate() {
                 match stages.get_mut(i) {
                     Some(st) => st.1 += s * 1e3,
@@ -116,4 +121,19 @@ fn main() {
         scored as f64 / sample.len() as f64,
     );
     println!("  stages (mean ms): {}", per.join(", "));
+    // The tail: where the slowest 5 % of queries spend their time.
+    per_query.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let tail = &per_query[..(per_query.len() / 20).max(1)];
+    let slow: Vec<String> = stages
+        .iter()
+        .enumerate()
+        .map(|(i, (name, _))| {
+            let sum: f64 = tail
+                .iter()
+                .map(|(_, s)| s.get(i).copied().unwrap_or(0.0))
+                .sum();
+            format!("{name} {:.2}", sum / tail.len() as f64)
+        })
+        .collect();
+    println!("  slowest 5 % (mean ms): {}", slow.join(", "));
 }

@@ -13,6 +13,7 @@ pub mod matrix;
 pub mod nearest;
 pub mod playback;
 pub mod rig;
+pub mod segments;
 pub mod seqdist;
 pub mod sets;
 pub mod strings;

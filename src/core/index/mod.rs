@@ -19,6 +19,7 @@
 mod codec;
 pub mod methods;
 mod rerank;
+mod segments;
 pub mod settings;
 
 use std::borrow::Cow;
@@ -37,6 +38,7 @@ use crate::core::sets::{self, MotionSet, SetError};
 use crate::core::strings::{self, CostModel, MotionString, StringError};
 use crate::core::words::{WordError, WordIndex};
 
+pub use segments::{Exclude, SegmentAnswer, SegmentHit};
 pub use settings::{CheckedSettings, IndexSettings, Preset, SettingsError};
 
 #[derive(Debug, thiserror::Error)]
@@ -326,6 +328,17 @@ fn summary(seq: &Rows) -> Vec<f64> {
     out.extend(mean(0, n.div_ceil(2)));
     out.extend(mean(n / 2, n));
     out
+}
+
+/// The first stages of every query.
+struct QueryFront {
+    /// Frames per row of `coords`.
+    stride: usize,
+    /// The embedded frames at the pose rate.
+    coords: Rows,
+    string: MotionString,
+    /// The ranking sequence (the re-ranking features), if the index re-ranks.
+    ranking: Option<Rows>,
 }
 
 /// How much of the index a query reads.
@@ -786,28 +799,12 @@ impl Index {
         scan: Scan,
     ) -> Result<Answer, IndexError> {
         let mut clock = StageClock::new();
-        let full_rate = self.layout_features(query)?;
-        let stride = pose_stride(&self.settings, query.frame_time);
-        let features = every_nth(&full_rate, stride);
-        clock.lap("features");
-        let coords = self.embedding.embed(&features)?;
-        clock.lap("embedding");
-        let labels: Vec<usize> = coords
-            .iter()
-            .map(|r| cluster::nearest_centre(&self.centres, r))
-            .collect();
-        let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
-        clock.lap("string");
-
-        // The query's ranking sequence: the re-ranking features, or the
-        // pose embedding without re-ranking.
-        let ranking = match &self.rerank {
-            Some(r) => {
-                Some(r.embed_query(query, Some((&self.features, &self.layout, &full_rate)))?)
-            }
-            None => None,
-        };
-        clock.lap("ranking");
+        let QueryFront {
+            stride,
+            coords,
+            string,
+            ranking,
+        } = self.query_front(query, &mut clock)?;
 
         // The sets to score: every set, or those holding the clips that
         // share most motion words with the query and those whose medoids'
@@ -952,6 +949,38 @@ impl Index {
             sets,
             clips,
             seconds: clock.laps,
+        })
+    }
+
+    /// What every query computes first: its embedded frames, motion string
+    /// and ranking sequence (laps "features" to "ranking" on `clock`).
+    fn query_front(&self, query: &Clip, clock: &mut StageClock) -> Result<QueryFront, IndexError> {
+        let full_rate = self.layout_features(query)?;
+        let stride = pose_stride(&self.settings, query.frame_time);
+        let features = every_nth(&full_rate, stride);
+        clock.lap("features");
+        let coords = self.embedding.embed(&features)?;
+        clock.lap("embedding");
+        let labels: Vec<usize> = coords
+            .iter()
+            .map(|r| cluster::nearest_centre(&self.centres, r))
+            .collect();
+        let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
+        clock.lap("string");
+        // The query's ranking sequence: the re-ranking features, or none
+        // (the pose embedding) without re-ranking.
+        let ranking = match &self.rerank {
+            Some(r) => {
+                Some(r.embed_query(query, Some((&self.features, &self.layout, &full_rate)))?)
+            }
+            None => None,
+        };
+        clock.lap("ranking");
+        Ok(QueryFront {
+            stride,
+            coords,
+            string,
+            ranking,
         })
     }
 

@@ -1,0 +1,327 @@
+//! Segment search: the ranges of stored clips that look like a query, for
+//! long takes that hold many actions.
+//!
+//! The same pipeline as a clip search, read at another grain:
+//! - **Candidates**: the clips sharing most motion words with the query
+//!   (`core::words`) and, in a large collection, those nearest by summary,
+//!   as for a clip search; a collection of no more clips than the candidate
+//!   lists hold offers every clip.
+//! - **Where to look in a clip**: a clip at most `WHOLE_CLIP` times the
+//!   query's length is aligned whole. In a longer one only the stretches
+//!   around the query's motion words (2-grams of its motion string, where
+//!   the clip's string has them) are aligned, each widened by twice the
+//!   query's length on both sides: a take of minutes costs what its few
+//!   matching moments cost, not what all its frames would.
+//! - **Boundaries and rank**: subsequence DTW (`core::segments`) of the
+//!   query's ranking sequence (the re-ranking features, or the pose
+//!   embedding without re-ranking) against each stretch places each hit
+//!   and gives its `distance`; hits are ranked by it. A hit that covers
+//!   most of its clip (`WHOLE_SHARE`) is the whole clip.
+//! - **Score**: the HMM of the motion set that best explains the query
+//!   (among the candidate clips' sets) scores each hit's range: its
+//!   log-likelihood per observation says how well the range fits the
+//!   query's motion model, on the same scale as a clip search's set scores.
+
+use std::collections::HashSet;
+
+use super::{Index, IndexError, StageClock, every_nth, frame_stride, hmm_stride, pose_stride};
+use crate::core::bvh::Clip;
+use crate::core::segments::{self, SegmentMatch, overlap_too_much};
+
+/// A clip no longer than this many query lengths is aligned whole.
+const WHOLE_CLIP: usize = 4;
+/// Stretches around a shared motion word reach this many query lengths
+/// each way.
+const REACH: usize = 2;
+/// A hit covering at least this share of its clip is the whole clip.
+const WHOLE_SHARE: f64 = 0.8;
+
+/// A range (in ranking-sequence rows) of one indexed clip to leave out of
+/// an answer: the query's own range when it comes from a stored clip.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Exclude {
+    pub clip: usize,
+    pub start: usize,
+    pub end: usize,
+}
+
+/// One hit: rows `start..end` of clip `clip`'s ranking sequence, which has
+/// `rows` rows in all.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentHit {
+    pub clip: usize,
+    pub start: usize,
+    pub end: usize,
+    pub rows: usize,
+    /// Mean subsequence-DTW cost of the alignment.
+    pub distance: f64,
+    /// Log-likelihood per observation of the range under the HMM of
+    /// `SegmentAnswer::set`.
+    pub score: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct SegmentAnswer {
+    pub frames: usize,
+    pub string: Vec<u32>,
+    /// The motion set whose HMM best explains the query.
+    pub set: usize,
+    /// Its score of the query (log-likelihood per observation).
+    pub set_score: f64,
+    /// Clips aligned (`None`: every clip was a candidate).
+    pub candidates: Option<usize>,
+    /// Best first; in one clip no two overlap by more than half of the
+    /// shorter one.
+    pub hits: Vec<SegmentHit>,
+    pub seconds: Vec<(&'static str, f64)>,
+}
+
+impl Index {
+    /// Frames per row of the sequences segment search aligns, for a clip
+    /// of `frame_time` seconds per frame: rows `a..b` are frames
+    /// `a * stride..b * stride`.
+    pub fn sequence_stride(&self, frame_time: f64) -> usize {
+        match &self.rerank {
+            Some(r) => frame_stride(frame_time, Some(r.hz)),
+            None => pose_stride(&self.settings, frame_time),
+        }
+    }
+
+    /// Rows of clip `clip`'s ranking sequence.
+    pub fn sequence_rows(&self, clip: usize) -> usize {
+        let starts = self.sequence_starts();
+        starts[clip + 1] - starts[clip]
+    }
+
+    fn sequence_starts(&self) -> &[usize] {
+        match &self.rerank {
+            Some(r) => &r.starts,
+            None => &self.clip_start,
+        }
+    }
+
+    /// The `limit` ranges of indexed clips most like `query`, best first.
+    pub fn segments(
+        &self,
+        query: &Clip,
+        exclude: Option<Exclude>,
+        limit: usize,
+    ) -> Result<SegmentAnswer, IndexError> {
+        let mut clock = StageClock::new();
+        let front = self.query_front(query, &mut clock)?;
+        let (sequence, cols) = match (&self.rerank, &front.ranking) {
+            (Some(r), Some(q)) => (q, r.coords.cols()),
+            _ => (&front.coords, self.coords.cols()),
+        };
+        let all = match &self.rerank {
+            Some(r) => &r.coords,
+            None => &self.coords,
+        };
+        let starts = self.sequence_starts();
+        let n = sequence.rows();
+        if n == 0 {
+            return Err(IndexError::Query("the query has no frames".into()));
+        }
+
+        // Candidate clips, as a clip search picks them.
+        let c = &self.settings.candidates;
+        let skip = exclude.map(|e| e.clip);
+        let (clips, kept): (Vec<usize>, Option<usize>) = match &self.lookup.summaries {
+            None => ((0..self.clips()).collect(), None),
+            Some(summaries) => {
+                let mut clips = self.word_candidates(front.string.symbols(), c.clips, None)?;
+                let (near, _) = summaries.nearest(sequence, c.nearest, 0, None)?;
+                clips.extend(near);
+                clips.sort_unstable();
+                clips.dedup();
+                let k = clips.len();
+                (clips, Some(k))
+            }
+        };
+        clock.lap("candidates");
+
+        // The query's motion set: the best HMM among the candidates' sets.
+        let hmm_view = every_nth(
+            &front.coords,
+            hmm_stride(&self.settings, query.frame_time, front.stride),
+        );
+        let mut sets: Vec<usize> = clips
+            .iter()
+            .flat_map(|&c| self.lookup.sets_of(c).iter().map(|&s| s as usize))
+            .collect();
+        sets.sort_unstable();
+        sets.dedup();
+        if sets.is_empty() {
+            sets = (0..self.sets.len()).collect();
+        }
+        let mut best: Option<(usize, f64)> = None;
+        for &s in &sets {
+            let score = self.hmms[s]
+                .score(&hmm_view)
+                .map_err(|e| IndexError::Query(e.to_string()))?;
+            if best.is_none_or(|(_, b)| score > b) {
+                best = Some((s, score));
+            }
+        }
+        let (set, set_score) =
+            best.ok_or_else(|| IndexError::Query("the index has no motion sets".into()))?;
+        clock.lap("hmms");
+
+        // Align the query with each candidate's stretches.
+        let words = query_words(front.string.symbols());
+        let mut hits: Vec<SegmentHit> = Vec::new();
+        for &clip in &clips {
+            let (a, b) = (starts[clip], starts[clip + 1]);
+            let rows = b - a;
+            let target = &all.as_slice()[a * cols..b * cols];
+            let stretches = if rows <= WHOLE_CLIP * n {
+                vec![(0, rows)]
+            } else {
+                self.stretches(clip, &words, n, rows)
+            };
+            let mut found: Vec<SegmentMatch> = Vec::new();
+            for (s, e) in stretches {
+                let part = &target[s * cols..e * cols];
+                for m in segments::best_matches(sequence, part, cols, limit) {
+                    found.push(SegmentMatch {
+                        start: m.start + s,
+                        end: m.end + s,
+                        distance: m.distance,
+                    });
+                }
+            }
+            if found.is_empty() && rows * 2 < n && rows > 0 {
+                // A clip under half the query's length has no alignment of
+                // the allowed slopes: it can still be a (poor) whole hit.
+                found.push(SegmentMatch {
+                    start: 0,
+                    end: rows,
+                    distance: crate::core::seqdist::plain_dtw(sequence, &all.slice_rows(a, b), 1.0),
+                });
+            }
+            found.sort_by(|x, y| {
+                x.distance
+                    .total_cmp(&y.distance)
+                    .then(x.start.cmp(&y.start))
+            });
+            let mut taken: Vec<SegmentMatch> = Vec::new();
+            for mut m in found {
+                if (m.end - m.start) as f64 >= WHOLE_SHARE * rows as f64 {
+                    (m.start, m.end) = (0, rows);
+                }
+                if skip == Some(clip)
+                    && exclude.is_some_and(|e| overlap_too_much((m.start, m.end), (e.start, e.end)))
+                {
+                    continue;
+                }
+                if taken.iter().any(|t| t.overlaps(&m)) {
+                    continue;
+                }
+                taken.push(m);
+                if taken.len() == limit {
+                    break;
+                }
+            }
+            hits.extend(taken.into_iter().map(|m| SegmentHit {
+                clip,
+                start: m.start,
+                end: m.end,
+                rows,
+                distance: m.distance,
+                score: f64::NAN,
+            }));
+        }
+        hits.sort_by(|x, y| {
+            x.distance
+                .total_cmp(&y.distance)
+                .then(self.priority[x.clip].cmp(&self.priority[y.clip]))
+                .then(x.start.cmp(&y.start))
+        });
+        hits.truncate(limit);
+        clock.lap("alignment");
+
+        // Each hit's range under the query's motion set.
+        let hs = hmm_stride(&self.settings, query.frame_time, front.stride);
+        for h in &mut hits {
+            let (pa, pb) = (self.clip_start[h.clip], self.clip_start[h.clip + 1]);
+            let pose_rows = pb - pa;
+            let rows = h.rows.max(1);
+            let from = (pa + h.start * pose_rows / rows).min(pb - 1);
+            let to = (pa + (h.end * pose_rows).div_ceil(rows)).clamp(from + 1, pb);
+            let range = self.coords.slice_rows(from, to);
+            h.score = self.hmms[set]
+                .score(&every_nth(&range, hs))
+                .map_err(|e| IndexError::Query(e.to_string()))?;
+        }
+        clock.lap("scores");
+        Ok(SegmentAnswer {
+            frames: query.frames,
+            string: front.string.symbols().to_vec(),
+            set,
+            set_score,
+            candidates: kept,
+            hits,
+            seconds: clock.laps,
+        })
+    }
+
+    /// The stretches (rows of clip `clip`'s ranking sequence, merged,
+    /// ascending) around the places its motion string has one of `words`.
+    fn stretches(
+        &self,
+        clip: usize,
+        words: &HashSet<(u32, Option<u32>)>,
+        n: usize,
+        rows: usize,
+    ) -> Vec<(usize, usize)> {
+        let string = &self.strings[clip];
+        let symbols = string.symbols();
+        let pose_rows: usize = string.frames().iter().map(|&f| f as usize).sum();
+        let single = words.iter().any(|w| w.1.is_none());
+        let mut at = 0usize;
+        let mut out: Vec<(usize, usize)> = Vec::new();
+        for (k, &f) in string.frames().iter().enumerate() {
+            let word = if single {
+                Some((symbols[k], None))
+            } else {
+                symbols.get(k + 1).map(|&next| (symbols[k], Some(next)))
+            };
+            if word.is_some_and(|w| words.contains(&w)) {
+                // Where the word starts, in sequence rows.
+                let centre = at * rows / pose_rows.max(1);
+                let s = centre.saturating_sub(REACH * n);
+                let e = (centre + (REACH + 1) * n).min(rows);
+                match out.last_mut() {
+                    Some(last) if s <= last.1 => last.1 = last.1.max(e),
+                    _ => out.push((s, e)),
+                }
+            }
+            at += f as usize;
+        }
+        out
+    }
+}
+
+/// The query's motion words for finding stretches: its 2-grams, or its one
+/// symbol when it has no other.
+fn query_words(symbols: &[u32]) -> HashSet<(u32, Option<u32>)> {
+    if symbols.len() < 2 {
+        symbols.iter().map(|&s| (s, None)).collect()
+    } else {
+        symbols.windows(2).map(|w| (w[0], Some(w[1]))).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn query_words_are_two_grams_or_the_single_symbol() {
+        let w = query_words(&[3, 1, 3]);
+        assert_eq!(w.len(), 2);
+        assert!(w.contains(&(3, Some(1))) && w.contains(&(1, Some(3))));
+        let one = query_words(&[7]);
+        assert_eq!(one.into_iter().collect::<Vec<_>>(), vec![(7, None)]);
+    }
+}

@@ -1,0 +1,319 @@
+//! Where in a long sequence a short one recurs: subsequence DTW and the
+//! choice of non-overlapping matches, for segment search in long takes.
+//!
+//! Owns the alignment of a query sequence (`n` rows) against any stretch
+//! of a target sequence (`m` rows), both in the same feature space, and
+//! the ranking of the stretches. Must not: know clips, indexes or frames
+//! (the caller maps rows to frames), or perform IO.
+//!
+//! **Alignment.** Open-begin, open-end DTW with the symmetric step pattern
+//! of slope constraint 1 (Sakoe and Chiba's "P = 1"): every step moves one
+//! row of the query and one of the target, or one of one and two of the
+//! other,
+//!
+//! ```text
+//! D(i, j) = min( D(i-1, j-1) + 2 c(i, j),
+//!                D(i-1, j-2) + 2 c(i, j-1) + c(i, j),
+//!                D(i-2, j-1) + 2 c(i-1, j) + c(i, j) )
+//! ```
+//!
+//! with `c` the squared Euclidean distance of two rows and a virtual row
+//! `D(-1, j) = 0` before the query, so a match may start at any target row.
+//! A path's weights add up to exactly `n + L` for a match of `L` target
+//! rows, so `D / (n + L)` is a weighted mean of `c` whatever the stretch's
+//! length: matches of different lengths compare. The slope bound keeps a
+//! match between half and twice the query's length; without it a whole
+//! query could collapse onto one target row at the same mean cost.
+//!
+//! **Choice.** Every end row gives its best match; matches are taken best
+//! first, skipping one that overlaps an already taken match by more than
+//! half of the shorter of the two.
+
+use crate::core::matrix::{Rows, sq_dist};
+
+/// One stretch of the target: rows `start..end` and its mean alignment cost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SegmentMatch {
+    pub start: usize,
+    pub end: usize,
+    pub distance: f64,
+}
+
+impl SegmentMatch {
+    /// Whether two stretches overlap by more than half of the shorter one.
+    pub fn overlaps(&self, other: &SegmentMatch) -> bool {
+        overlap_too_much((self.start, self.end), (other.start, other.end))
+    }
+}
+
+/// Whether `a` and `b` (half-open ranges) overlap by more than half of the
+/// shorter one.
+pub fn overlap_too_much(a: (usize, usize), b: (usize, usize)) -> bool {
+    let common = a.1.min(b.1).saturating_sub(a.0.max(b.0));
+    let shorter = (a.1 - a.0).min(b.1 - b.0);
+    2 * common > shorter
+}
+
+/// For every target row `j`, the best match of the query ending there:
+/// `Some((start, cost))` with `cost = D(n-1, j) / (n + j - start + 1)`, or
+/// `None` where no path of the allowed slopes ends (the target before `j`
+/// is shorter than half the query). `target` is `(m, cols)` row-major.
+pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize, f64)>> {
+    let n = query.rows();
+    let m = if cols == 0 { 0 } else { target.len() / cols };
+    if n == 0 || m == 0 || query.cols() != cols {
+        return vec![None; m];
+    }
+    let inf = f64::INFINITY;
+    // Rows i-2, i-1, i of D and of the match starts; the cost rows i-1, i.
+    // Row -1 is the virtual start row: D = 0, a match through (-1, j)
+    // starts at j + 1.
+    let mut d2 = vec![inf; m];
+    let mut d1 = vec![0.0; m];
+    let mut s2 = vec![0usize; m];
+    let mut s1: Vec<usize> = (1..=m).collect();
+    let mut c1 = vec![0.0; m];
+    let mut first = true;
+    let mut d0 = vec![inf; m];
+    let mut s0 = vec![0usize; m];
+    let mut c0 = vec![0.0; m];
+    for i in 0..n {
+        let q = query.row(i);
+        for (j, c) in c0.iter_mut().enumerate() {
+            *c = sq_dist(q, &target[j * cols..(j + 1) * cols]);
+        }
+        for j in 0..m {
+            let c = c0[j];
+            let mut best = inf;
+            let mut start = 0;
+            // From (-1, j - 1) or (i - 1, j - 1): the diagonal step.
+            let (prev, prev_start) = if j >= 1 {
+                (d1[j - 1], s1[j - 1])
+            } else if first {
+                // (-1, -1): a match starting at row 0.
+                (0.0, 0)
+            } else {
+                (inf, 0)
+            };
+            if prev + 2.0 * c < best {
+                best = prev + 2.0 * c;
+                start = prev_start;
+            }
+            if j >= 2 {
+                let v = d1[j - 2] + 2.0 * c0[j - 1] + c;
+                if v < best {
+                    best = v;
+                    start = s1[j - 2];
+                }
+            } else if j == 1 && first {
+                // From (-1, -1) through (0, 0): starts at row 0.
+                let v = 2.0 * c0[0] + c;
+                if v < best {
+                    best = v;
+                    start = 0;
+                }
+            }
+            if !first {
+                // From (i - 2, j - 1) through (i - 1, j); row i - 2 is the
+                // virtual row when i == 1.
+                let (prev, prev_start) = if j >= 1 {
+                    (d2[j - 1], s2[j - 1])
+                } else if i == 1 {
+                    (0.0, 0)
+                } else {
+                    (inf, 0)
+                };
+                let v = prev + 2.0 * c1[j] + c;
+                if v < best {
+                    best = v;
+                    start = prev_start;
+                }
+            }
+            d0[j] = best;
+            s0[j] = start;
+        }
+        std::mem::swap(&mut d2, &mut d1);
+        std::mem::swap(&mut s2, &mut s1);
+        std::mem::swap(&mut d1, &mut d0);
+        std::mem::swap(&mut s1, &mut s0);
+        std::mem::swap(&mut c1, &mut c0);
+        first = false;
+    }
+    (0..m)
+        .map(|j| {
+            let (d, s) = (d1[j], s1[j]);
+            d.is_finite().then(|| (s, d / (n + j + 1 - s) as f64))
+        })
+        .collect()
+}
+
+/// Up to `k` matches of `query` in `target`, best first, no two
+/// overlapping by more than half of the shorter one. Ties go to the
+/// earlier stretch.
+pub fn best_matches(query: &Rows, target: &[f64], cols: usize, k: usize) -> Vec<SegmentMatch> {
+    let mut ends: Vec<SegmentMatch> = end_costs(query, target, cols)
+        .into_iter()
+        .enumerate()
+        .filter_map(|(j, e)| {
+            e.map(|(start, distance)| SegmentMatch {
+                start,
+                end: j + 1,
+                distance,
+            })
+        })
+        .collect();
+    ends.sort_by(|a, b| {
+        a.distance
+            .total_cmp(&b.distance)
+            .then(a.start.cmp(&b.start))
+    });
+    let mut taken: Vec<SegmentMatch> = Vec::new();
+    for e in ends {
+        if taken.len() == k {
+            break;
+        }
+        if !taken.iter().any(|t| t.overlaps(&e)) {
+            taken.push(e);
+        }
+    }
+    taken
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rows(v: &[f64]) -> Rows {
+        Rows::new(v.to_vec(), 1).unwrap()
+    }
+
+    /// Every monotone path of the P = 1 pattern from any (0, s) to
+    /// (n - 1, j), by exhaustive recursion: the reference for `end_costs`.
+    fn brute(q: &[f64], t: &[f64], j: usize) -> Option<(usize, f64)> {
+        let n = q.len();
+        let c = |i: usize, j: usize| (q[i] - t[j]) * (q[i] - t[j]);
+        // best(i, j) = min over paths from the virtual row ending at (i, j),
+        // as (raw cost, start).
+        fn best(
+            i: isize,
+            j: isize,
+            c: &dyn Fn(usize, usize) -> f64,
+            out: &mut Vec<(f64, usize)>,
+            acc: f64,
+        ) {
+            if i == -1 {
+                out.push((acc, (j + 1) as usize));
+                return;
+            }
+            if j < 0 {
+                return;
+            }
+            let (iu, ju) = (i as usize, j as usize);
+            best(i - 1, j - 1, c, out, acc + 2.0 * c(iu, ju));
+            if j >= 1 {
+                best(i - 1, j - 2, c, out, acc + 2.0 * c(iu, ju - 1) + c(iu, ju));
+            }
+            if i >= 1 {
+                best(i - 2, j - 1, c, out, acc + 2.0 * c(iu - 1, ju) + c(iu, ju));
+            }
+        }
+        let mut all = Vec::new();
+        best(n as isize - 1, j as isize, &c, &mut all, 0.0);
+        // A path from the virtual row must enter it at a real column.
+        all.retain(|&(_, s)| s <= j);
+        all.into_iter()
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
+            .map(|(cost, s)| (s, cost / (n + j + 1 - s) as f64))
+    }
+
+    #[test]
+    fn end_costs_equal_an_exhaustive_search_of_paths() {
+        let q = [0.0, 1.0, 3.0, 2.0];
+        let t = [5.0, 0.0, 0.5, 1.0, 3.5, 2.0, 2.0, 0.0, 1.0, 3.0];
+        let got = end_costs(&rows(&q), &t, 1);
+        for (j, g) in got.iter().enumerate() {
+            let want = brute(&q, &t, j);
+            match (g, want) {
+                (None, None) => {}
+                (Some((gs, gc)), Some((ws, wc))) => {
+                    assert!((gc - wc).abs() < 1e-12, "end {j}: {gc} vs {wc}");
+                    assert_eq!(*gs, ws, "end {j}");
+                }
+                other => panic!("end {j}: {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn a_planted_copy_is_found_at_cost_zero_and_exact_bounds() {
+        let q = [1.0, 2.0, 4.0, 7.0, 4.0];
+        let mut t = vec![9.0; 6];
+        t.extend(q);
+        t.extend([9.0; 5]);
+        let m = best_matches(&rows(&q), &t, 1, 1);
+        assert_eq!(
+            m,
+            vec![SegmentMatch {
+                start: 6,
+                end: 11,
+                distance: 0.0
+            }]
+        );
+    }
+
+    #[test]
+    fn a_copy_played_at_half_speed_is_still_found() {
+        let q = [0.0, 2.0, 4.0, 6.0, 8.0];
+        // The same ramp, twice as many rows.
+        let slow: Vec<f64> = (0..9).map(f64::from).collect();
+        let mut t = vec![20.0; 4];
+        t.extend(&slow);
+        t.extend([20.0; 4]);
+        let m = best_matches(&rows(&q), &t, 1, 1)[0];
+        assert_eq!((m.start, m.end), (4, 13));
+        // The in-between rows are 1 off the query's; the exhaustive search
+        // agrees on the cost.
+        let want = brute(&q, &t, m.end - 1).unwrap();
+        assert_eq!((want.0, m.distance), (m.start, want.1));
+        assert!(m.distance < 0.5, "{m:?}");
+    }
+
+    #[test]
+    fn two_occurrences_give_two_hits_that_do_not_overlap() {
+        let q = [0.0, 3.0, 6.0, 3.0];
+        let mut t = vec![10.0; 3];
+        t.extend(q);
+        t.extend([10.0; 6]);
+        t.extend(q.iter().map(|v| v + 0.1));
+        t.extend([10.0; 2]);
+        let m = best_matches(&rows(&q), &t, 1, 5);
+        assert_eq!((m[0].start, m[0].end), (3, 7));
+        assert_eq!((m[1].start, m[1].end), (13, 17));
+        for (a, b) in m.iter().zip(m.iter().skip(1)) {
+            assert!(a.distance <= b.distance);
+        }
+        for (i, a) in m.iter().enumerate() {
+            for b in &m[i + 1..] {
+                assert!(!a.overlaps(b), "{a:?} {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn no_match_is_shorter_than_half_the_query() {
+        let q = [0.0, 1.0, 2.0, 3.0, 4.0, 5.0];
+        let t = [0.0, 5.0];
+        assert!(best_matches(&rows(&q), &t, 1, 3).is_empty());
+        let t = [0.0, 3.0, 5.0];
+        let m = best_matches(&rows(&q), &t, 1, 3);
+        assert!(m.iter().all(|m| 2 * (m.end - m.start) >= q.len()));
+    }
+
+    #[test]
+    fn overlap_is_more_than_half_of_the_shorter() {
+        assert!(!overlap_too_much((0, 10), (5, 15)));
+        assert!(overlap_too_much((0, 10), (4, 15)));
+        assert!(overlap_too_much((0, 100), (10, 12)));
+        assert!(!overlap_too_much((0, 4), (4, 8)));
+    }
+}

@@ -333,6 +333,26 @@ paths:
         "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
         "409": {$ref: "#/components/responses/NotReady"}
+  /collections/{collection}/clips/{id}/segments/similar:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+      - $ref: "#/components/parameters/ClipId"
+      - {name: start, in: query, schema: {type: integer, minimum: 0, default: 0}, description: First frame of the query range}
+      - {name: end, in: query, schema: {type: integer, minimum: 1}, description: "Frame after the query range's last (end exclusive; default: the clip's frame count)"}
+      - $ref: "#/components/parameters/SegmentLimit"
+    get:
+      summary: Ranges of stored clips similar to a range of a stored clip (ranges overlapping the query's own by more than half are left out)
+      operationId: similarSegments
+      responses:
+        "200":
+          description: Ranked ranges of stored clips
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/SegmentAnswer"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "404": {$ref: "#/components/responses/NotFound"}
+        "409": {$ref: "#/components/responses/NotReady"}
   /collections/{collection}/search:
     parameters:
       - $ref: "#/components/parameters/Collection"
@@ -361,6 +381,38 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/SearchAnswer"}
+        "400": {$ref: "#/components/responses/BadRequest"}
+        "401": {$ref: "#/components/responses/Unauthorized"}
+        "404": {$ref: "#/components/responses/NotFound"}
+        "408": {$ref: "#/components/responses/Timeout"}
+        "409": {$ref: "#/components/responses/NotReady"}
+        "413": {$ref: "#/components/responses/TooLarge"}
+        "415": {$ref: "#/components/responses/UnsupportedMediaType"}
+        "422": {$ref: "#/components/responses/SkeletonMismatch"}
+  /collections/{collection}/search/segments:
+    parameters:
+      - $ref: "#/components/parameters/Collection"
+      - $ref: "#/components/parameters/SegmentLimit"
+    post:
+      summary: Ranges of stored clips (long takes included) similar to an uploaded clip (not stored)
+      operationId: searchSegments
+      requestBody:
+        required: true
+        description: A BVH file (the query), as for `search`.
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          multipart/form-data:
+            schema:
+              type: object
+              properties:
+                file: {type: string, format: binary}
+      responses:
+        "200":
+          description: Ranked ranges of stored clips
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/SegmentAnswer"}
         "400": {$ref: "#/components/responses/BadRequest"}
         "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
@@ -442,6 +494,7 @@ components:
       description: The write key (`MOTIONDB_API_KEY`) or, for reads, the read key (`MOTIONDB_READ_KEY`)
   parameters:
     Limit: {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Motion sets to answer}
+    SegmentLimit: {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Ranges to answer}
     Offset: {name: offset, in: query, schema: {type: integer, minimum: 0, maximum: 18446744073709551615, default: 0}, description: Sets to skip (at most 2^64 - 1)}
     Members: {name: members, in: query, schema: {type: integer, minimum: 1, maximum: 100, default: 10}, description: Clips shown per set}
     MinScore: {name: min_score, in: query, schema: {type: number}, description: Leave out sets scoring below this log-likelihood per frame}
@@ -630,6 +683,36 @@ components:
         velocity_weight: {type: number, exclusiveMinimum: true, minimum: 0}
         root_motion: {type: boolean}
         root_motion_weight: {type: number, exclusiveMinimum: true, minimum: 0}
+    SegmentAnswer:
+      type: object
+      required: [generation, query, segments]
+      properties:
+        generation: {type: integer}
+        query:
+          type: object
+          properties:
+            frames: {type: integer}
+            string: {type: array, items: {type: integer}, description: The query's motion string (pose cluster per run)}
+            set: {type: integer, description: The motion set whose HMM best explains the query (among the candidate clips' sets)}
+            set_score: {type: number, description: That HMM's log-likelihood per observation of the query}
+            id: {type: string, description: "With `segments/similar`: the stored clip the query range is from"}
+            start: {type: integer}
+            end: {type: integer}
+        segments:
+          type: array
+          description: "Best first (lowest `distance`); in one clip no two overlap by more than half of the shorter; a range that covers most of a short clip is the whole clip"
+          items:
+            type: object
+            required: [id, name, start, end, start_s, end_s, score, distance]
+            properties:
+              id: {type: string}
+              name: {type: string}
+              start: {type: integer, description: First frame of the range in the stored clip}
+              end: {type: integer, description: Frame after the range's last (end exclusive)}
+              start_s: {type: number, description: "`start` in seconds"}
+              end_s: {type: number, description: "`end` in seconds"}
+              score: {type: number, description: "Log-likelihood per observation of the range under the HMM of `query.set`"}
+              distance: {type: number, description: "Mean subsequence-DTW cost of the query against the range, in the re-ranking features (lower is closer)"}
     SearchAnswer:
       type: object
       required: [generation, query, sets, clips]

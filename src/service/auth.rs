@@ -6,8 +6,9 @@
 //!
 //! - **open**: `GET /healthz` (probes carry no secrets), the web page `/`
 //!   and its files under `/assets/` (the page asks for a key itself);
-//! - **read**: every other `GET`, and `POST /collections/{c}/search` and
-//!   `POST /positions` (they store nothing);
+//! - **read**: every other `GET`, and `POST /collections/{c}/search`,
+//!   `POST /collections/{c}/search/segments` and `POST /positions` (they
+//!   store nothing);
 //! - **write**: every other `PUT`, `POST` and `DELETE`.
 //!
 //! With a write key (`MOTIONDB_API_KEY`) writes need it; with a read key
@@ -37,7 +38,11 @@ pub enum Access {
 const OPEN_ROUTES: &[&str] = &["/healthz", "/"];
 const OPEN_PREFIX: &str = "/assets/";
 /// `POST` routes that only read (their body is a query clip, never stored).
-const READ_POSTS: &[&str] = &["/collections/{collection}/search", "/positions"];
+const READ_POSTS: &[&str] = &[
+    "/collections/{collection}/search",
+    "/collections/{collection}/search/segments",
+    "/positions",
+];
 
 /// The access a served `(method, route template)` pair needs.
 pub fn classify(method: &Method, route: &str) -> Access {
@@ -204,9 +209,13 @@ mod tests {
             let expected = match (method, path) {
                 ("GET", "/healthz" | "/") => Access::Open,
                 ("GET", p) if p.starts_with("/assets/") => Access::Open,
-                ("GET", _) | ("POST", "/collections/{collection}/search" | "/positions") => {
-                    Access::Read
-                }
+                ("GET", _)
+                | (
+                    "POST",
+                    "/collections/{collection}/search"
+                    | "/collections/{collection}/search/segments"
+                    | "/positions",
+                ) => Access::Read,
                 _ => Access::Write,
             };
             assert_eq!(classify(&m, path), expected, "{method} {path}");

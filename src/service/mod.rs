@@ -15,6 +15,7 @@ pub mod metrics;
 mod playback;
 mod routes;
 mod search;
+mod segments;
 pub mod telemetry;
 pub mod upload;
 mod web;
@@ -137,6 +138,11 @@ pub fn route_table() -> (RouteTable, RouteTable) {
         )
         .add(
             "GET",
+            "/collections/{collection}/clips/{id}/segments/similar",
+            segments::similar_segments,
+        )
+        .add(
+            "GET",
             "/collections/{collection}/index",
             search::index_status,
         )
@@ -157,6 +163,11 @@ pub fn route_table() -> (RouteTable, RouteTable) {
             routes::upload_clips,
         )
         .add("POST", "/collections/{collection}/search", search::search)
+        .add(
+            "POST",
+            "/collections/{collection}/search/segments",
+            segments::search_segments,
+        )
         .add("POST", "/positions", playback::body_positions);
     (small, large)
 }

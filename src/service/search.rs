@@ -70,7 +70,7 @@ impl SearchParams {
 }
 
 /// The served index, or 409 with the collection's state.
-fn served(state: &AppState, name: &CollectionName) -> AppResult<std::sync::Arc<Served>> {
+pub(super) fn served(state: &AppState, name: &CollectionName) -> AppResult<std::sync::Arc<Served>> {
     state.indexer.current(name.as_str()).ok_or_else(|| {
         let state_name = state.indexer.status(name.as_str()).state.as_str();
         AppError::new(
@@ -84,7 +84,7 @@ fn served(state: &AppState, name: &CollectionName) -> AppResult<std::sync::Arc<S
     })
 }
 
-fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
+pub(super) fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
     let Some(s) = &rec.skeleton else {
         return Ok(());
     };

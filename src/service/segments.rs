@@ -1,0 +1,237 @@
+//! Segment search: `POST .../search/segments` with a query clip and
+//! `GET .../clips/{id}/segments/similar?start&end` with a range of a
+//! stored one. The index answers in rows of its ranking sequences
+//! (`Index::segments`); this module turns rows into frames and seconds of
+//! each stored clip and leaves out clips deleted since the build.
+
+use axum::Json;
+use axum::extract::{Request, State};
+use axum::http::StatusCode;
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+
+use super::AppState;
+use super::error::{AppError, AppResult};
+use super::extract::{ClipId, ClipPath, CollectionName, Query};
+use super::indexer::Served;
+use super::search::{check_skeleton, served};
+use super::upload;
+use crate::core::bvh::Clip;
+use crate::core::index::Exclude;
+use crate::store::CollectionRecord;
+
+pub const MAX_SEGMENTS: usize = 100;
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SegmentParams {
+    limit: Option<usize>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RangeParams {
+    start: Option<usize>,
+    end: Option<usize>,
+    limit: Option<usize>,
+}
+
+fn checked_limit(limit: Option<usize>) -> AppResult<usize> {
+    let limit = limit.unwrap_or(10);
+    if limit == 0 || limit > MAX_SEGMENTS {
+        return Err(AppError::invalid_parameter(
+            "limit",
+            format!("limit must be between 1 and {MAX_SEGMENTS}"),
+        ));
+    }
+    Ok(limit)
+}
+
+#[derive(Serialize)]
+struct SegmentsAnswer<'a> {
+    generation: u64,
+    query: QueryView<'a>,
+    segments: Vec<SegmentView<'a>>,
+}
+
+#[derive(Serialize)]
+struct QueryView<'a> {
+    frames: usize,
+    string: &'a [u32],
+    /// The motion set whose HMM best explains the query, and its score.
+    set: usize,
+    set_score: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    id: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    start: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    end: Option<usize>,
+}
+
+#[derive(Serialize)]
+struct SegmentView<'a> {
+    id: String,
+    name: &'a str,
+    start: u64,
+    end: u64,
+    start_s: f64,
+    end_s: f64,
+    score: f64,
+    distance: f64,
+}
+
+/// The query's own range, to leave out of its answer.
+struct Source {
+    id: u64,
+    start: usize,
+    end: usize,
+}
+
+async fn answer(
+    state: &AppState,
+    rec: &CollectionRecord,
+    served: std::sync::Arc<Served>,
+    clip: Clip,
+    source: Option<Source>,
+    limit: usize,
+) -> AppResult<Response> {
+    let s = served.clone();
+    let from = source
+        .as_ref()
+        .map(|src| (src.id, src.start, src.end, clip.frame_time));
+    // Clips deleted since the build are dropped below: ask for a few more.
+    let unchanged = rec.revision == served.revision;
+    let asked = if unchanged { limit } else { limit * 2 };
+    let result = state
+        .queries
+        .run(move || {
+            let exclude = from.and_then(|(id, start, end, frame_time)| {
+                let clip = s.clip_ids.iter().position(|&c| c == id)?;
+                let stride = s.index.sequence_stride(frame_time);
+                Some(Exclude {
+                    clip,
+                    start: start / stride,
+                    end: end.div_ceil(stride),
+                })
+            });
+            s.index.segments(&clip, exclude, asked)
+        })
+        .await?
+        .map_err(|e| {
+            AppError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "query_failed",
+                e.to_string(),
+            )
+        })?;
+    let mut segments = Vec::with_capacity(limit);
+    for h in &result.hits {
+        if segments.len() == limit {
+            break;
+        }
+        let id = served.clip_ids[h.clip];
+        // Frames and frame time from the stored clip: the index keeps rows.
+        let Some(meta) = state.store.clip_meta(rec, id)? else {
+            continue;
+        };
+        let stride = served.index.sequence_stride(meta.frame_time) as u64;
+        let start = (h.start as u64 * stride).min(meta.frames);
+        let end = if h.end >= h.rows {
+            meta.frames
+        } else {
+            (h.end as u64 * stride).min(meta.frames)
+        };
+        segments.push(SegmentView {
+            id: ClipId::render(id),
+            name: &served.names[h.clip],
+            start,
+            end,
+            start_s: start as f64 * meta.frame_time,
+            end_s: end as f64 * meta.frame_time,
+            score: h.score,
+            distance: h.distance,
+        });
+    }
+    Ok(Json(SegmentsAnswer {
+        generation: served.generation,
+        query: QueryView {
+            frames: result.frames,
+            string: &result.string,
+            set: result.set,
+            set_score: result.set_score,
+            id: source.as_ref().map(|s| ClipId::render(s.id)),
+            start: source.as_ref().map(|s| s.start),
+            end: source.as_ref().map(|s| s.end),
+        },
+        segments,
+    })
+    .into_response())
+}
+
+pub async fn search_segments(
+    State(state): State<AppState>,
+    name: CollectionName,
+    Query(q): Query<SegmentParams>,
+    req: Request,
+) -> AppResult<Response> {
+    let limit = checked_limit(q.limit)?;
+    let rec = state.collection(&name)?;
+    let parsed = upload::read_one_clip(
+        req,
+        "a segment search",
+        state.config.max_body_bytes,
+        state.parse_limits.clone(),
+    )
+    .await?;
+    check_skeleton(&rec, &parsed.clip)?;
+    let served = served(&state, &name)?;
+    answer(&state, &rec, served, parsed.clip, None, limit).await
+}
+
+pub async fn similar_segments(
+    State(state): State<AppState>,
+    path: ClipPath,
+    Query(q): Query<RangeParams>,
+) -> AppResult<Response> {
+    let limit = checked_limit(q.limit)?;
+    let rec = state.collection(&path.collection)?;
+    let stored = state
+        .store
+        .clip(&rec, path.id.0)?
+        .ok_or_else(|| super::routes::clip_not_found(&path))?;
+    let frames = stored.clip.frames;
+    let start = q.start.unwrap_or(0);
+    let end = q.end.unwrap_or(frames);
+    if end > frames {
+        return Err(AppError::invalid_parameter(
+            "end",
+            format!("end must be at most the clip's {frames} frames, got {end}"),
+        ));
+    }
+    if start >= end {
+        return Err(AppError::invalid_parameter(
+            "start",
+            format!("start must be below end ({end}), got {start}"),
+        ));
+    }
+    let served = served(&state, &path.collection)?;
+    let clip = range_of(&stored.clip, start, end);
+    let source = Source {
+        id: path.id.0,
+        start,
+        end,
+    };
+    answer(&state, &rec, served, clip, Some(source), limit).await
+}
+
+/// Frames `start..end` of `clip` (checked by the caller) as a clip.
+fn range_of(clip: &Clip, start: usize, end: usize) -> Clip {
+    let c = clip.skeleton.channel_count;
+    Clip {
+        skeleton: clip.skeleton.clone(),
+        frame_time: clip.frame_time,
+        motion: clip.motion[start * c..end * c].to_vec(),
+        frames: end - start,
+    }
+}

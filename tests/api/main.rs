@@ -23,5 +23,6 @@ mod openapi;
 mod playback;
 mod restart;
 mod search;
+mod segments;
 mod telemetry;
 mod web;

@@ -339,9 +339,10 @@ paths:
       - $ref: "#/components/parameters/ClipId"
       - {name: start, in: query, schema: {type: integer, minimum: 0, default: 0}, description: First frame of the query range}
       - {name: end, in: query, schema: {type: integer, minimum: 1}, description: "Frame after the query range's last (end exclusive; default: the clip's frame count)"}
+      - {name: exclude_self, in: query, schema: {type: boolean, default: false}, description: "Leave out hits overlapping the query range by more than half (by default the range itself is the first hit)"}
       - $ref: "#/components/parameters/SegmentLimit"
     get:
-      summary: Ranges of stored clips similar to a range of a stored clip (ranges overlapping the query's own by more than half are left out)
+      summary: Ranges of stored clips similar to a range of a stored clip (the range itself first, unless `exclude_self`)
       operationId: similarSegments
       responses:
         "200":

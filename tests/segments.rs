@@ -179,4 +179,38 @@ fn hits_in_one_clip_overlap_by_at_most_half_and_a_range_query_leaves_its_own_ran
     for h in &b.hits {
         assert!(h.score.is_finite() && h.distance.is_finite());
     }
+
+    // A range inside the part asked by its place in the index (inside, so
+    // that its rows hold none of the jumps between the made-up take's
+    // clips): itself first, at no distance; with `exclude_self`, the
+    // source clip near the top.
+    let (a, b) = (at + 12, at + len - 12);
+    let own = f
+        .index
+        .segments_of(*take, (a, b), q.frame_time, false, 5)
+        .unwrap();
+    let first = &own.hits[0];
+    assert_eq!((first.clip, first.distance), (*take, 0.0));
+    let (s, e) = frames_of(&f.index, first, &take_clip);
+    let iou = e.min(b).saturating_sub(s.max(a)) as f64 / (e.max(b) - s.min(a)) as f64;
+    assert!(iou >= 0.8, "{s}..{e} against {a}..{b}");
+    let other = f
+        .index
+        .segments_of(*take, (a, b), q.frame_time, true, 5)
+        .unwrap();
+    // The take's rows at the part's edges carry the jump between two clips
+    // (a made-up take), so the source is near the top, not always first.
+    assert!(
+        other.hits[..3].iter().any(|h| h.clip == src),
+        "{:?}",
+        other.hits
+    );
+    for h in other.hits.iter().filter(|h| h.clip == *take) {
+        let (s, e) = frames_of(&f.index, h, &take_clip);
+        let common = e.min(at + len).saturating_sub(s.max(at));
+        assert!(
+            2 * common <= (e - s).min(len),
+            "the query's own range is out"
+        );
+    }
 }

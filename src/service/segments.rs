@@ -17,7 +17,6 @@ use super::indexer::Served;
 use super::search::{check_skeleton, served};
 use super::upload;
 use crate::core::bvh::Clip;
-use crate::core::index::Exclude;
 use crate::store::CollectionRecord;
 
 pub const MAX_SEGMENTS: usize = 100;
@@ -34,6 +33,9 @@ pub struct RangeParams {
     start: Option<usize>,
     end: Option<usize>,
     limit: Option<usize>,
+    /// Leave out hits overlapping the query's own range by more than half
+    /// (by default the range itself is the first hit, at distance 0).
+    exclude_self: Option<bool>,
 }
 
 fn checked_limit(limit: Option<usize>) -> AppResult<usize> {
@@ -81,7 +83,22 @@ struct SegmentView<'a> {
     distance: f64,
 }
 
-/// The query's own range, to leave out of its answer.
+/// What a segment search aligns.
+enum QueryOf {
+    /// An uploaded clip.
+    Clip(Clip),
+    /// A range of a clip the served index holds: read from its rows.
+    Indexed {
+        clip: usize,
+        range: (usize, usize),
+        frame_time: f64,
+        exclude_self: bool,
+    },
+    /// A range of a clip stored after the served index was built.
+    Range { clip: Clip, range: (usize, usize) },
+}
+
+/// Where a range query comes from.
 struct Source {
     id: u64,
     start: usize,
@@ -92,30 +109,32 @@ async fn answer(
     state: &AppState,
     rec: &CollectionRecord,
     served: std::sync::Arc<Served>,
-    clip: Clip,
+    query: QueryOf,
     source: Option<Source>,
     limit: usize,
 ) -> AppResult<Response> {
     let s = served.clone();
-    let from = source
-        .as_ref()
-        .map(|src| (src.id, src.start, src.end, clip.frame_time));
     // Clips deleted since the build are dropped below: ask for a few more.
     let unchanged = rec.revision == served.revision;
     let asked = if unchanged { limit } else { limit * 2 };
     let result = state
         .queries
-        .run(move || {
-            let exclude = from.and_then(|(id, start, end, frame_time)| {
-                let clip = s.clip_ids.iter().position(|&c| c == id)?;
-                let stride = s.index.sequence_stride(frame_time);
-                Some(Exclude {
-                    clip,
-                    start: start / stride,
-                    end: end.div_ceil(stride),
-                })
-            });
-            s.index.segments(&clip, exclude, asked)
+        .run(move || match query {
+            QueryOf::Clip(clip) => s.index.segments(&clip, None, asked),
+            QueryOf::Indexed {
+                clip,
+                range,
+                frame_time,
+                exclude_self,
+            } => s
+                .index
+                .segments_of(clip, range, frame_time, exclude_self, asked),
+            // A clip stored after the build: its frames are not in the
+            // index, so its own range is never a hit.
+            QueryOf::Range { clip, range } => {
+                s.index
+                    .segments(&range_of(&clip, range.0, range.1), None, asked)
+            }
         })
         .await?
         .map_err(|e| {
@@ -186,7 +205,15 @@ pub async fn search_segments(
     .await?;
     check_skeleton(&rec, &parsed.clip)?;
     let served = served(&state, &name)?;
-    answer(&state, &rec, served, parsed.clip, None, limit).await
+    answer(
+        &state,
+        &rec,
+        served,
+        QueryOf::Clip(parsed.clip),
+        None,
+        limit,
+    )
+    .await
 }
 
 pub async fn similar_segments(
@@ -196,11 +223,11 @@ pub async fn similar_segments(
 ) -> AppResult<Response> {
     let limit = checked_limit(q.limit)?;
     let rec = state.collection(&path.collection)?;
-    let stored = state
+    let meta = state
         .store
-        .clip(&rec, path.id.0)?
+        .clip_meta(&rec, path.id.0)?
         .ok_or_else(|| super::routes::clip_not_found(&path))?;
-    let frames = stored.clip.frames;
+    let frames = usize::try_from(meta.frames).unwrap_or(usize::MAX);
     let start = q.start.unwrap_or(0);
     let end = q.end.unwrap_or(frames);
     if end > frames {
@@ -216,13 +243,31 @@ pub async fn similar_segments(
         ));
     }
     let served = served(&state, &path.collection)?;
-    let clip = range_of(&stored.clip, start, end);
+    let exclude_self = q.exclude_self.unwrap_or(false);
+    let query = match served.clip_ids.iter().position(|&c| c == path.id.0) {
+        Some(clip) => QueryOf::Indexed {
+            clip,
+            range: (start, end),
+            frame_time: meta.frame_time,
+            exclude_self,
+        },
+        None => {
+            let stored = state
+                .store
+                .clip(&rec, path.id.0)?
+                .ok_or_else(|| super::routes::clip_not_found(&path))?;
+            QueryOf::Range {
+                clip: stored.clip,
+                range: (start, end),
+            }
+        }
+    };
     let source = Source {
         id: path.id.0,
         start,
         end,
     };
-    answer(&state, &rec, served, clip, Some(source), limit).await
+    answer(&state, &rec, served, query, Some(source), limit).await
 }
 
 /// Frames `start..end` of `clip` (checked by the caller) as a clip.

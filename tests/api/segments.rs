@@ -107,8 +107,8 @@ async fn a_clip_finds_its_moment_in_a_long_take_and_a_range_finds_the_clip() {
         assert!(h["end"].as_u64() > h["start"].as_u64());
     }
 
-    // The take's middle range as the query finds the stored part first and
-    // leaves its own range out.
+    // The take's middle range as the query: the range itself first, at no
+    // distance, then the stored part.
     let (status_code, b) = app
         .get_json(&format!(
             "/collections/long/clips/{take_id}/segments/similar?start={ts}&end={te}&limit=5"
@@ -116,6 +116,25 @@ async fn a_clip_finds_its_moment_in_a_long_take_and_a_range_finds_the_clip() {
         .await;
     assert_eq!(status_code, 200, "{b}");
     assert_eq!(b["query"]["id"], take_id.as_str());
+    let hits = b["segments"].as_array().unwrap();
+    assert_eq!(hits[0]["id"], take_id.as_str(), "{b}");
+    let (s0, e0) = (
+        hits[0]["start"].as_u64().unwrap(),
+        hits[0]["end"].as_u64().unwrap(),
+    );
+    let common = e0.min(te).saturating_sub(s0.max(ts));
+    let iou = common as f64 / (e0.max(te) - s0.min(ts)) as f64;
+    assert!(
+        iou >= 0.8,
+        "the range itself first: {s0}..{e0} against {ts}..{te}"
+    );
+    assert_eq!(hits[1]["id"], part_id.as_str(), "{b}");
+    // With exclude_self the range is left out and the stored part is first.
+    let (_, b) = app
+        .get_json(&format!(
+            "/collections/long/clips/{take_id}/segments/similar?start={ts}&end={te}&limit=5&exclude_self=true"
+        ))
+        .await;
     let hits = b["segments"].as_array().unwrap();
     assert_eq!(hits[0]["id"], part_id.as_str(), "{b}");
     for h in hits.iter().filter(|h| h["id"] == take_id.as_str()) {

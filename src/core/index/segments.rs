@@ -26,7 +26,10 @@ use std::collections::HashSet;
 
 use super::{Index, IndexError, StageClock, every_nth, frame_stride, hmm_stride, pose_stride};
 use crate::core::bvh::Clip;
+use crate::core::cluster;
+use crate::core::matrix::Rows;
 use crate::core::segments::{self, SegmentMatch, overlap_too_much};
+use crate::core::strings::MotionString;
 
 /// A clip no longer than this many query lengths is aligned whole.
 const WHOLE_CLIP: usize = 4;
@@ -35,6 +38,18 @@ const WHOLE_CLIP: usize = 4;
 const REACH: usize = 2;
 /// A hit covering at least this share of its clip is the whole clip.
 const WHOLE_SHARE: f64 = 0.8;
+
+/// What a segment search aligns and scores.
+struct SegmentQuery {
+    frames: usize,
+    /// The ranking sequence (re-ranking features, or the pose embedding).
+    sequence: Rows,
+    /// The embedded frames at the pose rate.
+    coords: Rows,
+    string: MotionString,
+    /// Pose rows per HMM observation.
+    hmm_stride: usize,
+}
 
 /// A range (in ranking-sequence rows) of one indexed clip to leave out of
 /// an answer: the query's own range when it comes from a stored clip.
@@ -109,10 +124,83 @@ impl Index {
     ) -> Result<SegmentAnswer, IndexError> {
         let mut clock = StageClock::new();
         let front = self.query_front(query, &mut clock)?;
-        let (sequence, cols) = match (&self.rerank, &front.ranking) {
-            (Some(r), Some(q)) => (q, r.coords.cols()),
-            _ => (&front.coords, self.coords.cols()),
+        let hs = hmm_stride(&self.settings, query.frame_time, front.stride);
+        let sequence = match front.ranking {
+            Some(r) => r,
+            None => front.coords.clone(),
         };
+        let q = SegmentQuery {
+            frames: query.frames,
+            sequence,
+            coords: front.coords,
+            string: front.string,
+            hmm_stride: hs,
+        };
+        self.segments_for(q, exclude, limit, clock)
+    }
+
+    /// The `limit` ranges most like frames `start..end` of indexed clip
+    /// `clip` (`frame_time` seconds per frame), read from the index's own
+    /// rows: the range itself is the first hit unless `exclude_self`.
+    pub fn segments_of(
+        &self,
+        clip: usize,
+        (start, end): (usize, usize),
+        frame_time: f64,
+        exclude_self: bool,
+        limit: usize,
+    ) -> Result<SegmentAnswer, IndexError> {
+        let clock = StageClock::new();
+        if clip >= self.clips() || start >= end {
+            return Err(IndexError::Query(format!(
+                "no range {start}..{end} of indexed clip {clip}"
+            )));
+        }
+        let rows_of = |starts: &[usize], stride: usize| {
+            let (a, b) = (starts[clip], starts[clip + 1]);
+            let s = (a + start / stride).min(b.saturating_sub(1));
+            let e = (a + end.div_ceil(stride)).clamp(s + 1, b);
+            (s, e)
+        };
+        let rs = self.sequence_stride(frame_time);
+        let (sa, sb) = rows_of(self.sequence_starts(), rs);
+        let all = match &self.rerank {
+            Some(r) => &r.coords,
+            None => &self.coords,
+        };
+        let ps = pose_stride(&self.settings, frame_time);
+        let (pa, pb) = rows_of(&self.clip_start, ps);
+        let coords = self.coords.slice_rows(pa, pb);
+        let labels: Vec<usize> = coords
+            .iter()
+            .map(|r| cluster::nearest_centre(&self.centres, r))
+            .collect();
+        let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
+        let base = self.sequence_starts()[clip];
+        let exclude = exclude_self.then_some(Exclude {
+            clip,
+            start: sa - base,
+            end: sb - base,
+        });
+        let q = SegmentQuery {
+            frames: end - start,
+            sequence: all.slice_rows(sa, sb),
+            coords,
+            string,
+            hmm_stride: hmm_stride(&self.settings, frame_time, ps),
+        };
+        self.segments_for(q, exclude, limit, clock)
+    }
+
+    fn segments_for(
+        &self,
+        front: SegmentQuery,
+        exclude: Option<Exclude>,
+        limit: usize,
+        mut clock: StageClock,
+    ) -> Result<SegmentAnswer, IndexError> {
+        let sequence = &front.sequence;
+        let cols = sequence.cols();
         let all = match &self.rerank {
             Some(r) => &r.coords,
             None => &self.coords,
@@ -141,10 +229,7 @@ impl Index {
         clock.lap("candidates");
 
         // The query's motion set: the best HMM among the candidates' sets.
-        let hmm_view = every_nth(
-            &front.coords,
-            hmm_stride(&self.settings, query.frame_time, front.stride),
-        );
+        let hmm_view = every_nth(&front.coords, front.hmm_stride);
         let mut sets: Vec<usize> = clips
             .iter()
             .flat_map(|&c| self.lookup.sets_of(c).iter().map(|&s| s as usize))
@@ -241,7 +326,7 @@ impl Index {
         clock.lap("alignment");
 
         // Each hit's range under the query's motion set.
-        let hs = hmm_stride(&self.settings, query.frame_time, front.stride);
+        let hs = front.hmm_stride;
         for h in &mut hits {
             let (pa, pb) = (self.clip_start[h.clip], self.clip_start[h.clip + 1]);
             let pose_rows = pb - pa;
@@ -255,7 +340,7 @@ impl Index {
         }
         clock.lap("scores");
         Ok(SegmentAnswer {
-            frames: query.frames,
+            frames: front.frames,
             string: front.string.symbols().to_vec(),
             set,
             set_score,

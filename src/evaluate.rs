@@ -15,6 +15,9 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::core::bvh::{Clip, ParseError, ParseLimits, parse};
+use crate::core::eval::segments::{
+    DEPTH, RangeHit, SegmentOutcome, SubsequenceDtw, SyntheticTakes,
+};
 use crate::core::eval::{
     Classifier, Dataset, Descriptor, DescriptorParams, Dtw, DtwParams, EvalError, EvalParams,
     LabelError, LabelRule, Labelled, Plan, RecognitionOutcome, Report, RetrievalOutcome, Retriever,
@@ -44,6 +47,12 @@ pub struct EvalOptions {
     /// Overrides of the default settings (as for `PUT /collections/{c}`)
     /// for the `default`, `pca`, `mds` and recognition methods.
     pub settings: Option<serde_json::Value>,
+    /// Evaluate segment search on synthetic long takes instead
+    /// (`run_segments`).
+    pub segments: bool,
+    /// With `segments`: the takes and `scale - 1` noisy copies of them (the
+    /// scaling bench's +-0.5 degrees), for query times in a large library.
+    pub scale: usize,
 }
 
 impl Default for EvalOptions {
@@ -59,6 +68,8 @@ impl Default for EvalOptions {
             seed: 0,
             json: None,
             settings: None,
+            segments: false,
+            scale: 1,
         }
     }
 }
@@ -289,6 +300,147 @@ pub fn run_with(
         let _ = writeln!(out, "wrote {}", path.display());
     }
     Ok(report)
+}
+
+/// The segment methods `eval --segments` runs.
+pub const SEGMENT_METHODS: [&str; 2] = ["default", "subsequence-dtw"];
+
+/// `eval --segments`: builds the synthetic takes of `opts.dir`'s clips
+/// (`core::eval::segments`), runs the default pipeline's segment search
+/// and the exhaustive subsequence-DTW baseline over them, prints a table to
+/// `out` and writes the figures as JSON to `opts.json`.
+pub fn run_segments(
+    opts: &EvalOptions,
+    out: &mut dyn Write,
+) -> Result<Vec<SegmentOutcome>, EvaluateError> {
+    let methods: Vec<&str> = if opts.methods.is_empty() {
+        SEGMENT_METHODS.to_vec()
+    } else {
+        for m in &opts.methods {
+            if !SEGMENT_METHODS.contains(&m.as_str()) {
+                return Err(EvaluateError::UnknownMethod {
+                    name: m.clone(),
+                    available: SEGMENT_METHODS.join(", "),
+                });
+            }
+        }
+        opts.methods.iter().map(String::as_str).collect()
+    };
+    let settings = match &opts.settings {
+        None => IndexSettings::default(),
+        Some(v) => {
+            IndexSettings::from_json(v).map_err(|e| EvaluateError::Settings(e.to_string()))?
+        }
+    };
+    let (clips, labels) = load(opts)?;
+    let mut takes = SyntheticTakes::new(&clips, &labels, opts.seed)
+        .map_err(|e| EvaluateError::Settings(e.to_string()))?;
+    takes.add_noisy_copies(opts.scale.saturating_sub(1), opts.seed);
+    let _ = writeln!(
+        out,
+        "{} takes of {} frames ({:.1} min) from {} clips, {} queries, seed {}",
+        takes.takes.len(),
+        takes.frames(),
+        takes.frames() as f64 * clips[0].frame_time / 60.0,
+        clips.len() - takes.queries.len(),
+        takes.queries.len(),
+        opts.seed
+    );
+    let mut outcomes = Vec::new();
+    for method in methods {
+        let started = Instant::now();
+        let mut ms = Vec::with_capacity(takes.queries.len());
+        let mut hits = Vec::with_capacity(takes.queries.len());
+        match method {
+            "default" => {
+                let checked = settings
+                    .check()
+                    .map_err(|e| EvaluateError::Settings(e.to_string()))?;
+                let refs: Vec<&Clip> = takes.takes.iter().collect();
+                let index = crate::core::index::build(&refs, &checked, &|_, _| {})
+                    .map_err(|e| EvaluateError::Settings(format!("index build: {e}")))?;
+                let _ = writeln!(
+                    out,
+                    "default: index of the takes built in {:.1} s",
+                    started.elapsed().as_secs_f64()
+                );
+                for &q in &takes.queries {
+                    let t = Instant::now();
+                    let a = index
+                        .segments(&clips[q], None, DEPTH)
+                        .map_err(|e| EvaluateError::Settings(format!("segment search: {e}")))?;
+                    ms.push(t.elapsed().as_secs_f64() * 1e3);
+                    hits.push(
+                        a.hits
+                            .iter()
+                            .map(|h| {
+                                let take = &takes.takes[h.clip];
+                                let stride = index.sequence_stride(take.frame_time);
+                                let end = if h.end >= h.rows {
+                                    take.frames
+                                } else {
+                                    (h.end * stride).min(take.frames)
+                                };
+                                RangeHit {
+                                    take: h.clip,
+                                    start: (h.start * stride).min(take.frames),
+                                    end,
+                                }
+                            })
+                            .collect(),
+                    );
+                }
+            }
+            _ => {
+                let dtw = SubsequenceDtw::new(&takes.takes, 15.0);
+                for &q in &takes.queries {
+                    let t = Instant::now();
+                    hits.push(dtw.search(&clips[q], DEPTH));
+                    ms.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+            }
+        }
+        let outcome = takes.score(method, &labels, &hits, &mut ms);
+        let _ = writeln!(out, "{method}: {:.1} s", started.elapsed().as_secs_f64());
+        outcomes.push(outcome);
+    }
+    let _ = out.write_all(segment_table(&outcomes).as_bytes());
+    if let Some(path) = &opts.json {
+        let text =
+            serde_json::to_string_pretty(&outcomes).map_err(|source| EvaluateError::Json {
+                path: path.clone(),
+                source,
+            })?;
+        std::fs::write(path, text + "\n").map_err(|source| EvaluateError::Io {
+            path: path.clone(),
+            source,
+        })?;
+        let _ = writeln!(out, "wrote {}", path.display());
+    }
+    Ok(outcomes)
+}
+
+/// One row per segment method.
+pub fn segment_table(rows: &[SegmentOutcome]) -> String {
+    let width = rows
+        .iter()
+        .map(|o| o.method.len())
+        .max()
+        .unwrap_or(6)
+        .max(6);
+    let mut s = format!("{:<width$}", "method");
+    for c in ["p1", "p10", "map", "top_iou", "query_ms"] {
+        let _ = write!(s, " {c:>9}");
+    }
+    s.push('\n');
+    for o in rows {
+        let _ = write!(
+            s,
+            "{:<width$} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.2}\n",
+            o.method, o.p_at_1, o.p_at_10, o.map, o.top_iou, o.median_query_ms
+        );
+    }
+    s
 }
 
 type Selected<'r> = (Vec<&'r dyn Retriever>, Vec<&'r dyn Classifier>);

@@ -64,6 +64,15 @@ struct EvalArgs {
     /// Overrides of the default index settings as JSON, e.g. '{"clusters": {"k": 60}}'.
     #[arg(long)]
     settings: Option<String>,
+    /// Evaluate segment search instead: seeded synthetic long takes of the
+    /// clips, one query per label x fine-label cell (methods: default,
+    /// subsequence-dtw).
+    #[arg(long)]
+    segments: bool,
+    /// With --segments: the takes and N - 1 noisy copies of them, for query
+    /// times in a larger library (24 on the Bandai sample is about 10 hours).
+    #[arg(long, default_value_t = 1)]
+    scale: usize,
 }
 
 fn init_tracing(format: LogFormat) {
@@ -99,7 +108,19 @@ fn main() -> std::process::ExitCode {
                 seed: a.seed,
                 json: a.json,
                 settings,
+                segments: a.segments,
+                scale: a.scale,
             };
+            if opts.segments {
+                let stdout = std::io::stdout();
+                return match motiondb::evaluate::run_segments(&opts, &mut stdout.lock()) {
+                    Ok(_) => std::process::ExitCode::SUCCESS,
+                    Err(e) => {
+                        eprintln!("motiondb eval: {e}");
+                        std::process::ExitCode::FAILURE
+                    }
+                };
+            }
             match motiondb::evaluate::run(&opts) {
                 Ok(_) => std::process::ExitCode::SUCCESS,
                 Err(e) => {

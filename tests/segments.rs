@@ -79,6 +79,7 @@ fn each_part_of_a_long_take_is_found_in_it_with_its_boundaries() {
     let mut found = 0;
     let mut errors = Vec::new();
     let mut queries = 0;
+    let mut min_iou = 1.0f64;
     for (take, parts) in &f.takes {
         for &(src, at) in parts {
             queries += 1;
@@ -93,15 +94,21 @@ fn each_part_of_a_long_take_is_found_in_it_with_its_boundaries() {
             assert_eq!((own.start, own.end), (0, own.rows), "whole clip");
             assert!(own.distance < 1e-9, "{}", own.distance);
             // And its copy inside the take, at the right place.
-            let Some(h) = a.hits.iter().find(|h| h.clip == *take) else {
-                continue;
-            };
+            let h = a
+                .hits
+                .iter()
+                .find(|h| h.clip == *take)
+                .expect("the take among the hits");
             let take_clip_len = f.index.sequence_rows(*take);
             assert_eq!(h.rows, take_clip_len);
             let stride = f.index.sequence_stride(q.frame_time);
             let (s, e) = (h.start * stride, h.end * stride);
             let err = s.abs_diff(at).max(e.abs_diff(at + q.frames));
             errors.push(err as f64 * q.frame_time);
+            let truth = (at, at + q.frames);
+            let iou = e.min(truth.1).saturating_sub(s.max(truth.0)) as f64
+                / (e.max(truth.1) - s.min(truth.0)) as f64;
+            min_iou = min_iou.min(iou);
             if err as f64 * q.frame_time <= 0.25 {
                 found += 1;
             }
@@ -110,9 +117,13 @@ fn each_part_of_a_long_take_is_found_in_it_with_its_boundaries() {
     errors.sort_by(f64::total_cmp);
     let median = errors[errors.len() / 2];
     println!(
-        "{found} of {queries} parts found in their take within 0.25 s; median boundary error {median:.3} s"
+        "{found} of {queries} parts found in their take within 0.25 s; median boundary error {median:.3} s; least IoU {min_iou:.3}"
     );
     assert!(found * 100 >= queries * 95, "{found} of {queries}");
+    assert!(
+        min_iou >= 0.8,
+        "every planted clip's range has IoU >= 0.8: {min_iou}"
+    );
     assert!(median <= 0.1, "median boundary error {median} s");
 }
 

@@ -6,24 +6,29 @@
 //! the ranking of the stretches. Must not: know clips, indexes or frames
 //! (the caller maps rows to frames), or perform IO.
 //!
-//! **Alignment.** Open-begin, open-end DTW with the symmetric step pattern
-//! of slope constraint 1 (Sakoe and Chiba's "P = 1"): every step moves one
-//! row of the query and one of the target, or one of one and two of the
-//! other,
+//! **Alignment.** Open-begin, open-end DTW with an asymmetric step pattern
+//! of slope constraint 1: every step moves one row of the query and one of
+//! the target, or one of one and two of the other,
 //!
 //! ```text
-//! D(i, j) = min( D(i-1, j-1) + 2 c(i, j),
-//!                D(i-1, j-2) + 2 c(i, j-1) + c(i, j),
-//!                D(i-2, j-1) + 2 c(i-1, j) + c(i, j) )
+//! D(i, j) = min( D(i-1, j-1) + c(i, j),
+//!                D(i-1, j-2) + c(i, j),
+//!                D(i-2, j-1) + c(i-1, j) + c(i, j) )
 //! ```
 //!
 //! with `c` the squared Euclidean distance of two rows and a virtual row
-//! `D(-1, j) = 0` before the query, so a match may start at any target row.
-//! A path's weights add up to exactly `n + L` for a match of `L` target
-//! rows, so `D / (n + L)` is a weighted mean of `c` whatever the stretch's
-//! length: matches of different lengths compare. The slope bound keeps a
-//! match between half and twice the query's length; without it a whole
-//! query could collapse onto one target row at the same mean cost.
+//! `D(-1, j) = 0` before the query, so a match may start at any target row
+//! (by a diagonal or a `(2, 1)` step: a stretch starts at its first matched
+//! row, never at one stepped over).
+//! Every query row is charged exactly once, so `D / n` is the mean cost per
+//! query row whatever the matched stretch's length: the minimum over paths
+//! ending at a row is also the minimum of the mean, and stretches of
+//! different lengths compare. (A symmetric pattern charges `n + L` for a
+//! stretch of `L` rows: its raw minimum prefers the shortest stretch, and
+//! on the sample's synthetic takes hits began late wherever a clip starts
+//! still.) The slope bound keeps a match between half and twice the
+//! query's length; without it a whole query could collapse onto one
+//! target row at the same mean cost.
 //!
 //! **Choice.** Every end row gives its best match; matches are taken best
 //! first, skipping one that overlaps an already taken match by more than
@@ -55,7 +60,7 @@ pub fn overlap_too_much(a: (usize, usize), b: (usize, usize)) -> bool {
 }
 
 /// For every target row `j`, the best match of the query ending there:
-/// `Some((start, cost))` with `cost = D(n-1, j) / (n + j - start + 1)`, or
+/// `Some((start, cost))` with `cost = D(n-1, j) / n`, or
 /// `None` where no path of the allowed slopes ends (the target before `j`
 /// is shorter than half the query). `target` is `(m, cols)` row-major.
 pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize, f64)>> {
@@ -66,12 +71,11 @@ pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize
     }
     let inf = f64::INFINITY;
     // Rows i-2, i-1, i of D and of the match starts; the cost rows i-1, i.
-    // Row -1 is the virtual start row: D = 0, a match through (-1, j)
-    // starts at j + 1.
+    // The virtual row -1 is never stored: steps from it are written out.
     let mut d2 = vec![inf; m];
-    let mut d1 = vec![0.0; m];
+    let mut d1 = vec![inf; m];
     let mut s2 = vec![0usize; m];
-    let mut s1: Vec<usize> = (1..=m).collect();
+    let mut s1 = vec![0usize; m];
     let mut c1 = vec![0.0; m];
     let mut first = true;
     let mut d0 = vec![inf; m];
@@ -84,51 +88,33 @@ pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize
         }
         for j in 0..m {
             let c = c0[j];
-            let mut best = inf;
-            let mut start = 0;
-            // From (-1, j - 1) or (i - 1, j - 1): the diagonal step.
-            let (prev, prev_start) = if j >= 1 {
-                (d1[j - 1], s1[j - 1])
-            } else if first {
-                // (-1, -1): a match starting at row 0.
-                (0.0, 0)
-            } else {
-                (inf, 0)
+            // Candidates (cost, start); on equal costs the earlier start
+            // wins, so a hit's range never depends on the order of steps.
+            let mut best = (inf, 0usize);
+            let mut offer = |v: f64, s: usize| {
+                if v < best.0 || (v == best.0 && s < best.1) {
+                    best = (v, s);
+                }
             };
-            if prev + 2.0 * c < best {
-                best = prev + 2.0 * c;
-                start = prev_start;
-            }
-            if j >= 2 {
-                let v = d1[j - 2] + 2.0 * c0[j - 1] + c;
-                if v < best {
-                    best = v;
-                    start = s1[j - 2];
+            if first {
+                // From the virtual row: the match starts here.
+                offer(c, j);
+            } else {
+                if j >= 1 {
+                    offer(d1[j - 1] + c, s1[j - 1]);
                 }
-            } else if j == 1 && first {
-                // From (-1, -1) through (0, 0): starts at row 0.
-                let v = 2.0 * c0[0] + c;
-                if v < best {
-                    best = v;
-                    start = 0;
+                if j >= 2 {
+                    offer(d1[j - 2] + c, s1[j - 2]);
                 }
-            }
-            if !first {
                 // From (i - 2, j - 1) through (i - 1, j); row i - 2 is the
-                // virtual row when i == 1.
-                let (prev, prev_start) = if j >= 1 {
-                    (d2[j - 1], s2[j - 1])
-                } else if i == 1 {
-                    (0.0, 0)
-                } else {
-                    (inf, 0)
-                };
-                let v = prev + 2.0 * c1[j] + c;
-                if v < best {
-                    best = v;
-                    start = prev_start;
+                // virtual row when i == 1 (the match starts at j).
+                if i == 1 {
+                    offer(c1[j] + c, j);
+                } else if j >= 1 {
+                    offer(d2[j - 1] + c1[j] + c, s2[j - 1]);
                 }
             }
+            let (best, start) = best;
             d0[j] = best;
             s0[j] = start;
         }
@@ -142,7 +128,7 @@ pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize
     (0..m)
         .map(|j| {
             let (d, s) = (d1[j], s1[j]);
-            d.is_finite().then(|| (s, d / (n + j + 1 - s) as f64))
+            d.is_finite().then(|| (s, d / n as f64))
         })
         .collect()
 }
@@ -187,7 +173,7 @@ mod tests {
         Rows::new(v.to_vec(), 1).unwrap()
     }
 
-    /// Every monotone path of the P = 1 pattern from any (0, s) to
+    /// Every monotone path of the step pattern from any (0, s) to
     /// (n - 1, j), by exhaustive recursion: the reference for `end_costs`.
     fn brute(q: &[f64], t: &[f64], j: usize) -> Option<(usize, f64)> {
         let n = q.len();
@@ -209,12 +195,12 @@ mod tests {
                 return;
             }
             let (iu, ju) = (i as usize, j as usize);
-            best(i - 1, j - 1, c, out, acc + 2.0 * c(iu, ju));
-            if j >= 1 {
-                best(i - 1, j - 2, c, out, acc + 2.0 * c(iu, ju - 1) + c(iu, ju));
+            best(i - 1, j - 1, c, out, acc + c(iu, ju));
+            if i >= 1 && j >= 2 {
+                best(i - 1, j - 2, c, out, acc + c(iu, ju));
             }
             if i >= 1 {
-                best(i - 2, j - 1, c, out, acc + 2.0 * c(iu - 1, ju) + c(iu, ju));
+                best(i - 2, j - 1, c, out, acc + c(iu - 1, ju) + c(iu, ju));
             }
         }
         let mut all = Vec::new();
@@ -223,7 +209,7 @@ mod tests {
         all.retain(|&(_, s)| s <= j);
         all.into_iter()
             .min_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)))
-            .map(|(cost, s)| (s, cost / (n + j + 1 - s) as f64))
+            .map(|(cost, s)| (s, cost / n as f64))
     }
 
     #[test]

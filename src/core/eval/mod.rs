@@ -39,6 +39,7 @@ mod labels;
 mod metrics;
 mod ranking;
 mod report;
+pub mod segments;
 
 pub use descriptor::{Descriptor, DescriptorError, DescriptorParams, clip_descriptor};
 pub use dtw::{Dtw, DtwError, DtwParams, dtw_distance};

@@ -24,6 +24,8 @@
 
 use std::collections::HashSet;
 
+use rayon::prelude::*;
+
 use super::{Index, IndexError, StageClock, every_nth, frame_stride, hmm_stride, pose_stride};
 use crate::core::bvh::Clip;
 use crate::core::cluster;
@@ -36,6 +38,9 @@ const WHOLE_CLIP: usize = 4;
 /// Stretches around a shared motion word reach this many query lengths
 /// each way.
 const REACH: usize = 2;
+/// Places in long clips aligned per hit asked for, and at least.
+const WINDOWS_PER_HIT: usize = 2;
+const MIN_WINDOWS: usize = 32;
 /// A hit covering at least this share of its clip is the whole clip.
 const WHOLE_SHARE: f64 = 0.8;
 
@@ -252,17 +257,59 @@ impl Index {
             best.ok_or_else(|| IndexError::Query("the index has no motion sets".into()))?;
         clock.lap("hmms");
 
-        // Align the query with each candidate's stretches.
+        // Where to align: short clips whole; in long clips, the places
+        // richest in the query's words, the best `windows` of them.
         let words = query_words(front.string.symbols());
-        let mut hits: Vec<SegmentHit> = Vec::new();
+        let windows = WINDOWS_PER_HIT * limit + MIN_WINDOWS;
+        let mut places: Vec<(usize, usize, usize)> = Vec::new(); // (words, clip, row)
         for &clip in &clips {
+            let rows = starts[clip + 1] - starts[clip];
+            if rows > WHOLE_CLIP * n {
+                places.extend(
+                    self.word_places(clip, &words, n, rows)
+                        .into_iter()
+                        .map(|(row, count)| (count, clip, row)),
+                );
+            }
+        }
+        places.sort_by(|x, y| {
+            y.0.cmp(&x.0)
+                .then(self.priority[x.1].cmp(&self.priority[y.1]))
+                .then(x.2.cmp(&y.2))
+        });
+        let mut chosen: Vec<(usize, usize)> = Vec::new(); // (clip, row)
+        for &(_, clip, row) in &places {
+            if chosen.len() == windows {
+                break;
+            }
+            // A place within a query length of a kept one adds nothing.
+            if !chosen
+                .iter()
+                .any(|&(c, r)| c == clip && r.abs_diff(row) < n)
+            {
+                chosen.push((clip, row));
+            }
+        }
+        chosen.sort_unstable();
+        // Clips are aligned in parallel (a long take costs far more than a
+        // short clip, so one clip per task).
+        let per_clip = |clip: usize| -> Vec<SegmentHit> {
             let (a, b) = (starts[clip], starts[clip + 1]);
             let rows = b - a;
             let target = &all.as_slice()[a * cols..b * cols];
             let stretches = if rows <= WHOLE_CLIP * n {
                 vec![(0, rows)]
             } else {
-                self.stretches(clip, &words, n, rows)
+                let mut out: Vec<(usize, usize)> = Vec::new();
+                let from = chosen.partition_point(|&(c, _)| c < clip);
+                for &(_, row) in chosen[from..].iter().take_while(|&&(c, _)| c == clip) {
+                    let (s, e) = (row.saturating_sub(REACH * n), (row + REACH * n).min(rows));
+                    match out.last_mut() {
+                        Some(last) if s <= last.1 => last.1 = last.1.max(e),
+                        _ => out.push((s, e)),
+                    }
+                }
+                out
             };
             let mut found: Vec<SegmentMatch> = Vec::new();
             for (s, e) in stretches {
@@ -307,15 +354,19 @@ impl Index {
                     break;
                 }
             }
-            hits.extend(taken.into_iter().map(|m| SegmentHit {
-                clip,
-                start: m.start,
-                end: m.end,
-                rows,
-                distance: m.distance,
-                score: f64::NAN,
-            }));
-        }
+            taken
+                .into_iter()
+                .map(|m| SegmentHit {
+                    clip,
+                    start: m.start,
+                    end: m.end,
+                    rows,
+                    distance: m.distance,
+                    score: f64::NAN,
+                })
+                .collect()
+        };
+        let mut hits: Vec<SegmentHit> = clips.par_iter().flat_map_iter(|&c| per_clip(c)).collect();
         hits.sort_by(|x, y| {
             x.distance
                 .total_cmp(&y.distance)
@@ -350,9 +401,12 @@ impl Index {
         })
     }
 
-    /// The stretches (rows of clip `clip`'s ranking sequence, merged,
-    /// ascending) around the places its motion string has one of `words`.
-    fn stretches(
+    /// The places (rows of clip `clip`'s ranking sequence, which has `rows`
+    /// rows) where its motion string has one of `words`, each with how
+    /// many different query words occur within a query length (`n` rows)
+    /// of it: a moment like the query shares most of its words, a chance
+    /// match one.
+    fn word_places(
         &self,
         clip: usize,
         words: &HashSet<(u32, Option<u32>)>,
@@ -364,26 +418,29 @@ impl Index {
         let pose_rows: usize = string.frames().iter().map(|&f| f as usize).sum();
         let single = words.iter().any(|w| w.1.is_none());
         let mut at = 0usize;
-        let mut out: Vec<(usize, usize)> = Vec::new();
+        let mut found: Vec<(usize, (u32, Option<u32>))> = Vec::new();
         for (k, &f) in string.frames().iter().enumerate() {
             let word = if single {
                 Some((symbols[k], None))
             } else {
                 symbols.get(k + 1).map(|&next| (symbols[k], Some(next)))
             };
-            if word.is_some_and(|w| words.contains(&w)) {
-                // Where the word starts, in sequence rows.
-                let centre = at * rows / pose_rows.max(1);
-                let s = centre.saturating_sub(REACH * n);
-                let e = (centre + (REACH + 1) * n).min(rows);
-                match out.last_mut() {
-                    Some(last) if s <= last.1 => last.1 = last.1.max(e),
-                    _ => out.push((s, e)),
-                }
+            if let Some(w) = word.filter(|w| words.contains(w)) {
+                found.push((at * rows / pose_rows.max(1), w));
             }
             at += f as usize;
         }
-        out
+        found
+            .iter()
+            .map(|&(row, _)| {
+                let near: HashSet<(u32, Option<u32>)> = found
+                    .iter()
+                    .filter(|(r, _)| r.abs_diff(row) <= n)
+                    .map(|&(_, w)| w)
+                    .collect();
+                (row, near.len())
+            })
+            .collect()
     }
 }
 

@@ -3,6 +3,13 @@
 // (GET .../clips/{id}/positions or POST /positions), drawn on a 2-D canvas
 // with a perspective projection and an orbit camera. The same class draws
 // the large players and the small previews of search results.
+//
+// A player may be given a range of the clip (`setRange`, in the clip's own
+// frames, end exclusive): it then plays only that range, looping, and its
+// timeline shows it as a band. Dragging on the strip under the timeline
+// selects a range. For tests and styles the host element carries
+// data-frame (the shown frame), data-source-frame (that frame in the
+// clip's own frames), data-range-start and data-range-end.
 
 const Player = (() => {
   // One animation loop for every player on the page, so fifty previews cost
@@ -142,11 +149,13 @@ const Player = (() => {
     /**
      * host: an element to fill. options.compact: a preview without controls
      * that plays on its own and leaves clicks to its container.
-     * options.onFrame(frame, seconds) is called whenever the shown frame changes.
+     * options.onFrame(frame, seconds) is called whenever the shown frame changes;
+     * options.onRange(range) whenever the range changes (null: the whole clip).
      */
     constructor(host, options = {}) {
       this.compact = !!options.compact;
       this.onFrame = options.onFrame || null;
+      this.onRange = options.onRange || null;
       this.host = host;
       host.classList.add('player', this.compact ? 'player-compact' : 'player-full');
       this.canvas = document.createElement('canvas');
@@ -155,6 +164,7 @@ const Player = (() => {
       host.append(this.canvas);
       this.data = null;
       this.motion = null;
+      this.range = null; // {start, end}: frames of the clip, end exclusive
       this.time = 0;
       this.frame = -1;
       this.playing = true;
@@ -190,7 +200,22 @@ const Player = (() => {
       });
       this.clock = document.createElement('output');
       this.clock.className = 'clock';
-      this.bar.append(this.button, this.scrub, this.clock);
+      // Under the scrubber, a strip as long as the clip: the range's band
+      // and the current frame's mark; dragging on it selects a range.
+      this.track = document.createElement('div');
+      this.track.className = 'range-track';
+      this.track.title = 'Drag to select a range of the clip';
+      this.band = document.createElement('div');
+      this.band.className = 'range-band';
+      this.band.hidden = true;
+      this.head = document.createElement('div');
+      this.head.className = 'range-head';
+      this.track.append(this.band, this.head);
+      const timeline = document.createElement('div');
+      timeline.className = 'timeline';
+      timeline.append(this.scrub, this.track);
+      this.bar.append(this.button, timeline, this.clock);
+      this.dragRange();
       this.empty = document.createElement('p');
       this.empty.className = 'player-empty';
       this.empty.textContent = empty;
@@ -244,6 +269,109 @@ const Player = (() => {
       });
     }
 
+    /** Range selection by dragging on the strip; a click without a drag seeks. */
+    dragRange() {
+      const t = this.track;
+      let sel = null;
+      t.addEventListener('pointerdown', (e) => {
+        if (!this.motion) return;
+        e.preventDefault();
+        t.setPointerCapture(e.pointerId);
+        sel = { x: e.clientX, anchor: this.sourceFrameAt(e.clientX), moved: false };
+      });
+      t.addEventListener('pointermove', (e) => {
+        if (!sel) return;
+        if (!sel.moved && Math.abs(e.clientX - sel.x) > 3) {
+          sel.moved = true;
+          this.pause();
+        }
+        if (!sel.moved) return;
+        // The frame under the pointer is shown while dragging.
+        const f = this.sourceFrameAt(e.clientX);
+        this.setRange({ start: Math.min(sel.anchor, f), end: Math.max(sel.anchor, f) });
+        this.seekSource(Math.min(f, this.data.source_frames - 1));
+      });
+      const end = (e) => {
+        if (!sel) return;
+        if (!sel.moved && e.type === 'pointerup') {
+          this.pause();
+          this.seekSource(sel.anchor);
+        } else if (this.range) {
+          this.seekSource(this.range.start);
+          this.play();
+        }
+        sel = null;
+      };
+      t.addEventListener('pointerup', end);
+      t.addEventListener('pointercancel', end);
+    }
+
+    /** The clip's frame under a client x on the strip. */
+    sourceFrameAt(x) {
+      const r = this.track.getBoundingClientRect();
+      const u = r.width > 0 ? Math.max(0, Math.min(1, (x - r.left) / r.width)) : 0;
+      return Math.round(u * this.data.source_frames);
+    }
+
+    /** Every stride-th frame of the clip is shown. */
+    get stride() {
+      return (this.data && this.data.stride) || 1;
+    }
+
+    /** The shown frame on screen, in the clip's own frames. */
+    get sourceFrame() {
+      return Math.max(0, this.frame) * this.stride;
+    }
+
+    /**
+     * The shown frames the player loops over, [lo, hi): the range's, or
+     * every frame. A range shorter than one stride shows the nearest frame.
+     */
+    span() {
+      const n = this.motion.frames;
+      if (!this.range) return [0, n];
+      const lo = Math.min(n - 1, Math.ceil(this.range.start / this.stride));
+      const hi = Math.max(lo + 1, Math.min(n, Math.ceil(this.range.end / this.stride)));
+      return [lo, hi];
+    }
+
+    /**
+     * Plays only frames start..end (the clip's own frames, end exclusive)
+     * from now on, looping; null plays the whole clip again.
+     */
+    setRange(range) {
+      let r = null;
+      if (range && this.motion) {
+        const total = this.data.source_frames;
+        const start = Math.max(0, Math.min(total - 1, Math.round(range.start)));
+        const end = Math.max(start + 1, Math.min(total, Math.round(range.end)));
+        if (start > 0 || end < total) r = { start, end };
+      }
+      this.range = r;
+      if (r) {
+        this.host.dataset.rangeStart = String(r.start);
+        this.host.dataset.rangeEnd = String(r.end);
+      } else {
+        delete this.host.dataset.rangeStart;
+        delete this.host.dataset.rangeEnd;
+      }
+      if (!this.compact) {
+        this.band.hidden = !r;
+        if (r) {
+          const total = this.data.source_frames;
+          this.band.style.left = `${(100 * r.start) / total}%`;
+          this.band.style.width = `${(100 * (r.end - r.start)) / total}%`;
+        }
+        this.showClock();
+      }
+      this.dirty = true;
+      if (this.onRange) this.onRange(r);
+    }
+
+    seekSource(frame) {
+      this.seek(Math.ceil(frame / this.stride));
+    }
+
     resetCamera() {
       // Three-quarter view from the front (BVH figures face +Z).
       this.yaw = 0.6;
@@ -271,6 +399,9 @@ const Player = (() => {
       this.time = 0;
       this.frame = -1;
       this.dirty = true;
+      this.range = null;
+      delete this.host.dataset.rangeStart;
+      delete this.host.dataset.rangeEnd;
       if (!this.compact) {
         this.scrub.max = String(Math.max(0, (this.motion ? this.motion.frames : 1) - 1));
         this.canvas.setAttribute(
@@ -278,7 +409,10 @@ const Player = (() => {
           `${this.title}: 3-D view. Arrow keys turn the camera, + and - zoom, space plays or pauses, comma and period step.`,
         );
         this.empty.hidden = !!this.motion;
+        this.band.hidden = true;
+        this.clock.textContent = '';
       }
+      if (this.onRange) this.onRange(null);
       this.host.dataset.loaded = this.motion ? 'true' : 'false';
       this.showState();
     }
@@ -338,21 +472,49 @@ const Player = (() => {
         if (this.dirty) this.draw();
         return;
       }
-      const duration = this.motion.frames * this.data.frame_time;
-      if (this.playing && this.motion.frames > 1) this.time = (this.time + dt) % duration;
-      const f = Math.min(this.motion.frames - 1, Math.floor(this.time / this.data.frame_time + 1e-6));
+      const ft = this.data.frame_time;
+      const [lo, hi] = this.span();
+      let f;
+      if (this.playing && this.motion.frames > 1) {
+        // Within [lo, hi) of the shown frames; from outside, back to lo.
+        const [a, b] = [lo * ft, hi * ft];
+        let t = this.time;
+        if (t < a - 1e-9 || t >= b) t = a;
+        else {
+          t += dt;
+          if (t >= b) t = a + ((t - b) % (b - a));
+        }
+        this.time = t;
+        f = Math.max(lo, Math.min(hi - 1, Math.floor(t / ft + 1e-6)));
+      } else {
+        f = Math.min(this.motion.frames - 1, Math.floor(this.time / ft + 1e-6));
+      }
       if (f !== this.frame) {
         this.frame = f;
         this.dirty = true;
         this.host.dataset.frame = String(f);
+        this.host.dataset.sourceFrame = String(f * this.stride);
         if (!this.compact) {
           this.scrub.value = String(f);
-          const t = (f * this.data.frame_time).toFixed(2);
-          this.clock.textContent = `${t} / ${duration.toFixed(2)} s · frame ${f + 1} of ${this.motion.frames}`;
+          this.head.style.left = `${(100 * f * this.stride) / this.data.source_frames}%`;
+          this.showClock();
         }
-        if (this.onFrame) this.onFrame(f, f * this.data.frame_time);
+        if (this.onFrame) this.onFrame(f, f * ft);
       }
       if (this.dirty) this.draw();
+    }
+
+    showClock() {
+      if (!this.motion || this.frame < 0) return;
+      const ft = this.data.frame_time;
+      const duration = this.motion.frames * ft;
+      const t = (this.frame * ft).toFixed(2);
+      let text = `${t} / ${duration.toFixed(2)} s · frame ${this.frame + 1} of ${this.motion.frames}`;
+      if (this.range) {
+        const sft = this.data.source_frame_time;
+        text += ` · range ${(this.range.start * sft).toFixed(2)}–${(this.range.end * sft).toFixed(2)} s`;
+      }
+      this.clock.textContent = text;
     }
 
     draw() {
@@ -424,6 +586,19 @@ const Player = (() => {
           else ctx.lineTo(p[0], p[1]);
         }
         ctx.stroke();
+        if (this.range) {
+          const [lo, hi] = this.span();
+          ctx.strokeStyle = 'rgba(255, 209, 102, 0.75)';
+          ctx.lineWidth = 2.5 * dpr;
+          ctx.beginPath();
+          for (let g = lo; g < hi; g++) {
+            const o = (g * m.n + m.root) * 3;
+            const p = project(m.pts[o], m.ground, m.pts[o + 2]);
+            if (g === lo) ctx.moveTo(p[0], p[1]);
+            else ctx.lineTo(p[0], p[1]);
+          }
+          ctx.stroke();
+        }
       }
 
       const proj = new Array(m.n);

@@ -13,6 +13,8 @@ const Api = (() => {
     clipPositions: ['GET', '/collections/{collection}/clips/{id}/positions'],
     similar: ['GET', '/collections/{collection}/clips/{id}/similar'],
     search: ['POST', '/collections/{collection}/search'],
+    searchSegments: ['POST', '/collections/{collection}/search/segments'],
+    similarSegments: ['GET', '/collections/{collection}/clips/{id}/segments/similar'],
     indexStatus: ['GET', '/collections/{collection}/index'],
     rebuild: ['POST', '/collections/{collection}/index/rebuild'],
     embedding: ['GET', '/collections/{collection}/index/embedding'],

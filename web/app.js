@@ -29,10 +29,13 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     return out;
   };
   const fmt = (x, digits = 2) => (Number.isFinite(x) ? x.toFixed(digits) : '–');
+  // Three significant digits, whole numbers from 100 up (DTW costs run from 0 to thousands).
+  const sig = (x) => (!Number.isFinite(x) ? '–' : x === 0 ? '0' : Math.abs(x) >= 100 ? x.toFixed(0) : x.toPrecision(3));
 
   const PAGE = 20; // library clips per page
   const SETS = 8; // motion sets per search
   const MEMBERS = 6; // previews per set
+  const MOMENTS = 12; // ranges per segment search
   const PLAY_FPS = 30;
   const PREVIEW_FPS = 15;
   const SAMPLE = 3000; // pose-space points
@@ -46,6 +49,8 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     filter: '',
     answer: null,
     query: null, // {name, sourceFrameTime}
+    mode: 'clips', // what a query file or Similar searches for: 'clips' or 'moments'
+    playing: null, // the stored clip in the main player: {id, name, frames, frameTime}
     uploading: 0,
     shown: false, // the first collection (or none) has been shown
     positions: new Map(), // `${id}@${fps}` -> Promise of a positions answer
@@ -78,7 +83,10 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
       }
     },
   });
-  const mainPlayer = new Player($('main-player'), { empty: 'Pick a clip in the library or a search result' });
+  const mainPlayer = new Player($('main-player'), {
+    empty: 'Pick a clip in the library or a search result',
+    onRange: () => renderRange(),
+  });
   const plot = new PosePlot($('pose-plot'), { onPick: (id) => playStored(id) });
 
   function positionsOf(id, fps) {
@@ -91,18 +99,61 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     return state.positions.get(key);
   }
 
-  async function playStored(id) {
+  /** Plays a stored clip in the main player; with a range, only that range. */
+  async function playStored(id, range = null) {
+    const collection = state.collection;
     try {
       const d = await positionsOf(id, PLAY_FPS);
+      if (collection !== state.collection) return;
+      state.playing = { id, name: d.name, frames: d.source_frames, frameTime: d.source_frame_time };
       mainPlayer.load(d, shortName(d.name));
+      mainPlayer.setRange(range);
+      mainPlayer.play();
       $('main-name').textContent = shortName(d.name);
       $('main-name').title = d.name;
-      for (const b of document.querySelectorAll('.preview[aria-current]')) b.removeAttribute('aria-current');
+      for (const b of document.querySelectorAll('.preview[aria-current], .moment[aria-current]')) b.removeAttribute('aria-current');
       for (const b of document.querySelectorAll(`.preview[data-id="${id}"]`)) b.setAttribute('aria-current', 'true');
+      if (range) {
+        const hit = `.moment[data-id="${id}"][data-start="${range.start}"][data-end="${range.end}"]`;
+        for (const b of document.querySelectorAll(hit)) b.setAttribute('aria-current', 'true');
+      }
     } catch (err) {
       notice(`Cannot play the clip: ${describe(err)}`, 'error');
     }
   }
+
+  // ---- a range of the playing clip -------------------------------------
+
+  const seconds = (frames) => frames * state.playing.frameTime;
+
+  function renderRange() {
+    const p = state.playing;
+    const r = mainPlayer.range;
+    for (const id of ['range-start', 'range-end', 'find-moments']) $(id).disabled = !p || !mainPlayer.motion;
+    $('range-clear').disabled = !p || !r;
+    const label = $('range-label');
+    if (!p) label.textContent = 'Drag on the timeline or set start and end';
+    else if (!r) label.textContent = 'Whole clip';
+    else label.textContent = `Frames ${r.start}–${r.end} · ${fmt(seconds(r.start))}–${fmt(seconds(r.end))} s`;
+  }
+
+  // Start at the frame shown (the end moves to the clip's end if it would
+  // come first); the end is exclusive, so "Set end" keeps the frame shown.
+  $('range-start').addEventListener('click', () => {
+    const f = mainPlayer.sourceFrame;
+    const r = mainPlayer.range;
+    mainPlayer.setRange({ start: f, end: r && r.end > f ? r.end : state.playing.frames });
+  });
+  $('range-end').addEventListener('click', () => {
+    const end = Math.min(state.playing.frames, mainPlayer.sourceFrame + mainPlayer.stride);
+    const r = mainPlayer.range;
+    mainPlayer.setRange({ start: r && r.start < end ? r.start : 0, end });
+  });
+  $('range-clear').addEventListener('click', () => mainPlayer.setRange(null));
+  $('find-moments').addEventListener('click', () => {
+    const p = state.playing;
+    if (p) searchMomentsOf(p, mainPlayer.range);
+  });
 
   // ---- collections --------------------------------------------------
 
@@ -133,9 +184,11 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     state.page = 0;
     state.answer = null;
     state.query = null;
+    state.playing = null;
     state.positions.clear();
     if (name) localStorage.setItem('motiondb.collection', name);
     $('results').replaceChildren();
+    $('moments').replaceChildren();
     $('search-summary').textContent = '';
     queryPlayer.clear('Drop a query file or press Similar on a clip');
     mainPlayer.clear('Pick a clip in the library or a search result');
@@ -435,7 +488,7 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
             el('span', { class: 'clip-name' }, wrappable(c.name)),
             el('span', { class: 'muted' }, `${c.frames} frames · ${fmt(c.duration_s, 1)} s`),
           ),
-          el('button', { type: 'button', class: 'quiet similar', 'aria-label': `Find clips similar to ${c.name}`, onclick: () => searchSimilar(c) }, 'Similar'),
+          el('button', { type: 'button', class: 'quiet similar', dataset: { name: c.name }, 'aria-label': similarLabel(c.name), onclick: () => searchSimilar(c) }, 'Similar'),
         ),
       ),
     );
@@ -463,9 +516,26 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
 
   const searchQuery = { limit: SETS, members: MEMBERS, path: true };
 
+  const similarLabel = (name) => `Find ${state.mode === 'moments' ? 'moments' : 'clips'} similar to ${name}`;
+
+  function setMode(mode) {
+    state.mode = mode;
+    for (const r of document.querySelectorAll('input[name="search-mode"]')) r.checked = r.value === mode;
+    for (const b of document.querySelectorAll('#library-list .similar')) b.setAttribute('aria-label', similarLabel(b.dataset.name));
+  }
+  for (const r of document.querySelectorAll('input[name="search-mode"]')) {
+    r.addEventListener('change', () => {
+      if (r.checked) setMode(r.value);
+    });
+  }
+
   async function searchFile(file) {
     if (!state.collection) {
       notice('Pick a collection to search in.', 'error');
+      return;
+    }
+    if (state.mode === 'moments') {
+      await searchMomentsFile(file);
       return;
     }
     $('search-summary').textContent = `Searching with ${file.name}…`;
@@ -482,6 +552,10 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
   }
 
   async function searchSimilar(clip) {
+    if (state.mode === 'moments') {
+      await searchMomentsOf({ id: clip.id, name: clip.name }, null);
+      return;
+    }
     $('search-summary').textContent = `Searching for clips like ${clip.name}…`;
     const answer = Api.call('similar', { params: { collection: state.collection, id: clip.id }, query: searchQuery });
     await showAnswer(clip.name, positionsOf(clip.id, PLAY_FPS), answer);
@@ -494,14 +568,13 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     try {
       [q, a] = await Promise.all([posed, pending]);
     } catch (err) {
-      if (collection !== state.collection) return;
-      const why = err.code === 'index_not_ready' ? `${describe(err)}. Upload at least two clips and wait for the index.` : describe(err);
-      $('search-summary').textContent = `Search failed: ${why}`;
-      $('search-summary').dataset.kind = 'error';
-      $('results').replaceChildren();
+      if (collection === state.collection) searchFailed(err);
       return;
     }
     if (collection !== state.collection) return;
+    $('moments').replaceChildren();
+    $('moments').hidden = true;
+    $('results').hidden = false;
     state.answer = a;
     state.query = { name, sourceFrameTime: q.source_frame_time };
     queryPlayer.load(q, shortName(name));
@@ -517,6 +590,128 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     $('results').replaceChildren(...sets.map(setRow));
     const first = sets[0] && sets[0].members[0];
     if (first) playStored(first.id);
+  }
+
+  function searchFailed(err) {
+    const why = err.code === 'index_not_ready' ? `${describe(err)}. Upload at least two clips and wait for the index.` : describe(err);
+    $('search-summary').textContent = `Search failed: ${why}`;
+    $('search-summary').dataset.kind = 'error';
+    $('results').replaceChildren();
+    $('moments').replaceChildren();
+  }
+
+  // ---- moments: ranges of stored clips ---------------------------------
+
+  async function searchMomentsFile(file) {
+    $('search-summary').textContent = `Searching for moments like ${file.name}…`;
+    const form = new FormData();
+    form.append('file', file, file.name);
+    const posed = Api.call('positions', { query: { fps: PLAY_FPS }, body: form });
+    const answer = Api.call('searchSegments', {
+      params: { collection: state.collection },
+      query: { limit: MOMENTS },
+      body: file,
+      headers: { 'Content-Type': 'application/octet-stream' },
+    });
+    await showMoments({ name: file.name }, posed, answer);
+  }
+
+  /** Moments like a range of a stored clip (the whole clip when range is null). */
+  async function searchMomentsOf(clip, range) {
+    setMode('moments');
+    const what = range ? `${shortName(clip.name)} frames ${range.start}–${range.end}` : shortName(clip.name);
+    $('search-summary').textContent = `Searching for moments like ${what}…`;
+    const answer = Api.call('similarSegments', {
+      params: { collection: state.collection, id: clip.id },
+      query: { start: range ? range.start : undefined, end: range ? range.end : undefined, limit: MOMENTS },
+    });
+    await showMoments({ name: clip.name, id: clip.id, range }, positionsOf(clip.id, PLAY_FPS), answer);
+  }
+
+  /**
+   * query: {name, id?, range?}: an uploaded file, or a stored clip's range
+   * (then its first hit is that range itself, and the player keeps playing).
+   */
+  async function showMoments(query, posed, pending) {
+    const collection = state.collection;
+    let a;
+    let q;
+    try {
+      [q, a] = await Promise.all([posed, pending]);
+    } catch (err) {
+      if (collection === state.collection) searchFailed(err);
+      return;
+    }
+    if (collection !== state.collection) return;
+    state.answer = null;
+    state.query = { name: query.name, sourceFrameTime: q.source_frame_time };
+    plot.setPath(null);
+    queryPlayer.load(q, shortName(query.name));
+    if (query.range) queryPlayer.setRange(query.range);
+    const r = query.range;
+    const label = shortName(query.name) + (r ? ` ${fmt(r.start * q.source_frame_time)}–${fmt(r.end * q.source_frame_time)} s` : '');
+    $('query-name').textContent = label;
+    $('query-name').title = query.name;
+    const hits = a.segments;
+    $('search-summary').dataset.kind = 'info';
+    $('search-summary').textContent = hits.length
+      ? `${hits.length} moments like ${label} (${a.query.frames} frames), generation ${a.generation}. ` +
+        `d: mean subsequence-DTW cost of the query against the range (lower is closer); score: the range’s log-likelihood per frame under motion set ${a.query.set}’s model. Click a moment to play only its range.`
+      : 'No moment matched.';
+    $('results').replaceChildren();
+    $('results').hidden = true;
+    const list = $('moments');
+    list.dataset.queryId = query.id || '';
+    // The query's own range, marked among the hits.
+    const own = query.id ? { id: query.id, ...(r || { start: 0, end: q.source_frames }) } : null;
+    list.replaceChildren(...hits.map((h, i) => momentRow(h, i + 1, own)));
+    list.hidden = false;
+    // A range search keeps playing the range it came from.
+    if (!query.id && hits[0]) playStored(hits[0].id, { start: hits[0].start, end: hits[0].end });
+  }
+
+  /** Whether two ranges overlap by at least half of their union. */
+  const sameRange = (a, b) => {
+    const common = Math.min(a.end, b.end) - Math.max(a.start, b.start);
+    return common > 0 && 2 * common >= Math.max(a.end, b.end) - Math.min(a.start, b.start);
+  };
+
+  function momentRow(h, rank, query) {
+    const range = { start: h.start, end: h.end };
+    const own = query && query.id === h.id && sameRange(range, query);
+    const host = el('div', { class: 'preview-view' });
+    const button = el(
+      'button',
+      {
+        type: 'button',
+        class: 'moment',
+        dataset: { id: h.id, start: String(h.start), end: String(h.end), own: own ? 'true' : 'false' },
+        title: h.name,
+        'aria-label': `Play ${h.name} from ${fmt(h.start_s)} to ${fmt(h.end_s)} s (distance ${sig(h.distance)})`,
+        onclick: () => playStored(h.id, range),
+      },
+      host,
+      el('span', { class: 'preview-name' }, wrappable(h.name)),
+      el('span', { class: 'moment-range' }, `${fmt(h.start_s)}–${fmt(h.end_s)} s`),
+      el(
+        'span',
+        { class: 'moment-figures' },
+        el('span', { class: 'moment-distance', title: 'mean subsequence-DTW cost (lower is closer)' }, `d ${sig(h.distance)}`),
+        el('span', { class: 'moment-score', title: 'log-likelihood per frame under the query set’s HMM' }, `score ${fmt(h.score, 1)}`),
+      ),
+      own ? el('span', { class: 'moment-own' }, 'the query range') : null,
+    );
+    const li = el('li', { class: 'moment-row' }, el('span', { class: 'moment-rank' }, `#${rank}`), button);
+    queueMicrotask(() => {
+      const player = new Player(host, { compact: true });
+      positionsOf(h.id, PREVIEW_FPS)
+        .then((d) => {
+          player.load(d, d.name);
+          player.setRange(range);
+        })
+        .catch((err) => notice(`Cannot load a preview: ${describe(err)}`, 'error'));
+    });
+    return li;
   }
 
   function setRow(s) {

@@ -297,6 +297,308 @@ async fn on_a_fresh_server_files_dropped_before_any_collection_go_into_a_new_def
     app.stop().await;
 }
 
+/// Sample clips played back to back as one long take, written as BVH into
+/// `dir`; answers its path and the first frame of each part.
+fn long_take(dir: &Path, name: &str, parts: &[PathBuf]) -> (PathBuf, Vec<usize>) {
+    let limits = motiondb::core::bvh::ParseLimits::default();
+    let clips: Vec<motiondb::core::bvh::Clip> = parts
+        .iter()
+        .map(|p| motiondb::core::bvh::parse(&std::fs::read(p).unwrap(), &limits).unwrap())
+        .collect();
+    let c = clips[0].skeleton.channel_count;
+    let mut take = clips[0].clone();
+    take.motion.clear();
+    let mut starts = Vec::new();
+    for clip in &clips {
+        starts.push(take.motion.len() / c);
+        take.motion.extend_from_slice(&clip.motion);
+    }
+    take.frames = take.motion.len() / c;
+    let path = dir.join(name);
+    std::fs::write(&path, motiondb::core::bvh::write(&take)).unwrap();
+    (path.canonicalize().unwrap(), starts)
+}
+
+/// Records the main player's shown frame (in the clip's frames) at every
+/// animation frame until it has wrapped around at least once.
+const SAMPLE_UNTIL_WRAPPED: &str = "\
+    const host = document.getElementById('main-player'); \
+    window.rangeSamples = []; window.rangeWrapped = false; \
+    const tick = () => { \
+      const s = window.rangeSamples; s.push(Number(host.dataset.sourceFrame)); \
+      if (s.length > 1 && s[s.length - 1] < s[s.length - 2]) window.rangeWrapped = true; \
+      if (s.length < 20000 && !(window.rangeWrapped && s.length >= 30)) requestAnimationFrame(tick); \
+    }; \
+    requestAnimationFrame(tick);";
+
+/// The main player's range as the page shows it: its data attributes and
+/// the band on the timeline (left and width in percent of the clip).
+async fn shown_range(b: &Browser) -> serde_json::Value {
+    b.run(
+        "const host = document.getElementById('main-player'); \
+         const band = host.querySelector('.range-band'); \
+         return {start: Number(host.dataset.rangeStart), end: Number(host.dataset.rangeEnd), \
+                 band: !band.hidden && band.getBoundingClientRect().width > 0, \
+                 left: parseFloat(band.style.left), width: parseFloat(band.style.width)};",
+        json!([]),
+    )
+    .await
+}
+
+/// Moves the main player's scrubber to `frame` as a drag of it would (the
+/// player pauses there) and waits until the frame is shown.
+async fn scrub_to(b: &Browser, frame: u64) {
+    b.run(
+        "const s = document.querySelector('#main-player .scrub'); s.value = String(arguments[0]); \
+         s.dispatchEvent(new Event('input', {bubbles: true}));",
+        json!([frame]),
+    )
+    .await;
+    b.wait_for(
+        "the scrubbed frame to be shown",
+        WAIT,
+        &format!("return document.getElementById('main-player').dataset.frame === '{frame}';"),
+    )
+    .await;
+}
+
+/// Issue 12: a moment of a long take plays only its range, and a range
+/// selected on the playing clip finds moments, itself first.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_moment_plays_only_its_range_and_a_selected_range_finds_itself_first() {
+    let app = app().await;
+    let b = Browser::start(1440, 1200).await;
+    b.goto(&format!("{}/", app.base)).await;
+    create_collection(&b, "takes").await;
+
+    // A take of a walk, a run and a raised hand beside three short clips;
+    // the run is then the query, so its range in the take is a moment.
+    let dir = tempfile::tempdir().unwrap();
+    let run = sample(&["dataset-2_run_normal_001.bvh"]);
+    let parts = sample(&[
+        "dataset-2_walk_normal_003.bvh",
+        "dataset-2_run_normal_001.bvh",
+        "dataset-2_raise-up-left-hand_normal_001.bvh",
+    ]);
+    let (take, starts) = long_take(dir.path(), "take.bvh", &parts);
+    let mut files = sample(&[
+        "dataset-2_walk_normal_001.bvh",
+        "dataset-2_walk_normal_002.bvh",
+        "dataset-2_raise-up-both-hands_normal_001.bvh",
+    ]);
+    files.push(take.clone());
+    b.send_keys(&b.find("#upload-input").await, &paths(&files))
+        .await;
+    b.wait_for(
+        "four stored files",
+        WAIT,
+        "return document.querySelectorAll('#upload-list li[data-status=stored]').length === 4;",
+    )
+    .await;
+    wait_index_ready(&b).await;
+    let (_, list) = app.get_json("/collections/takes/clips?name=take").await;
+    let take_id = list["clips"][0]["id"].as_str().unwrap().to_owned();
+    let take_frames = list["clips"][0]["frames"].as_u64().unwrap();
+
+    // A segment search from the page: the Moments mode, then a query file.
+    b.click(&b.find("input[name=search-mode][value=moments]").await)
+        .await;
+    b.send_keys(&b.find("#search-input").await, &paths(&run))
+        .await;
+    let hits = b
+        .wait_for(
+            "ranked moments with loaded previews",
+            WAIT,
+            "const hits = document.querySelectorAll('#moments .moment'); \
+             const loaded = document.querySelectorAll('#moments .preview-view[data-loaded=true]'); \
+             return hits.length > 0 && loaded.length === hits.length ? hits.length : 0;",
+        )
+        .await;
+    let shown = b
+        .run(
+            "return [...document.querySelectorAll('#moments .moment')].map(m => ({id: m.dataset.id, \
+             start: Number(m.dataset.start), end: Number(m.dataset.end), \
+             range: m.querySelector('.moment-range').textContent, distance: m.querySelector('.moment-distance').textContent, \
+             score: m.querySelector('.moment-score').textContent}));",
+            json!([]),
+        )
+        .await;
+    assert_eq!(shown.as_array().unwrap().len() as u64, hits);
+    assert!(
+        shown.as_array().unwrap().iter().all(|h| {
+            h["range"].as_str().unwrap().ends_with(" s")
+                && h["distance"].as_str().unwrap().starts_with("d ")
+                && h["score"].as_str().unwrap().starts_with("score ")
+        }),
+        "each moment shows its range, distance and score: {shown}"
+    );
+    let in_take = shown
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|h| h["id"] == take_id.as_str())
+        .unwrap_or_else(|| panic!("a moment of the take: {shown}"))
+        .clone();
+    let (start, end) = (
+        in_take["start"].as_u64().unwrap(),
+        in_take["end"].as_u64().unwrap(),
+    );
+    let (run_start, run_end) = (starts[1] as u64, starts[2] as u64);
+    assert!(
+        start > 0 && end < take_frames && start < end,
+        "the take's moment is a part of it: {start}..{end} of {take_frames}"
+    );
+    let common = end.min(run_end).saturating_sub(start.max(run_start));
+    assert!(
+        2 * common >= end.max(run_end) - start.min(run_start),
+        "the moment is the take's run: {start}..{end} against {run_start}..{run_end}"
+    );
+
+    // Clicking it plays only its range, looping, with the band shown (once
+    // the best moment, which the page plays first, is playing).
+    b.wait_for(
+        "the best moment to play",
+        WAIT,
+        "return document.getElementById('main-name').textContent !== '';",
+    )
+    .await;
+    b.click(&b.find("#moments .moment[title='take.bvh']").await)
+        .await;
+    b.wait_for(
+        "the take to play from its moment",
+        WAIT,
+        &format!(
+            "const h = document.getElementById('main-player'); const f = Number(h.dataset.sourceFrame); \
+             return document.getElementById('main-name').textContent === 'take' && h.dataset.rangeStart === '{start}' \
+             && h.dataset.rangeEnd === '{end}' && f >= {start} && f < {end};"
+        ),
+    )
+    .await;
+    let range = shown_range(&b).await;
+    assert_eq!(
+        (range["start"].as_u64(), range["end"].as_u64()),
+        (Some(start), Some(end))
+    );
+    assert_eq!(range["band"], true, "the range's band is shown: {range}");
+    let percent = |f: u64| 100.0 * f as f64 / take_frames as f64;
+    assert!(
+        (range["left"].as_f64().unwrap() - percent(start)).abs() < 0.01
+            && (range["width"].as_f64().unwrap() - percent(end - start)).abs() < 0.01,
+        "the band covers {start}..{end} of {take_frames} frames: {range}"
+    );
+    b.run(SAMPLE_UNTIL_WRAPPED, json!([])).await;
+    b.wait_for(
+        "the range to play through and loop",
+        WAIT,
+        "return window.rangeWrapped && window.rangeSamples.length >= 30;",
+    )
+    .await;
+    let samples: Vec<u64> =
+        serde_json::from_value(b.run("return window.rangeSamples;", json!([])).await).unwrap();
+    assert!(
+        samples.iter().all(|&f| (start..end).contains(&f)),
+        "every frame shown lies in {start}..{end}: {samples:?}"
+    );
+    let mut distinct = samples.clone();
+    distinct.sort_unstable();
+    distinct.dedup();
+    assert!(
+        distinct.len() > 10,
+        "the range plays, not a still: {distinct:?}"
+    );
+
+    std::fs::write(screenshot_dir().join("moments.png"), b.screenshot().await)
+        .expect("write the screenshot");
+
+    // A range selected with the scrubber and the two buttons (the take is
+    // at 30 fps, so the player shows every frame) ...
+    let frame_is_source = b.run("const h = document.getElementById('main-player'); return h.dataset.frame === h.dataset.sourceFrame;", json!([])).await;
+    assert_eq!(frame_is_source, true, "a 30 fps clip plays every frame");
+    scrub_to(&b, 30).await;
+    b.click(&b.find("#range-start").await).await;
+    scrub_to(&b, 119).await;
+    b.click(&b.find("#range-end").await).await;
+    let range = shown_range(&b).await;
+    assert_eq!(
+        (range["start"].as_u64(), range["end"].as_u64()),
+        (Some(30), Some(120)),
+        "start at the frame shown, end after it: {range}"
+    );
+    assert_eq!(range["band"], true, "{range}");
+    let label = b
+        .run(
+            "return document.getElementById('range-label').textContent;",
+            json!([]),
+        )
+        .await;
+    assert_eq!(label, "Frames 30–120 · 1.00–4.00 s");
+
+    // ... finds similar moments, the range itself first.
+    b.click(&b.find("#find-moments").await).await;
+    let first = b
+        .wait_for(
+            "moments like the selected range",
+            WAIT,
+            "const q = document.getElementById('query-player'); const m = document.querySelector('#moments .moment'); \
+             return document.getElementById('moments').dataset.queryId && q.dataset.rangeStart === '30' && m \
+             ? {id: m.dataset.id, start: Number(m.dataset.start), end: Number(m.dataset.end), own: m.dataset.own} : null;",
+        )
+        .await;
+    assert_eq!(first["id"], take_id.as_str(), "{first}");
+    let (s, e) = (
+        first["start"].as_u64().unwrap(),
+        first["end"].as_u64().unwrap(),
+    );
+    assert!(
+        s.abs_diff(30) <= 3 && e.abs_diff(120) <= 3,
+        "the first moment is the selected range: {s}..{e}"
+    );
+    assert_eq!(
+        first["own"], "true",
+        "and is marked as the query's: {first}"
+    );
+    assert_eq!(
+        b.run(
+            "return document.getElementById('query-player').dataset.rangeEnd;",
+            json!([])
+        )
+        .await,
+        "120",
+        "the query player shows the range searched"
+    );
+
+    // Dragging on the strip under the scrubber selects a range too.
+    let track = b.find("#main-player .range-track").await;
+    let width = b
+        .run("return document.querySelector('#main-player .range-track').getBoundingClientRect().width;", json!([]))
+        .await
+        .as_f64()
+        .unwrap();
+    let (from, to) = (
+        (-0.25 * width).round() as i64,
+        (0.25 * width).round() as i64,
+    );
+    b.drag_across(&track, from, to).await;
+    let range = shown_range(&b).await;
+    let tolerance = 2.0 * take_frames as f64 / width + 1.0;
+    for (got, frac) in [(&range["start"], 0.25), (&range["end"], 0.75)] {
+        let want = frac * take_frames as f64;
+        assert!(
+            (got.as_f64().unwrap() - want).abs() <= tolerance,
+            "the dragged range spans a quarter to three quarters of the take: {range}"
+        );
+    }
+
+    std::fs::write(
+        screenshot_dir().join("moments-similar.png"),
+        b.screenshot().await,
+    )
+    .expect("write the screenshot");
+    assert_eq!(page_errors(&b).await, json!([]), "the page met no errors");
+    drop(b);
+    app.stop().await;
+}
+
 /// The README's screenshot: all but one sample clip stored, the one left
 /// out as the query. Run by hand (`-- --ignored`); it writes docs/search.png.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

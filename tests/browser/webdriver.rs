@@ -174,6 +174,24 @@ impl Browser {
             .await;
     }
 
+    /// Drags the mouse across `e` at its vertical middle, from `from` to
+    /// `to` pixels right of its centre (negative: left of it).
+    pub async fn drag_across(&self, e: &Element, from: i64, to: i64) {
+        let origin = json!({ ELEMENT: e.0 });
+        let actions = json!({"actions": [{
+            "type": "pointer",
+            "id": "mouse",
+            "parameters": {"pointerType": "mouse"},
+            "actions": [
+                {"type": "pointerMove", "duration": 0, "origin": origin, "x": from, "y": 0},
+                {"type": "pointerDown", "button": 0},
+                {"type": "pointerMove", "duration": 250, "origin": origin, "x": to, "y": 0},
+                {"type": "pointerUp", "button": 0},
+            ],
+        }]});
+        self.post("/actions", actions).await;
+    }
+
     /// Runs `body` as a function body with `arguments`; answers its result.
     pub async fn run(&self, body: &str, args: Value) -> Value {
         self.post("/execute/sync", json!({"script": body, "args": args}))

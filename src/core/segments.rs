@@ -60,7 +60,7 @@ pub fn overlap_too_much(a: (usize, usize), b: (usize, usize)) -> bool {
 /// is shorter than half the query). `target` is `(m, cols)` row-major.
 pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize, f64)>> {
     let n = query.rows();
-    let m = if cols == 0 { 0 } else { target.len() / cols };
+    let m = target.len().checked_div(cols).unwrap_or(0);
     if n == 0 || m == 0 || query.cols() != cols {
         return vec![None; m];
     }

@@ -434,9 +434,9 @@ pub fn segment_table(rows: &[SegmentOutcome]) -> String {
     }
     s.push('\n');
     for o in rows {
-        let _ = write!(
+        let _ = writeln!(
             s,
-            "{:<width$} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.2}\n",
+            "{:<width$} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.2}",
             o.method, o.p_at_1, o.p_at_10, o.map, o.top_iou, o.median_query_ms
         );
     }

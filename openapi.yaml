@@ -701,7 +701,7 @@ components:
             end: {type: integer}
         segments:
           type: array
-          description: "Best first (lowest `distance`); in one clip no two overlap by more than half of the shorter; a range that covers most of a short clip is the whole clip"
+          description: "Best first (the first 20 by `dtw`, the rest by `distance`); in one clip no two overlap by more than half of the shorter; a range that covers most of a short clip is the whole clip"
           items:
             type: object
             required: [id, name, start, end, start_s, end_s, score, distance]
@@ -713,7 +713,8 @@ components:
               start_s: {type: number, description: "`start` in seconds"}
               end_s: {type: number, description: "`end` in seconds"}
               score: {type: number, description: "Log-likelihood per observation of the range under the HMM of `query.set`"}
-              distance: {type: number, description: "Mean subsequence-DTW cost of the query against the range, in the re-ranking features (lower is closer)"}
+              distance: {type: number, description: "Mean subsequence-DTW cost of the query against the range, in the re-ranking features (lower is closer); it orders the hits after the first 20"}
+              dtw: {type: number, description: "For the first 20 hits: the whole-range DTW distance of the query and the range (band a tenth of the longer), which orders them"}
     SearchAnswer:
       type: object
       required: [generation, query, sets, clips]

@@ -86,13 +86,20 @@ fn each_part_of_a_long_take_is_found_in_it_with_its_boundaries() {
             let q = &f.sample[src];
             let a = f.index.segments(q, None, 10).expect("segment search");
             assert!(a.hits.len() <= 10);
+            // Best first: the re-ranked head by `dtw`, the rest by `distance`.
             for w in a.hits.windows(2) {
-                assert!(w[0].distance <= w[1].distance, "best first");
+                match (w[0].dtw, w[1].dtw) {
+                    (Some(x), Some(y)) => assert!(x <= y, "head by dtw"),
+                    (Some(_), None) => {}
+                    (None, None) => assert!(w[0].distance <= w[1].distance, "tail by distance"),
+                    (None, Some(_)) => panic!("a re-ranked hit after one that is not"),
+                }
             }
             // The clip itself is a whole-clip hit at (about) no distance.
             let own = a.hits.iter().find(|h| h.clip == src).expect("own clip");
             assert_eq!((own.start, own.end), (0, own.rows), "whole clip");
             assert!(own.distance < 1e-9, "{}", own.distance);
+            assert!(own.dtw.is_some_and(|d| d < 1e-9), "{:?}", own.dtw);
             // And its copy inside the take, at the right place.
             let h = a
                 .hits

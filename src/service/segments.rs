@@ -81,6 +81,8 @@ struct SegmentView<'a> {
     end_s: f64,
     score: f64,
     distance: f64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    dtw: Option<f64>,
 }
 
 /// What a segment search aligns.
@@ -170,6 +172,7 @@ async fn answer(
             end_s: end as f64 * meta.frame_time,
             score: h.score,
             distance: h.distance,
+            dtw: h.dtw.filter(|d| d.is_finite()),
         });
     }
     Ok(Json(SegmentsAnswer {

@@ -41,6 +41,12 @@ const REACH: usize = 2;
 /// Places in long clips aligned per hit asked for, and at least.
 const WINDOWS_PER_HIT: usize = 2;
 const MIN_WINDOWS: usize = 32;
+/// The first hits re-ranked by the whole-range DTW (band a tenth of the
+/// longer, as the re-ranking of a clip search). On the sample's synthetic
+/// takes: top-hit IoU 0.947 -> 0.954, P@10 0.897 -> 0.900; 5 hits gave
+/// 0.951, 40 or all 100 the same IoU and a lower mAP.
+const RERANKED: usize = 20;
+const RERANK_BAND: f64 = 0.1;
 /// A hit covering at least this share of its clip is the whole clip.
 const WHOLE_SHARE: f64 = 0.8;
 
@@ -75,6 +81,9 @@ pub struct SegmentHit {
     pub rows: usize,
     /// Mean subsequence-DTW cost of the alignment.
     pub distance: f64,
+    /// The whole-range DTW distance of the first `RERANKED` hits, which
+    /// orders them; the rest keep the order of `distance`.
+    pub dtw: Option<f64>,
     /// Log-likelihood per observation of the range under the HMM of
     /// `SegmentAnswer::set`.
     pub score: f64,
@@ -362,6 +371,7 @@ impl Index {
                     end: m.end,
                     rows,
                     distance: m.distance,
+                    dtw: None,
                     score: f64::NAN,
                 })
                 .collect()
@@ -375,6 +385,26 @@ impl Index {
         });
         hits.truncate(limit);
         clock.lap("alignment");
+
+        // The head re-ranked by the whole-range DTW, as a clip search's
+        // head is: it charges every row of both and keeps the two lengths
+        // together, where the alignment left the stretch's length free.
+        let head = hits.len().min(RERANKED);
+        for h in &mut hits[..head] {
+            let a = starts[h.clip];
+            h.dtw = Some(crate::core::seqdist::plain_dtw(
+                sequence,
+                &all.slice_rows(a + h.start, a + h.end),
+                RERANK_BAND,
+            ));
+        }
+        hits[..head].sort_by(|x, y| {
+            x.dtw
+                .unwrap_or(f64::INFINITY)
+                .total_cmp(&y.dtw.unwrap_or(f64::INFINITY))
+                .then(self.priority[x.clip].cmp(&self.priority[y.clip]))
+                .then(x.start.cmp(&y.start))
+        });
 
         // Each hit's range under the query's motion set.
         let hs = front.hmm_stride;

@@ -53,6 +53,18 @@
 //!   measured ([`FeatureParams::reranking`]); Euler-angle derivatives are
 //!   noisy (their block's variance is 20 times the angles').
 //!
+//! - **Body** (`body`): `skeleton` takes the positions (and root motion)
+//!   from every joint of the clip's own skeleton, as above, so the layout
+//!   belongs to one skeleton. `canonical` takes them from the 21 joints of
+//!   the canonical body (`rig::map_clip`, `rig::canonical_positions`: Y-up,
+//!   in leg lengths), relative to the pelvis and turned by minus the body's
+//!   heading read from the hip line ([`body_heading`]), divided by
+//!   [`CANONICAL_REACH`] (the Bandai rig's reach in leg lengths, so its
+//!   magnitudes and the weights stay those of `skeleton`) and times 180/pi:
+//!   one layout for every rig that maps, and a clip retargeted onto another
+//!   rig gives the same features. Angles are skeleton-bound: `check`
+//!   refuses them with `canonical`.
+//!
 //! Row layout: `[angles | positions | velocities | root motion]`, see
 //! [`FeatureLayout`]. Root motion measured no gain on the Bandai sample at
 //! weights 0.1-0.5 s on top of positions and velocities.
@@ -64,6 +76,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::core::bvh::{Channel, Clip, Skeleton, fk};
 use crate::core::matrix::{Rows, ShapeError};
+use crate::core::rig::{self, CanonicalJoint, RigError};
 
 /// Degrees per radian: the SinCos block is scaled by this so that a small
 /// angle difference of `d` degrees gives a squared distance of about `d^2`,
@@ -83,10 +96,27 @@ pub enum AngleEncoding {
     SinCos,
 }
 
+/// Whose joints the position block is made of.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Body {
+    /// Every joint of the clip's own skeleton: the layout depends on the
+    /// skeleton, so only clips of one skeleton compare. Settings recorded
+    /// before the option existed read as this.
+    #[default]
+    Skeleton,
+    /// The 21 joints of the canonical body (`core::rig`): the layout is the
+    /// same for every skeleton that maps, so clips of any rig compare.
+    /// Positions only: angles are skeleton-bound and refused with it.
+    Canonical,
+}
+
 /// Unchecked feature options, as recorded in a collection's settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct FeatureParams {
+    /// The joints of the position block (and of root motion).
+    pub body: Body,
     /// The angle block; `false` leaves it out (then `encoding`,
     /// `drop_heading` and `angle_weight` have no effect), for pose
     /// features made of positions alone.
@@ -123,6 +153,7 @@ impl Default for FeatureParams {
     /// kept and 0.56 / 0.45 for angles with it dropped.
     fn default() -> Self {
         Self {
+            body: Body::Skeleton,
             angles: true,
             encoding: AngleEncoding::SinCos,
             drop_heading: true,
@@ -169,7 +200,20 @@ impl FeatureParams {
         }
     }
 
+    /// [`Self::reranking`] on the canonical body (`Body::Canonical`): the
+    /// same blocks and weights, the positions those of the 21 canonical
+    /// joints, so clips of every rig that maps compare.
+    pub fn canonical() -> Self {
+        Self {
+            body: Body::Canonical,
+            ..Self::reranking()
+        }
+    }
+
     pub fn check(&self) -> Result<CheckedFeatureParams, FeatureError> {
+        if self.body == Body::Canonical && self.angles {
+            return Err(FeatureError::CanonicalAngles);
+        }
         let weights = [
             ("angle_weight", self.angle_weight, self.angles),
             ("position_weight", self.position_weight, self.positions),
@@ -207,6 +251,12 @@ pub enum FeatureError {
     NoJoints,
     #[error("the clip's motion does not hold frames x channel_count values")]
     MotionShape,
+    #[error(
+        "angles are skeleton-bound: the canonical body (features.body = canonical) takes positions only (set angles to false)"
+    )]
+    CanonicalAngles,
+    #[error(transparent)]
+    Rig(#[from] RigError),
     #[error("a feature value is not finite (frame {frame})")]
     NonFinite { frame: usize },
     #[error(transparent)]
@@ -217,6 +267,7 @@ pub enum FeatureError {
 /// alone, so every clip of one skeleton has the same layout.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FeatureLayout {
+    body: Body,
     sources: Vec<AngleSource>,
     encoding: AngleEncoding,
     angle_weight: f64,
@@ -244,6 +295,13 @@ enum AngleSource {
 }
 
 impl FeatureLayout {
+    /// Whether only clips of the skeleton the layout was made for fit it
+    /// (`Body::Skeleton`); a canonical-body layout fits every skeleton that
+    /// maps onto the canonical body.
+    pub fn skeleton_bound(&self) -> bool {
+        self.body == Body::Skeleton
+    }
+
     pub fn n_dims(&self) -> usize {
         self.angle_dims + self.position_dims + self.velocity_dims + self.root_motion_dims
     }
@@ -306,9 +364,16 @@ impl CheckedFeatureParams {
         &self.params
     }
 
-    /// The layout every clip of `skeleton` gets.
+    /// The layout every clip of `skeleton` gets; with `Body::Canonical`
+    /// the same for every skeleton (`skeleton` is not read).
     pub fn layout(&self, skeleton: &Skeleton) -> Result<FeatureLayout, FeatureError> {
         let p = &self.params;
+        if p.body == Body::Canonical {
+            if !p.positions {
+                return Err(FeatureError::NoDimensions);
+            }
+            return Ok(self.canonical_layout());
+        }
         if skeleton.joints.is_empty() {
             return Err(FeatureError::NoJoints);
         }
@@ -356,6 +421,7 @@ impl CheckedFeatureParams {
             return Err(FeatureError::NoDimensions);
         }
         Ok(FeatureLayout {
+            body: Body::Skeleton,
             sources,
             encoding: p.encoding,
             angle_weight: p.angle_weight,
@@ -366,6 +432,26 @@ impl CheckedFeatureParams {
             velocity_dims,
             root_motion_dims: if p.root_motion { ROOT_MOTION_DIMS } else { 0 },
         })
+    }
+
+    /// `[positions (3 x 21) | velocities (3 x 21) | root motion (4)]`, the
+    /// blocks asked for (positions always: `layout` refuses a canonical
+    /// body without them); no angles (`check` refuses them).
+    fn canonical_layout(&self) -> FeatureLayout {
+        let p = &self.params;
+        let position_dims = if p.positions { 3 * rig::JOINT_COUNT } else { 0 };
+        FeatureLayout {
+            body: Body::Canonical,
+            sources: Vec::new(),
+            encoding: p.encoding,
+            angle_weight: p.angle_weight,
+            chain: Vec::new(),
+            swing_order: [2, 0, 1],
+            angle_dims: 0,
+            position_dims,
+            velocity_dims: if p.velocities { position_dims } else { 0 },
+            root_motion_dims: if p.root_motion { ROOT_MOTION_DIMS } else { 0 },
+        }
     }
 
     /// The pose matrix `(n_frames, n_dims)` of `clip`.
@@ -387,12 +473,21 @@ impl CheckedFeatureParams {
             return Err(FeatureError::MotionShape);
         }
         let base_dims = layout.angle_dims + layout.position_dims;
+        // With the canonical body: its positions and root track, from one
+        // mapping and one forward-kinematics pass.
+        let (canonical, canonical_root) = match layout.body {
+            Body::Skeleton => (None, None),
+            Body::Canonical => {
+                let (pos, track) = self.canonical(clip)?;
+                (Some(pos), Some(track))
+            }
+        };
         // (n_frames, base_dims): angles then positions; velocities follow.
         let mut base = Vec::with_capacity(clip.frames * base_dims);
-        let positions = if p.positions {
-            Some(self.positions(clip)?)
-        } else {
-            None
+        let positions = match canonical {
+            Some(pos) => Some(pos),
+            None if p.positions => Some(self.positions(clip)?),
+            None => None,
         };
         for f in 0..clip.frames {
             let frame = clip.frame(f);
@@ -423,10 +518,10 @@ impl CheckedFeatureParams {
             }
         }
         let n_dims = layout.n_dims();
-        let root = if p.root_motion {
-            Some(root_track(clip)?)
-        } else {
-            None
+        let root = match (p.root_motion, canonical_root) {
+            (false, _) => None,
+            (true, Some(track)) => Some(track),
+            (true, None) => Some(root_track(clip)?),
         };
         let mut out = Vec::with_capacity(clip.frames * n_dims);
         for f in 0..clip.frames {
@@ -467,6 +562,74 @@ impl CheckedFeatureParams {
         }
         pos.iter_mut().for_each(|v| *v *= scale);
         Ok(Rows::new(pos, cols)?)
+    }
+
+    /// `(n_frames, 3 x 21)`: the canonical joints (`rig::map_clip`,
+    /// `rig::canonical_positions`: Y-up, in leg lengths) relative to the
+    /// pelvis, turned by minus the body's heading ([`body_heading`]), over
+    /// [`CANONICAL_REACH`], in "degrees"; and the pelvis' track for root
+    /// motion in the same units.
+    fn canonical(&self, clip: &Clip) -> Result<(Rows, RootTrack), FeatureError> {
+        let mapping = rig::map_clip(clip, None)?;
+        let all = rig::canonical_positions(clip, &mapping)?;
+        if all.len() != clip.frames * rig::JOINT_COUNT {
+            return Err(FeatureError::MotionShape);
+        }
+        let unit = SINCOS_SCALE / CANONICAL_REACH;
+        let scale = self.params.position_weight * unit;
+        let pelvis = CanonicalJoint::Pelvis.index();
+        let mut pos = Vec::with_capacity(all.len() * 3);
+        let mut track = RootTrack {
+            position: Vec::with_capacity(clip.frames),
+            heading: Vec::with_capacity(clip.frames),
+        };
+        for pose in all.chunks_exact(rig::JOINT_COUNT) {
+            let origin = pose[pelvis];
+            let h = body_heading(pose);
+            let (s, c) = h.sin_cos();
+            for q in pose {
+                let d = [q[0] - origin[0], q[1] - origin[1], q[2] - origin[2]];
+                // Ry(-heading) * d, as in fk::positions_in_root_frame.
+                pos.extend([c * d[0] - s * d[2], d[1], s * d[0] + c * d[2]].map(|v| v * scale));
+            }
+            track.position.push(origin.map(|v| v * unit));
+            track.heading.push(h);
+        }
+        Ok((Rows::new(pos, 3 * rig::JOINT_COUNT)?, track))
+    }
+}
+
+/// The reach (`reach`: the longest bone chain from the body root) of the
+/// Bandai Namco rig in its leg lengths (hip to ankle): 98.65 cm over
+/// 80.07 cm. Canonical positions are divided by it, so that on that rig
+/// they have the magnitudes of the skeleton positions and the weights
+/// chosen for those keep their meaning.
+pub const CANONICAL_REACH: f64 = 1.232;
+
+/// The heading (radians about +Y, 0 facing +Z) of a canonical pose (Y-up):
+/// forward is `left x up` for `left` the line from the right hip to the
+/// left hip (the character's left is `up x forward`), taken horizontal.
+/// When that line is near vertical (lying on one side), forward is the
+/// horizontal part of `left x (chest - pelvis)` instead; 0 when both
+/// vanish.
+pub fn body_heading(pose: &[[f64; 3]]) -> f64 {
+    use CanonicalJoint as C;
+    let at = |c: C| pose.get(c.index()).copied().unwrap_or([0.0; 3]);
+    let sub = |a: [f64; 3], b: [f64; 3]| [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+    let left = sub(at(C::LeftHip), at(C::RightHip));
+    let norm = (left[0] * left[0] + left[1] * left[1] + left[2] * left[2]).sqrt();
+    // left x up, up = +Y: (-left.z, 0, left.x).
+    let (mut fx, mut fz) = (-left[2], left[0]);
+    if (fx * fx + fz * fz).sqrt() < 0.1 * norm {
+        let s = sub(at(C::Chest), at(C::Pelvis));
+        // The horizontal part of left x s.
+        fx = left[1] * s[2] - left[2] * s[1];
+        fz = left[0] * s[1] - left[1] * s[0];
+    }
+    if fx * fx + fz * fz > 0.0 && fx.is_finite() && fz.is_finite() {
+        fx.atan2(fz)
+    } else {
+        0.0
     }
 }
 

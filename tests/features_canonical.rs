@@ -1,0 +1,250 @@
+//! Features on the canonical body (`FeatureParams.body = canonical`) on
+//! real data: retargeted copies of sample clips (Mixamo, CMU and iClone
+//! names, extra joints, bones scaled by 0.8-1.25, other Euler orders, rest
+//! offsets, Z-up) give the source's features; a turned clip gives the same
+//! features; the iClone corpus file's features stand Y-up; the layout does
+//! not depend on the skeleton; the scale keeps the Bandai magnitudes. A
+//! missing data folder fails the tests, never skips them.
+
+#[path = "support/data.rs"]
+#[allow(dead_code)]
+mod data;
+
+use motiondb::core::bvh::{Clip, ParseLimits, parse};
+use motiondb::core::features::{Body, CANONICAL_REACH, FeatureError, FeatureParams, body_heading};
+use motiondb::core::matrix::Rows;
+use motiondb::core::rig::{
+    CanonicalJoint as C, JOINT_COUNT, NameStyle, RetargetOptions, UpAxis, map_clip, retarget,
+};
+
+fn load(folder: &str, file: &str) -> Clip {
+    let path = data::shared_data(folder).join(file);
+    let bytes = std::fs::read(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    parse(&bytes, &ParseLimits::default()).unwrap_or_else(|e| panic!("{file}: {e}"))
+}
+
+fn bandai(file: &str) -> Clip {
+    load("bandai-sample", file)
+}
+
+fn canonical(clip: &Clip) -> Rows {
+    FeatureParams::canonical()
+        .check()
+        .unwrap()
+        .extract(clip)
+        .unwrap()
+}
+
+fn max_abs(a: &Rows) -> f64 {
+    a.as_slice().iter().map(|v| v.abs()).fold(0.0, f64::max)
+}
+
+fn max_abs_diff(a: &Rows, b: &Rows) -> f64 {
+    assert_eq!((a.rows(), a.cols()), (b.rows(), b.cols()));
+    a.as_slice()
+        .iter()
+        .zip(b.as_slice())
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+const FILES: [&str; 4] = [
+    "dataset-2_walk_normal_001.bvh",
+    "dataset-2_run_active_003.bvh",
+    "dataset-2_wave-left-hand_elderly_002.bvh",
+    "dataset-2_walk-turn-right_feminine_004.bvh",
+];
+
+#[test]
+fn retargeted_copies_give_the_source_s_canonical_features() {
+    let mut worst: f64 = 0.0;
+    for (i, file) in FILES.iter().enumerate() {
+        let source = bandai(file);
+        let mapping = map_clip(&source, None).unwrap();
+        let expected = canonical(&source);
+        assert_eq!(expected.cols(), 2 * 3 * JOINT_COUNT);
+        let size = max_abs(&expected);
+        for style in NameStyle::ALL {
+            let r = retarget(
+                &source,
+                &mapping,
+                &RetargetOptions::new(style, 2000 + i as u64),
+            )
+            .unwrap();
+            assert_ne!(r.clip.skeleton.joints.len(), source.skeleton.joints.len());
+            let got = canonical(&r.clip);
+            let d = max_abs_diff(&got, &expected) / size;
+            worst = worst.max(d);
+            // f32 angles in the copy (about 1e-7 of a value) and the Bandai
+            // per-joint position values (within 1e-5 cm of their OFFSETs)
+            // bound the difference; velocities (0.5 s over 2 frames at
+            // 30 fps) multiply it by 7.5. Measured: up to 2.2e-6.
+            assert!(d < 1e-5, "{file} {style:?}: {d:e} of the largest value");
+        }
+    }
+    eprintln!("retargeted copies: largest feature difference {worst:e} of the largest value");
+}
+
+#[test]
+fn a_z_up_copy_and_the_iclone_corpus_file_give_y_up_features() {
+    let source = bandai(FILES[0]);
+    let mapping = map_clip(&source, None).unwrap();
+    let r = retarget(
+        &source,
+        &mapping,
+        &RetargetOptions::new(NameStyle::Iclone, 5),
+    )
+    .unwrap();
+    assert_eq!(map_clip(&r.clip, None).unwrap().up_axis, UpAxis::Z);
+    let d = max_abs_diff(&canonical(&r.clip), &canonical(&source));
+    assert!(d < 1e-5 * max_abs(&canonical(&source)), "{d:e}");
+
+    // In features, the head stands above the pelvis (y > 0) and the ankles
+    // below it, in every frame of both files.
+    let iclone = load("bvh-corpus", "IClone-CMU-Mocap__002_01.bvh");
+    let z_up = load("bvh-corpus", "pybvh__bvh_test1.bvh");
+    assert_eq!(map_clip(&z_up, None).unwrap().up_axis, UpAxis::Z);
+    for (name, clip) in [
+        ("iClone corpus file", &iclone),
+        ("Z-up corpus file", &z_up),
+        ("Z-up copy", &r.clip),
+    ] {
+        let f = canonical(clip);
+        for row in f.iter() {
+            let y = |c: C| row[3 * c.index() + 1];
+            assert!(y(C::Head) > 20.0, "{name}: head at {}", y(C::Head));
+            assert!(
+                y(C::LeftAnkle) < -20.0 && y(C::RightAnkle) < -20.0,
+                "{name}"
+            );
+            assert_eq!(
+                row[3 * C::Pelvis.index()..3 * C::Pelvis.index() + 3],
+                [0.0; 3]
+            );
+        }
+    }
+}
+
+/// The clip turned about the world vertical by `degrees` (the Bandai
+/// `joint_Root` above everything has a Yrotation channel, always 0).
+fn turned(clip: &Clip, degrees: f32) -> Clip {
+    let root = &clip.skeleton.joints[0];
+    let y = root
+        .channels
+        .iter()
+        .position(|c| c.name() == "Yrotation")
+        .expect("a Yrotation channel on the root");
+    let mut out = clip.clone();
+    for f in 0..clip.frames {
+        out.motion[f * clip.skeleton.channel_count + root.channel_start + y] += degrees;
+    }
+    out
+}
+
+#[test]
+fn turning_a_clip_about_the_vertical_leaves_canonical_features_unchanged() {
+    let clip = bandai(FILES[3]);
+    let base = canonical(&clip);
+    for turn in [37.0, -120.0, 180.0] {
+        let d = max_abs_diff(&canonical(&turned(&clip, turn)), &base);
+        assert!(d < 1e-6 * max_abs(&base), "turn {turn}: {d:e}");
+    }
+    // The heading itself turns with the clip.
+    let mapping = map_clip(&clip, None).unwrap();
+    let a = motiondb::core::rig::canonical_positions(&clip, &mapping).unwrap();
+    let b = motiondb::core::rig::canonical_positions(&turned(&clip, 37.0), &mapping).unwrap();
+    let (ha, hb) = (
+        body_heading(&a[..JOINT_COUNT]),
+        body_heading(&b[..JOINT_COUNT]),
+    );
+    let d = (hb - ha - 37f64.to_radians()).rem_euclid(std::f64::consts::TAU);
+    assert!(d.min(std::f64::consts::TAU - d) < 1e-4, "{ha} {hb}");
+}
+
+#[test]
+fn canonical_positions_keep_the_skeleton_positions_magnitudes_on_the_bandai_rig() {
+    // The reach (longest bone chain from Hips: the leg to the toe tip) in
+    // leg lengths, which CANONICAL_REACH holds.
+    let clip = bandai(FILES[0]);
+    let sk = &clip.skeleton;
+    let norm = |o: [f64; 3]| (o[0] * o[0] + o[1] * o[1] + o[2] * o[2]).sqrt();
+    let by_name = |n: &str| sk.joints.iter().position(|j| j.name == n).unwrap();
+    let chain = |names: &[&str]| -> f64 {
+        names
+            .iter()
+            .map(|n| norm(sk.joints[by_name(n)].offset))
+            .sum()
+    };
+    let leg = chain(&["LowerLeg_L", "Foot_L"]);
+    let reach = chain(&["UpperLeg_L", "LowerLeg_L", "Foot_L", "Toes_L"]);
+    let mapping = map_clip(&clip, None).unwrap();
+    assert!(
+        (mapping.scale - leg).abs() < 1e-2,
+        "{} {leg}",
+        mapping.scale
+    );
+    assert!(
+        (reach / leg - CANONICAL_REACH).abs() < 1e-3,
+        "reach {reach} leg {leg}: {}",
+        reach / leg
+    );
+    // The same joints (all but joint_Root) in both position blocks: their
+    // root-mean-square values agree within a few per cent (the headings
+    // come from the hip line here and from the Hips rotation there).
+    let skeleton = FeatureParams {
+        body: Body::Skeleton,
+        ..FeatureParams::canonical()
+    }
+    .check()
+    .unwrap()
+    .extract(&clip)
+    .unwrap();
+    let rms = |r: &Rows, cols: std::ops::Range<usize>| {
+        let mut s = 0.0;
+        let mut n = 0.0;
+        for row in r.iter() {
+            for v in &row[cols.clone()] {
+                s += v * v;
+                n += 1.0;
+            }
+        }
+        (s / n).sqrt()
+    };
+    let ours = rms(&canonical(&clip), 0..3 * JOINT_COUNT);
+    let theirs = rms(&skeleton, 3..3 * sk.joints.len());
+    assert!(
+        (ours / theirs - 1.0).abs() < 0.05,
+        "{ours} against {theirs}"
+    );
+}
+
+#[test]
+fn the_canonical_layout_does_not_depend_on_the_skeleton_and_refuses_angles() {
+    let checked = FeatureParams::canonical().check().unwrap();
+    let a = bandai(FILES[0]);
+    let b = load("bvh-corpus", "bvh11__131_01.bvh");
+    let la = checked.layout(&a.skeleton).unwrap();
+    assert_eq!(la, checked.layout(&b.skeleton).unwrap());
+    assert!(!la.skeleton_bound());
+    assert_eq!(
+        (la.angle_dims(), la.position_dims(), la.velocity_dims()),
+        (0, 63, 63)
+    );
+    assert_eq!(checked.extract(&b).unwrap().cols(), 126);
+    let with_angles = FeatureParams {
+        angles: true,
+        ..FeatureParams::canonical()
+    };
+    assert_eq!(with_angles.check(), Err(FeatureError::CanonicalAngles));
+    // Settings recorded before the option existed read as the skeleton body.
+    let old: FeatureParams = serde_json::from_str(r#"{"angles": false}"#).unwrap();
+    assert_eq!(old.body, Body::Skeleton);
+    let json = serde_json::to_value(FeatureParams::canonical()).unwrap();
+    assert_eq!(json["body"], "canonical");
+    // A skeleton that does not map answers the rig's error.
+    let crab = load("bvh-corpus", "bvh_anim__test_simple.bvh");
+    match checked.extract(&crab) {
+        Err(FeatureError::Rig(e)) => assert!(e.to_string().contains("left_knee"), "{e}"),
+        other => panic!("{other:?}"),
+    }
+}

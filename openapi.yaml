@@ -620,6 +620,14 @@ components:
       type: object
       additionalProperties: false
       properties:
+        body:
+          type: string
+          enum: [skeleton, canonical]
+          description: >-
+            `canonical` (the default preset): positions of the 21 joints of the canonical body,
+            so the collection takes clips of every rig that maps onto it (no angles with it).
+            `skeleton` (the paper preset, and settings stored before this field): every joint
+            of the clip's own skeleton, and the collection holds clips of one skeleton
         angles: {type: boolean}
         encoding: {type: string, enum: [degrees, sin_cos]}
         drop_heading: {type: boolean}
@@ -630,6 +638,7 @@ components:
         velocity_weight: {type: number, exclusiveMinimum: true, minimum: 0}
         root_motion: {type: boolean}
         root_motion_weight: {type: number, exclusiveMinimum: true, minimum: 0}
+        origin: {type: boolean, description: "With `body: canonical`: the world origin as one more point in the body's heading-free frame"}
     SearchAnswer:
       type: object
       required: [generation, query, sets, clips]

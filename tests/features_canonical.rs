@@ -62,7 +62,7 @@ fn retargeted_copies_give_the_source_s_canonical_features() {
         let source = bandai(file);
         let mapping = map_clip(&source, None).unwrap();
         let expected = canonical(&source);
-        assert_eq!(expected.cols(), 2 * 3 * JOINT_COUNT);
+        assert_eq!(expected.cols(), 2 * 3 * (JOINT_COUNT + 1));
         let size = max_abs(&expected);
         for style in NameStyle::ALL {
             let r = retarget(
@@ -228,9 +228,9 @@ fn the_canonical_layout_does_not_depend_on_the_skeleton_and_refuses_angles() {
     assert!(!la.skeleton_bound());
     assert_eq!(
         (la.angle_dims(), la.position_dims(), la.velocity_dims()),
-        (0, 63, 63)
+        (0, 66, 66)
     );
-    assert_eq!(checked.extract(&b).unwrap().cols(), 126);
+    assert_eq!(checked.extract(&b).unwrap().cols(), 132);
     let with_angles = FeatureParams {
         angles: true,
         ..FeatureParams::canonical()

@@ -63,7 +63,9 @@
 //!   magnitudes and the weights stay those of `skeleton`) and times 180/pi:
 //!   one layout for every rig that maps, and a clip retargeted onto another
 //!   rig gives the same features. Angles are skeleton-bound: `check`
-//!   refuses them with `canonical`.
+//!   refuses them with `canonical`. `origin` adds the world origin as a
+//!   22nd point (what a dummy ROOT at the origin, Bandai's `joint_Root`,
+//!   gives the skeleton body; see [`FeatureParams::canonical`]).
 //!
 //! Row layout: `[angles | positions | velocities | root motion]`, see
 //! [`FeatureLayout`]. Root motion measured no gain on the Bandai sample at
@@ -142,6 +144,13 @@ pub struct FeatureParams {
     pub root_motion: bool,
     /// In seconds, as `velocity_weight`.
     pub root_motion_weight: f64,
+    /// With `Body::Canonical` only: the world origin as one more point of
+    /// the position block, in the body's pelvis-relative, heading-free frame
+    /// (3 dimensions, and their velocities). The skeleton body has that
+    /// point whenever the file's ROOT is a dummy joint at the origin above
+    /// the hips (the Bandai `joint_Root`): it tells where the actor stands
+    /// and faces in the capture room.
+    pub origin: bool,
 }
 
 impl Default for FeatureParams {
@@ -164,6 +173,7 @@ impl Default for FeatureParams {
             velocity_weight: 0.1,
             root_motion: false,
             root_motion_weight: 0.1,
+            origin: false,
         }
     }
 }
@@ -202,10 +212,21 @@ impl FeatureParams {
 
     /// [`Self::reranking`] on the canonical body (`Body::Canonical`): the
     /// same blocks and weights, the positions those of the 21 canonical
-    /// joints, so clips of every rig that maps compare.
+    /// joints and the world origin (`origin`), so clips of every rig that
+    /// maps compare. On the Bandai sample (`motiondb eval`, default preset
+    /// with these as pose and re-ranking features) P@10 0.885, mAP 0.796,
+    /// cross-style P@10 0.816, against 0.881 / 0.799 / 0.816 for the
+    /// skeleton body. Without `origin` the figures fall to 0.744 / 0.620 /
+    /// 0.694 (the skeleton body without its `joint_Root` point: 0.752 /
+    /// 0.624 / 0.696), and root motion gets only part of that back (weight
+    /// 1 s: 0.839 / 0.691 / 0.790): the sample's takes of one cell start
+    /// at about the same place and facing in the room. For a library whose
+    /// files come from several studios (each with its own origin), `origin:
+    /// false` with `root_motion` is the rig- and room-free choice.
     pub fn canonical() -> Self {
         Self {
             body: Body::Canonical,
+            origin: true,
             ..Self::reranking()
         }
     }
@@ -439,7 +460,8 @@ impl CheckedFeatureParams {
     /// body without them); no angles (`check` refuses them).
     fn canonical_layout(&self) -> FeatureLayout {
         let p = &self.params;
-        let position_dims = if p.positions { 3 * rig::JOINT_COUNT } else { 0 };
+        let points = rig::JOINT_COUNT + usize::from(p.origin);
+        let position_dims = if p.positions { 3 * points } else { 0 };
         FeatureLayout {
             body: Body::Canonical,
             sources: Vec::new(),
@@ -587,7 +609,8 @@ impl CheckedFeatureParams {
             let origin = pose[pelvis];
             let h = body_heading(pose);
             let (s, c) = h.sin_cos();
-            for q in pose {
+            let room = self.params.origin.then_some([0.0; 3]);
+            for q in pose.iter().chain(room.iter()) {
                 let d = [q[0] - origin[0], q[1] - origin[1], q[2] - origin[2]];
                 // Ry(-heading) * d, as in fk::positions_in_root_frame.
                 pos.extend([c * d[0] - s * d[2], d[1], s * d[0] + c * d[2]].map(|v| v * scale));
@@ -595,7 +618,8 @@ impl CheckedFeatureParams {
             track.position.push(origin.map(|v| v * unit));
             track.heading.push(h);
         }
-        Ok((Rows::new(pos, 3 * rig::JOINT_COUNT)?, track))
+        let points = rig::JOINT_COUNT + usize::from(self.params.origin);
+        Ok((Rows::new(pos, 3 * points)?, track))
     }
 }
 

@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::core::cluster::ClaraParams;
 use crate::core::embed::{EmbedParams, KernelWidth, Method, Metric};
-use crate::core::features::{AngleEncoding, FeatureParams};
+use crate::core::features::{AngleEncoding, Body, FeatureParams};
 use crate::core::hmm::HmmParams;
 use crate::core::seqdist::{CheckedSeqDistParams, SeqDistParams};
 use crate::core::sets::{SetParams, Threshold};
@@ -192,7 +192,7 @@ impl Default for RerankSettings {
     fn default() -> Self {
         RerankSettings {
             candidates: 100,
-            features: FeatureParams::reranking(),
+            features: FeatureParams::canonical(),
             dims: 16,
             hz: 10.0,
             distance: SeqDistParams::default(),
@@ -219,10 +219,12 @@ impl IndexSettings {
             // recognition 0.2. The rates and sizes below (8-D, poses at
             // 15 Hz, HMMs at 7.5 Hz, re-ranking 100 clips at 10 Hz) cut a
             // query's CPU from 7.5 to 3 ms at the same P@10 (README, "What
-            // each change bought").
+            // each change bought"). The positions are the canonical body's
+            // (`features.body = canonical`), so a collection takes clips of
+            // every rig that maps onto it.
             Preset::Default => IndexSettings {
                 preset,
-                features: FeatureParams::reranking(),
+                features: FeatureParams::canonical(),
                 embedding: EmbeddingSettings {
                     method: EmbeddingMethod::Laplacian,
                     dims: 8,
@@ -254,7 +256,8 @@ impl IndexSettings {
             },
             // The paper: raw angles in degrees with the wrapped distance,
             // LE to 5-D with c = 50000, CLARA k = 10 (5 in the paper, for one
-            // action type), 3-state HMMs, answers ranked by HMM only.
+            // action type), 3-state HMMs, answers ranked by HMM only. Angles
+            // belong to one skeleton: a paper collection holds one rig.
             Preset::Paper => IndexSettings {
                 preset,
                 features: FeatureParams::paper(),
@@ -309,6 +312,18 @@ impl IndexSettings {
             .map_err(|e| SettingsError::new(&e.path().to_string(), e.inner().to_string()))?;
         settings.check()?;
         Ok(settings)
+    }
+
+    /// Whether a collection with these settings holds clips of one
+    /// skeleton: the pose or re-ranking features are skeleton-bound
+    /// (`features.body = skeleton`, as in the paper preset). Otherwise it
+    /// takes every clip whose skeleton maps onto the canonical body.
+    pub fn single_rig(&self) -> bool {
+        self.features.body == Body::Skeleton
+            || self
+                .rerank
+                .as_ref()
+                .is_some_and(|r| r.features.body == Body::Skeleton)
     }
 
     pub fn to_json(&self) -> serde_json::Value {

@@ -215,7 +215,7 @@ paths:
         - {name: name, in: query, schema: {type: string, maxLength: 255}, description: The clip's name}
       requestBody:
         required: true
-        description: One BVH file, or several as multipart file fields. A BVH file's grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`), and a clip whose skeleton differs from the collection's 422.
+        description: One BVH file, or several as multipart file fields. A BVH file's grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`), and a clip whose skeleton does not map onto the canonical body 422 (with skeleton-bound settings, the paper preset: a clip whose skeleton differs from the collection's).
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
@@ -511,7 +511,12 @@ components:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
     SkeletonMismatch:
-      description: The clip's skeleton differs from the collection's; `joint` names the first joint that differs
+      description: >-
+        The clip's skeleton does not fit the collection: `skeleton_unmapped` when it does not map
+        onto the canonical body (the message names the canonical joints not found), or
+        `skeleton_mismatch` when the collection's features are skeleton-bound (the paper preset,
+        which holds clips of one skeleton) and it differs from the collection's (`joint` names the
+        first joint that differs)
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
@@ -743,7 +748,7 @@ components:
             code:
               type: string
               description: Stable machine-readable code
-              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, unauthorized, forbidden, http_error, internal]
+              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, skeleton_unmapped, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, unauthorized, forbidden, http_error, internal]
             message: {type: string}
             line: {type: integer, description: 1-based line in the BVH file (or JSON body)}
             column: {type: integer, description: 1-based column}

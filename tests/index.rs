@@ -175,14 +175,49 @@ fn the_same_clips_and_settings_give_the_same_index_and_a_stored_index_answers_th
     }
 }
 
+fn corpus_clip(file: &str) -> Clip {
+    read_clip(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/bvh-corpus")
+            .join(file),
+    )
+}
+
 #[test]
-fn a_query_with_another_skeleton_is_an_error() {
+fn a_query_with_another_skeleton_is_an_error_for_the_paper_preset_only() {
     let (clips, _) = sample();
+    let other = corpus_clip("bvh11__131_01.bvh");
+    // The paper's angles belong to one skeleton.
+    let paper = build_with(&clips[..20], Preset::Paper);
+    assert!(paper.single_rig());
+    assert!(paper.query(&other, None).is_err());
+    // The default preset's canonical body takes any rig that maps...
     let index = build_with(&clips[..20], Preset::Default);
-    let other =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bvh-corpus/bvh11__131_01.bvh");
-    let other = parse(&std::fs::read(other).unwrap(), &ParseLimits::default()).unwrap();
-    assert!(index.query(&other, None).is_err());
+    assert!(!index.single_rig());
+    let answer = index.query(&other, None).unwrap();
+    assert_eq!(answer.clips.len(), 20);
+    // ... and refuses one that does not, naming the joints it lacks.
+    let crab = corpus_clip("bvh_anim__test_simple.bvh");
+    let err = index.query(&crab, None).unwrap_err().to_string();
+    assert!(err.contains("left_knee"), "{err}");
+}
+
+#[test]
+fn an_index_spans_rigs_with_the_default_preset_and_not_with_the_paper_s() {
+    let (clips, _) = sample();
+    let mut mixed: Vec<Clip> = clips[..12].to_vec();
+    mixed.push(corpus_clip("bvh11__131_01.bvh"));
+    mixed.push(corpus_clip("pybvh__cmu_12_01_walk.bvh"));
+    let refs: Vec<&Clip> = mixed.iter().collect();
+    let settings = IndexSettings::preset(Preset::Default).check().unwrap();
+    let index = build(&refs, &settings, &|_, _| {}).expect("a mixed-rig index builds");
+    assert_eq!(index.query(&mixed[13], None).unwrap().clips.len(), 14);
+    let paper = IndexSettings::preset(Preset::Paper).check().unwrap();
+    let err = build(&refs, &paper, &|_, _| {})
+        .err()
+        .expect("paper refuses")
+        .to_string();
+    assert!(err.contains("one skeleton"), "{err}");
 }
 
 /// Every clip of the Bandai sample (350), in file order.

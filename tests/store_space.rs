@@ -118,6 +118,7 @@ fn largest_sample_clips(count: usize) -> Vec<NewClip> {
                 sha256: sha2::Sha256::digest(&bytes).into(),
                 bytes: bytes.into(),
                 clip,
+                unmapped: None,
             }
         })
         .collect()
@@ -131,6 +132,7 @@ fn copies(clips: &[NewClip]) -> Vec<NewClip> {
             bytes: c.bytes.clone(),
             clip: c.clip.clone(),
             sha256: c.sha256,
+            unmapped: c.unmapped.clone(),
         })
         .collect()
 }

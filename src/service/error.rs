@@ -93,6 +93,16 @@ impl AppError {
         self
     }
 
+    /// A skeleton that does not map onto the canonical body: 422 with the
+    /// rig's message, which names the canonical joints not found.
+    pub fn unmapped(message: &str) -> AppError {
+        AppError::new(
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "skeleton_unmapped",
+            message.to_owned(),
+        )
+    }
+
     /// A BVH file that does not parse: 400 with where and why.
     pub fn invalid_bvh(e: &ParseError) -> AppError {
         let mut err = AppError::bad_request("invalid_bvh", e.to_string());
@@ -111,11 +121,12 @@ impl From<StoreError> for AppError {
                 StatusCode::UNPROCESSABLE_ENTITY,
                 "skeleton_mismatch",
                 format!(
-                    "the clip's skeleton differs from the collection's at joint {}: {}",
+                    "the clip's skeleton differs from the collection's at joint {}: {} ({SINGLE_RIG})",
                     difference.joint, difference.reason
                 ),
             )
             .with_joint(difference.joint),
+            StoreError::Unmapped { message, .. } => AppError::unmapped(&message),
             other => AppError::internal("store", other),
         }
     }
@@ -132,3 +143,6 @@ impl IntoResponse for AppError {
 }
 
 pub type AppResult<T> = Result<T, AppError>;
+
+/// Why a collection refuses another skeleton, for `skeleton_mismatch`.
+pub const SINGLE_RIG: &str = "this collection's features are skeleton-bound (the paper preset, or features.body = skeleton), so it holds clips of one skeleton; the default preset takes every rig that maps onto the canonical body";

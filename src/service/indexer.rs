@@ -195,7 +195,14 @@ impl Indexer {
                     .and_then(|b| decode_generation(&b))
                 {
                     Ok((clip_ids, names, index)) => {
-                        stale = p.revision != rec.revision;
+                        // Stale too when it was built with other settings
+                        // than the collection's now read as: after an
+                        // upgrade that changed a preset (the default
+                        // preset's move to the canonical body), the old
+                        // generation serves until its rebuild is done.
+                        let current = IndexSettings::from_json(&rec.settings).ok();
+                        stale = p.revision != rec.revision
+                            || current.is_some_and(|s| s != *index.settings());
                         let served = Served {
                             generation: p.generation,
                             revision: p.revision,

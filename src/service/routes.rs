@@ -191,6 +191,7 @@ pub async fn upload_clips(
             bytes: p.bytes,
             clip: p.clip,
             sha256: p.sha256,
+            unmapped: p.unmapped,
         })
         .collect();
     let inserted = state
@@ -198,7 +199,8 @@ pub async fn upload_clips(
         .insert_clips(name.as_str(), new)
         .await
         .map_err(|e| match e {
-            crate::store::StoreError::SkeletonMismatch { index, .. } => {
+            crate::store::StoreError::SkeletonMismatch { index, .. }
+            | crate::store::StoreError::Unmapped { index, .. } => {
                 let file = names.get(index).cloned().unwrap_or_default();
                 AppError::from(e).with_file(file)
             }

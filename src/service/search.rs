@@ -84,6 +84,8 @@ fn served(state: &AppState, name: &CollectionName) -> AppResult<std::sync::Arc<S
     })
 }
 
+/// A query from another skeleton than the collection's, when only that one
+/// compares (skeleton-bound features): 422 naming the first differing joint.
 fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
     let Some(s) = &rec.skeleton else {
         return Ok(());
@@ -100,7 +102,10 @@ fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
     Err(AppError::new(
         StatusCode::UNPROCESSABLE_ENTITY,
         "skeleton_mismatch",
-        format!("the query's skeleton differs from the collection's at joint {joint}: {reason}"),
+        format!(
+            "the query's skeleton differs from the collection's at joint {joint}: {reason} ({})",
+            super::error::SINGLE_RIG
+        ),
     )
     .with_joint(joint))
 }
@@ -258,8 +263,19 @@ pub async fn search(
         state.parse_limits.clone(),
     )
     .await?;
-    check_skeleton(&rec, &parsed.clip)?;
+    // Skeleton-bound settings compare the collection's skeleton only; the
+    // canonical body any skeleton that maps onto it.
+    let single_rig = crate::store::single_rig(&rec.settings);
+    match &parsed.unmapped {
+        _ if single_rig => check_skeleton(&rec, &parsed.clip)?,
+        Some(message) => return Err(AppError::unmapped(message)),
+        None => {}
+    }
     let served = served(&state, &name)?;
+    if !single_rig && served.index.single_rig() {
+        // A generation built before the settings became canonical.
+        check_skeleton(&rec, &parsed.clip)?;
+    }
     answer(&state, &rec, served, parsed.clip, None, p).await
 }
 

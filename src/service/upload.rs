@@ -11,6 +11,7 @@ use sha2::{Digest, Sha256};
 use super::body;
 use super::error::AppError;
 use crate::core::bvh::{self, Clip, ParseLimits};
+use crate::core::rig;
 
 /// One uploaded file, not yet parsed. `name` is `None` for a raw body sent
 /// without `?name=`: an upload then names it after its content
@@ -179,6 +180,8 @@ pub struct OneClip {
     pub name: Option<String>,
     pub bytes: Bytes,
     pub clip: Clip,
+    /// As `ParsedFile::unmapped`.
+    pub unmapped: Option<String>,
 }
 
 /// Reads and parses a body that must hold exactly one clip (a search or a
@@ -201,7 +204,13 @@ pub async fn read_one_clip(
         .ok_or_else(|| AppError::internal("read body", "one file counted, none there"))?;
     tokio::task::spawn_blocking(move || {
         let clip = parse_file(&bytes, &limits, name.as_deref())?;
-        Ok(OneClip { name, bytes, clip })
+        let unmapped = rig::map_clip(&clip, None).err().map(|e| e.to_string());
+        Ok(OneClip {
+            name,
+            bytes,
+            clip,
+            unmapped,
+        })
     })
     .await
     .map_err(|e| AppError::internal("parse task", e))?
@@ -224,6 +233,9 @@ pub struct ParsedFile {
     pub bytes: Bytes,
     pub clip: Clip,
     pub sha256: [u8; 32],
+    /// Why its skeleton does not map onto the canonical body, if it does
+    /// not (`rig::map_clip`'s error message).
+    pub unmapped: Option<String>,
 }
 
 /// Parses every file on the blocking pool; the first failure names its file.
@@ -238,11 +250,13 @@ pub async fn parse_files(
                 let sha256: [u8; 32] = Sha256::digest(&f.bytes).into();
                 let name = f.name.unwrap_or_else(|| content_name(&sha256));
                 let clip = parse_file(&f.bytes, &limits, Some(&name))?;
+                let unmapped = rig::map_clip(&clip, None).err().map(|e| e.to_string());
                 Ok(ParsedFile {
                     name,
                     bytes: f.bytes,
                     clip,
                     sha256,
+                    unmapped,
                 })
             })
             .collect()

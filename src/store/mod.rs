@@ -1,6 +1,9 @@
 //! The store: the only module that imports sled.
 //!
-//! A collection holds clips of one skeleton. Each clip is kept three ways,
+//! A collection holds clips of every skeleton that maps onto the canonical
+//! body (`core::rig`), or of one skeleton when its settings are
+//! skeleton-bound (`IndexSettings::single_rig`: the paper preset). Each
+//! clip is kept three ways,
 //! written together in one transaction: its original bytes (`clip_bvh`,
 //! exactly as uploaded: the source of truth, everything else can be rebuilt
 //! from it), its metadata (`clips`) and its parsed pose data (`clip_pose`).
@@ -43,6 +46,10 @@ pub enum StoreError {
         index: usize,
         difference: SkeletonDifference,
     },
+    /// A clip whose skeleton does not map onto the canonical body, for a
+    /// collection that needs it to (`NewClip::unmapped`).
+    #[error("clip {index}: {message}")]
+    Unmapped { index: usize, message: String },
 }
 
 impl From<CodecError> for StoreError {
@@ -183,12 +190,17 @@ pub struct ClipMeta {
     pub bytes: u64,
 }
 
-/// A clip about to be stored: the caller has parsed and hashed it.
+/// A clip about to be stored: the caller has parsed and hashed it, and
+/// tried to map its skeleton onto the canonical body.
 pub struct NewClip {
     pub name: String,
     pub bytes: bytes::Bytes,
     pub clip: Clip,
     pub sha256: [u8; 32],
+    /// Why the skeleton does not map onto the canonical body (the
+    /// `RigError` message), `None` when it maps. A collection whose
+    /// settings are not single-rig refuses such a clip.
+    pub unmapped: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -230,6 +242,10 @@ enum Abort {
         index: usize,
         difference: SkeletonDifference,
     },
+    Unmapped {
+        index: usize,
+        message: String,
+    },
     Corrupt(String),
 }
 
@@ -244,9 +260,19 @@ fn from_tx(e: TransactionError<Abort>) -> StoreError {
         TransactionError::Abort(Abort::Skeleton { index, difference }) => {
             StoreError::SkeletonMismatch { index, difference }
         }
+        TransactionError::Abort(Abort::Unmapped { index, message }) => {
+            StoreError::Unmapped { index, message }
+        }
         TransactionError::Abort(Abort::Corrupt(s)) => StoreError::Corrupt(s),
         TransactionError::Storage(e) => StoreError::Sled(e),
     }
+}
+
+/// Whether a collection with these stored settings holds one skeleton
+/// (`IndexSettings::single_rig`). Settings that do not read (they were
+/// checked when stored) count as single-rig, the stricter rule.
+pub fn single_rig(settings: &serde_json::Value) -> bool {
+    crate::core::index::IndexSettings::from_json(settings).map_or(true, |s| s.single_rig())
 }
 
 fn now_rfc3339() -> String {
@@ -406,8 +432,12 @@ impl Store {
 
     /// Stores all of `new` in one transaction, or none of them. Creates the
     /// collection (default settings) when missing. A clip whose bytes are
-    /// already stored answers `Existing` and is not written again; a clip
-    /// whose skeleton differs from the collection's aborts the whole batch.
+    /// already stored answers `Existing` and is not written again. When the
+    /// collection's settings are single-rig (`IndexSettings::single_rig`),
+    /// a clip whose skeleton differs from the collection's aborts the whole
+    /// batch; otherwise a clip whose skeleton does not map onto the
+    /// canonical body does (`NewClip::unmapped`). The collection record
+    /// keeps the first clip's skeleton either way.
     pub async fn insert_clips(
         &self,
         collection: &str,
@@ -448,11 +478,19 @@ impl Store {
                     Some(rec) => rec,
                     None => new_collection(meta, collection)?,
                 };
+                let single_rig = single_rig(&rec.settings);
                 let mut results = Vec::with_capacity(new.len());
                 for (i, n) in new.iter().enumerate() {
+                    if let (false, Some(message)) = (single_rig, &n.unmapped) {
+                        return abort(Abort::Unmapped {
+                            index: i,
+                            message: message.clone(),
+                        });
+                    }
                     match &rec.skeleton {
                         None => rec.skeleton = Some(skeletons[i].clone()),
                         Some(s) if s.fingerprint == skeletons[i].fingerprint => {}
+                        Some(_) if !single_rig => {}
                         Some(s) => {
                             let theirs = s
                                 .to_skeleton()

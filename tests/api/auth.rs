@@ -20,8 +20,10 @@ async fn spawn_with_keys(write: Option<&str>, read: Option<&str>) -> TestApp {
     .await
 }
 
+/// A human clip: a default collection refuses a skeleton that is not a
+/// body (the tiny corpus files).
 fn clip() -> Vec<u8> {
-    corpus("bvh_anim__test_simple.bvh")
+    bandai(1).remove(0).1
 }
 
 /// `(method, path, body)` of each kind of write.

@@ -36,8 +36,8 @@ fn library(root: &Path) -> Vec<(PathBuf, Vec<u8>)> {
     std::fs::write(root.join("e-copy-of-walk.bvh"), &clips[0].1).unwrap();
     std::fs::write(root.join("f-truncated.bvh"), &clips[1].1[..600]).unwrap();
     std::fs::write(
-        root.join("g-other-skeleton.bvh"),
-        corpus("bvh11__131_01.bvh"),
+        root.join("g-unmappable.bvh"),
+        corpus("bvh_anim__test_simple.bvh"),
     )
     .unwrap();
     std::fs::write(root.join("notes.txt"), b"not a clip").unwrap();
@@ -99,7 +99,7 @@ async fn import_reports_stored_duplicate_and_rejected_files_and_a_rerun_uploads_
         rejected,
         [
             ("f-truncated.bvh".to_owned(), 400, "invalid_bvh"),
-            ("g-other-skeleton.bvh".to_owned(), 422, "skeleton_mismatch")
+            ("g-unmappable.bvh".to_owned(), 422, "skeleton_unmapped")
         ]
     );
     let truncated = &first.rejected[0].1;
@@ -255,7 +255,7 @@ async fn the_import_command_lists_each_rejection_and_exits_1_then_export_exits_0
     assert!(
         stdout
             .lines()
-            .any(|l| l.contains("g-other-skeleton.bvh") && l.contains("422 skeleton_mismatch")),
+            .any(|l| l.contains("g-unmappable.bvh") && l.contains("422 skeleton_unmapped")),
         "{stdout}"
     );
 

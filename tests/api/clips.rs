@@ -91,8 +91,16 @@ async fn the_same_bytes_uploaded_again_answer_200_with_the_existing_clip() {
 }
 
 #[tokio::test]
-async fn a_clip_with_another_skeleton_is_refused_with_422_naming_the_joint() {
+async fn a_paper_collection_refuses_a_clip_with_another_skeleton_with_422_naming_the_joint() {
     let app = spawn_app().await;
+    let r = app
+        .client
+        .put(app.url("/collections/skel"))
+        .body(r#"{"preset": "paper"}"#)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 201);
     let (_, bytes) = bandai(1).remove(0);
     assert_eq!(
         app.upload_raw("skel", "a", bytes).await.status().as_u16(),
@@ -107,6 +115,10 @@ async fn a_clip_with_another_skeleton_is_refused_with_422_naming_the_joint() {
     .await;
     assert!(
         err["joint"].as_str().is_some_and(|j| !j.is_empty()),
+        "{err}"
+    );
+    assert!(
+        err["message"].as_str().unwrap().contains("paper preset"),
         "{err}"
     );
     assert_eq!(app.clip_total("skel").await, 1, "nothing stored");

@@ -420,6 +420,7 @@ fn cases() -> Vec<Case> {
 #[tokio::test]
 async fn each_hostile_request_answers_a_json_error_stores_nothing_and_the_server_keeps_serving() {
     let app = spawn_app().await;
+    app.create_paper_collection("ok").await;
     assert_eq!(
         app.upload_raw("ok", "a", simple()).await.status().as_u16(),
         201

@@ -146,6 +146,7 @@ async fn every_rotation_order_of_either_joint_gives_the_positions_nalgebra_compu
 #[tokio::test]
 async fn a_stored_clip_answers_its_skeleton_and_positions_resampled_to_the_asked_rate() {
     let app = spawn_app().await;
+    app.create_paper_collection("play").await;
     let r = app
         .upload_raw("play", "two.bvh", two_joint_bvh("ZXY", "YZX", 7))
         .await;
@@ -234,6 +235,7 @@ async fn a_sample_clip_answers_one_row_per_frame_for_its_22_joints_and_5_end_sit
 #[tokio::test]
 async fn unknown_clips_are_404_and_bad_rates_are_400_naming_fps() {
     let app = spawn_app().await;
+    app.create_paper_collection("play").await;
     let r = app
         .upload_raw("play", "two.bvh", two_joint_bvh("XYZ", "XYZ", 3))
         .await;

@@ -116,16 +116,29 @@ async fn the_sample_collection_becomes_ready_and_every_clip_finds_clips_of_its_k
     assert!(a["query"]["frames"].as_u64().unwrap() > 0);
     assert!(!a["query"]["string"].as_array().unwrap().is_empty());
 
-    // Another skeleton: 422 naming the joint.
+    // Another rig (CMU) is a query like any other...
     let r = app
         .client
-        .post(app.url("/collections/sample/search"))
+        .post(app.url("/collections/sample/search?limit=3"))
         .body(corpus("bvh11__131_01.bvh"))
         .send()
         .await
         .unwrap();
-    let err = expect_error(r, 422, "skeleton_mismatch").await;
-    assert!(err["joint"].is_string());
+    assert_eq!(r.status().as_u16(), 200);
+    // ... and a skeleton that does not map onto the canonical body answers
+    // 422 naming the canonical joints not found.
+    let r = app
+        .client
+        .post(app.url("/collections/sample/search"))
+        .body(corpus("bvh_anim__test_simple.bvh"))
+        .send()
+        .await
+        .unwrap();
+    let err = expect_error(r, 422, "skeleton_unmapped").await;
+    assert!(
+        err["message"].as_str().unwrap().contains("left_knee"),
+        "{err}"
+    );
 
     // The pose-space sample for plotting.
     let (status, e) = app

@@ -85,6 +85,21 @@ impl TestApp {
         assert_eq!(r.status().as_u16(), 201, "creating collection {name}");
     }
 
+    /// A collection on the paper preset, whose skeleton-bound features
+    /// take clips of one skeleton of any shape (the default preset's
+    /// canonical body refuses a skeleton that is not a human body, as the
+    /// tiny test files are).
+    pub async fn create_paper_collection(&self, name: &str) {
+        let r = self
+            .client
+            .put(self.url(&format!("/collections/{name}")))
+            .body(r#"{"preset": "paper"}"#)
+            .send()
+            .await
+            .expect("request sent");
+        assert_eq!(r.status().as_u16(), 201, "creating collection {name}");
+    }
+
     pub async fn upload_raw(
         &self,
         collection: &str,

@@ -433,7 +433,9 @@ impl StageClock {
     }
 }
 
-/// Builds the index of `clips` (one skeleton). `progress(stage, fraction)`
+/// Builds the index of `clips` (one skeleton when the settings are
+/// skeleton-bound, `IndexSettings::single_rig`; else any skeletons that map
+/// onto the canonical body). `progress(stage, fraction)`
 /// is called as stages start and finish.
 pub fn build(
     clips: &[&Clip],
@@ -453,6 +455,17 @@ pub fn build(
         .features
         .layout(&clips[0].skeleton)
         .map_err(|source| IndexError::Features { clip: 0, source })?;
+    if settings.settings.single_rig() {
+        // Skeleton-bound features: every clip must have the first's layout.
+        for (i, c) in clips.iter().enumerate().skip(1) {
+            if let Some(d) = clips[0].skeleton.first_difference(&c.skeleton) {
+                return Err(IndexError::Skeleton(format!(
+                    "clip {i}, joint {}: {} (these settings hold clips of one skeleton)",
+                    d.joint, d.reason
+                )));
+            }
+        }
+    }
     let (features, clip_start) = stack_rows(clips, layout.n_dims(), &|i, c| {
         pose_rows(&settings.settings, &settings.features, &layout, c)
             .map_err(|source| IndexError::Features { clip: i, source })
@@ -955,8 +968,22 @@ impl Index {
         })
     }
 
+    /// Whether the index takes clips of its one skeleton only: its pose or
+    /// re-ranking features are skeleton-bound (`features.body = skeleton`,
+    /// the paper preset). Otherwise any skeleton that maps onto the
+    /// canonical body compares.
+    pub fn single_rig(&self) -> bool {
+        self.layout.skeleton_bound()
+            || self
+                .rerank
+                .as_ref()
+                .is_some_and(|r| r.layout.skeleton_bound())
+    }
+
     fn layout_features(&self, clip: &Clip) -> Result<Rows, IndexError> {
-        if let Some(d) = self.skeleton.first_difference(&clip.skeleton) {
+        if self.single_rig()
+            && let Some(d) = self.skeleton.first_difference(&clip.skeleton)
+        {
             return Err(IndexError::Skeleton(format!(
                 "joint {}: {}",
                 d.joint, d.reason

@@ -259,14 +259,14 @@ paths:
       - $ref: "#/components/parameters/Collection"
       - $ref: "#/components/parameters/ClipId"
     get:
-      summary: A clip's metadata
+      summary: A clip's metadata and rig
       operationId: getClip
       responses:
         "200":
-          description: The clip
+          description: The clip, and how its skeleton maps onto the canonical body
           content:
             application/json:
-              schema: {$ref: "#/components/schemas/Clip"}
+              schema: {$ref: "#/components/schemas/ClipDetails"}
         "400": {$ref: "#/components/responses/BadRequest"}
         "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
@@ -769,6 +769,32 @@ components:
         sha256: {type: string, description: Hex SHA-256 of the original bytes}
         created_at: {type: string, format: date-time}
         bytes: {type: integer, description: Size of the original file}
+    ClipDetails:
+      allOf:
+        - $ref: "#/components/schemas/Clip"
+        - type: object
+          required: [rig]
+          properties:
+            rig:
+              description: >-
+                The clip's skeleton mapped onto the 21-joint canonical body, computed from the
+                stored clip when it is viewed; null when it does not map (then `rig_error` says
+                why: only a collection with skeleton-bound settings, the paper preset, holds such
+                a clip)
+              nullable: true
+              type: object
+              required: [family, method, up_axis, sides, joints, mapped]
+              properties:
+                family: {type: string, enum: [bandai, cmu, mixamo, iclone/cc, biped, xsens, smpl, motionbuilder, unknown], description: A guess at the rig's origin from its joint names}
+                method: {type: string, enum: [names, structure, override], description: How the joints were found}
+                up_axis: {type: string, enum: ["y", "z"]}
+                sides: {type: string, enum: [names, pose, guess], description: Where left and right came from}
+                joints: {type: integer, description: Joints of the clip's skeleton}
+                mapped:
+                  type: object
+                  description: Canonical joint (pelvis, left_hip...) -> the skeleton joint's name; optional canonical joints the skeleton lacks are left out
+                  additionalProperties: {type: string}
+            rig_error: {type: string, description: Why the skeleton does not map (when `rig` is null)}
     UploadedClip:
       allOf:
         - $ref: "#/components/schemas/Clip"

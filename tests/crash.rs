@@ -364,6 +364,15 @@ async fn verify(
             &format!("{base}/collections/{COLLECTION}/clips/{id:016x}"),
         )
         .await?;
+        // The clip view adds the rig (mapped from the stored pose data,
+        // which must therefore be whole) to the listed metadata.
+        let mut meta = meta;
+        let rig = meta.as_object_mut().and_then(|m| m.remove("rig"));
+        if rig.as_ref().is_none_or(|r| r["family"] != "bandai") {
+            problems.push(format!(
+                "clip {id:016x}: no Bandai rig in its view: {rig:?}"
+            ));
+        }
         if s != 200 || &meta != clip {
             problems.push(format!(
                 "clip {id:016x}: metadata answered {s} {meta}, listed as {clip}"

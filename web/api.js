@@ -9,6 +9,7 @@ const Api = (() => {
     getCollection: ['GET', '/collections/{collection}'],
     putCollection: ['PUT', '/collections/{collection}'],
     listClips: ['GET', '/collections/{collection}/clips'],
+    getClip: ['GET', '/collections/{collection}/clips/{id}'],
     uploadClip: ['POST', '/collections/{collection}/clips'],
     clipPositions: ['GET', '/collections/{collection}/clips/{id}/positions'],
     similar: ['GET', '/collections/{collection}/clips/{id}/similar'],

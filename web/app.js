@@ -91,7 +91,27 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     return state.positions.get(key);
   }
 
+  // The stored clip's rig (GET .../clips/{id}): family, how it was mapped
+  // onto the canonical body, joints and up axis; the title lists the
+  // mapped joints.
+  async function showRig(id) {
+    const line = $('main-rig');
+    line.textContent = '';
+    line.title = '';
+    try {
+      const c = await Api.call('getClip', { params: { collection: state.collection, id } });
+      const r = c.rig;
+      line.textContent = r
+        ? `Rig: ${r.family}, mapped by ${r.method} · ${r.joints} joints · ${r.up_axis.toUpperCase()}-up`
+        : `Rig: not mapped (${c.rig_error || 'unknown'})`;
+      if (r) line.title = Object.entries(r.mapped).map(([k, v]) => `${k}: ${v}`).join('\n');
+    } catch (err) {
+      line.textContent = `Rig: ${describe(err)}`;
+    }
+  }
+
   async function playStored(id) {
+    showRig(id);
     try {
       const d = await positionsOf(id, PLAY_FPS);
       mainPlayer.load(d, shortName(d.name));
@@ -141,6 +161,7 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     mainPlayer.clear('Pick a clip in the library or a search result');
     $('query-name').textContent = '';
     $('main-name').textContent = '';
+    $('main-rig').textContent = '';
     plot.setPoints([], 'Shown once the index is ready');
     plot.setPath(null);
     $('plot-legend').textContent = '';

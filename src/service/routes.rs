@@ -1,6 +1,8 @@
 //! HTTP handlers. Each one extracts, calls one store or state function, and
 //! maps the result to a response; nothing here knows sled or the pipeline.
 
+use std::collections::BTreeMap;
+
 use axum::Json;
 use axum::body::Body;
 use axum::extract::{Request, State};
@@ -13,7 +15,9 @@ use super::body::WholeBody;
 use super::error::{AppError, AppResult};
 use super::extract::{ClipId, ClipPath, CollectionName, Query};
 use super::upload::{self, UploadKind};
+use crate::core::bvh::Skeleton;
 use crate::core::index::IndexSettings;
+use crate::core::rig::{self, RigMapping};
 use crate::store::{ClipMeta, CollectionRecord, Inserted, NewClip};
 
 // ---- response types -------------------------------------------------
@@ -43,6 +47,49 @@ impl From<&ClipMeta> for ClipView {
             sha256: m.sha256.clone(),
             created_at: m.created_at.clone(),
             bytes: m.bytes,
+        }
+    }
+}
+
+/// `GET .../clips/{id}`: the clip and its rig.
+#[derive(Serialize)]
+pub struct ClipDetails {
+    #[serde(flatten)]
+    pub clip: ClipView,
+    /// `None` when the skeleton does not map (a paper-preset collection
+    /// may hold such clips); `rig_error` then says why.
+    pub rig: Option<RigView>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rig_error: Option<String>,
+}
+
+/// How a clip's skeleton maps onto the canonical body (`core::rig`).
+#[derive(Serialize)]
+pub struct RigView {
+    pub family: &'static str,
+    pub method: &'static str,
+    pub up_axis: &'static str,
+    pub sides: &'static str,
+    /// Joints of the clip's own skeleton.
+    pub joints: usize,
+    /// Canonical joint -> the skeleton joint it is; the optional canonical
+    /// joints a skeleton lacks are left out.
+    pub mapped: BTreeMap<&'static str, String>,
+}
+
+impl RigView {
+    pub fn new(mapping: &RigMapping, skeleton: &Skeleton) -> RigView {
+        RigView {
+            family: mapping.family.as_str(),
+            method: mapping.method.as_str(),
+            up_axis: mapping.up_axis.as_str(),
+            sides: mapping.sides.as_str(),
+            joints: skeleton.joints.len(),
+            mapped: mapping
+                .joint_names(skeleton)
+                .into_iter()
+                .filter_map(|(c, name)| Some((c.as_str(), name?.to_owned())))
+                .collect(),
         }
     }
 }
@@ -286,13 +333,32 @@ pub async fn list_clips(
     ))
 }
 
-pub async fn get_clip(State(state): State<AppState>, path: ClipPath) -> AppResult<Json<ClipView>> {
+/// The clip's metadata and its rig, mapped from the stored clip now (the
+/// pose data read and a few frames posed, on the blocking pool).
+pub async fn get_clip(
+    State(state): State<AppState>,
+    path: ClipPath,
+) -> AppResult<Json<ClipDetails>> {
     let rec = state.collection(&path.collection)?;
-    let meta = state
-        .store
-        .clip_meta(&rec, path.id.0)?
-        .ok_or_else(|| clip_not_found(&path))?;
-    Ok(Json(ClipView::from(&meta)))
+    let store = state.store.clone();
+    let id = path.id.0;
+    let details = tokio::task::spawn_blocking(move || -> AppResult<Option<ClipDetails>> {
+        let Some(stored) = store.clip(&rec, id)? else {
+            return Ok(None);
+        };
+        let (rig, rig_error) = match rig::map_clip(&stored.clip, None) {
+            Ok(m) => (Some(RigView::new(&m, &stored.clip.skeleton)), None),
+            Err(e) => (None, Some(e.to_string())),
+        };
+        Ok(Some(ClipDetails {
+            clip: ClipView::from(&stored.meta),
+            rig,
+            rig_error,
+        }))
+    })
+    .await
+    .map_err(|e| AppError::internal("clip task", e))??;
+    Ok(Json(details.ok_or_else(|| clip_not_found(&path))?))
 }
 
 pub async fn get_clip_bvh(State(state): State<AppState>, path: ClipPath) -> AppResult<Response> {

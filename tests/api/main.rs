@@ -22,6 +22,7 @@ mod metrics;
 mod openapi;
 mod playback;
 mod restart;
+mod rigs;
 mod search;
 mod telemetry;
 mod web;

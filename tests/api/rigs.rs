@@ -1,0 +1,85 @@
+//! Many rigs in one collection (issue 14): a default collection takes a
+//! Bandai clip and CMU-rig clips from ../shared/data/bvh-corpus, the clip
+//! view shows each one's rig, its index spans both, and a skeleton that
+//! does not map onto the canonical body answers 422 naming the canonical
+//! joints not found, storing nothing.
+
+use crate::helpers::*;
+use crate::search::wait_ready;
+
+async fn rig_of(app: &TestApp, collection: &str, id: &str) -> serde_json::Value {
+    let (status, clip) = app
+        .get_json(&format!("/collections/{collection}/clips/{id}"))
+        .await;
+    assert_eq!(status, 200, "{clip}");
+    clip["rig"].clone()
+}
+
+#[tokio::test]
+async fn a_collection_takes_bandai_and_cmu_rigs_shows_each_rig_and_refuses_an_unmappable_file() {
+    let app = spawn_app().await;
+    let (_, walk) = bandai(1).remove(0);
+    let r = app.upload_raw("rigs", "bandai", walk).await;
+    assert_eq!(r.status().as_u16(), 201);
+    let bandai_id = r.json::<serde_json::Value>().await.unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let r = app
+        .upload_raw("rigs", "cmu", corpus("bvh11__131_01.bvh"))
+        .await;
+    assert_eq!(r.status().as_u16(), 201, "a CMU clip beside a Bandai one");
+    let cmu_id = r.json::<serde_json::Value>().await.unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+
+    let rig = rig_of(&app, "rigs", &bandai_id).await;
+    assert_eq!(rig["family"], "bandai", "{rig}");
+    assert_eq!(rig["method"], "names");
+    assert_eq!(rig["up_axis"], "y");
+    assert_eq!(rig["joints"], 22);
+    assert_eq!(rig["mapped"]["left_hip"], "UpperLeg_L");
+    assert_eq!(rig["mapped"].as_object().unwrap().len(), 21);
+    let rig = rig_of(&app, "rigs", &cmu_id).await;
+    assert_eq!(rig["family"], "cmu", "{rig}");
+    assert_eq!(rig["method"], "names");
+    assert_eq!(rig["up_axis"], "y");
+    // bvh11's CMU file names its thighs LeftHip / RightHip.
+    assert_eq!(rig["mapped"]["left_hip"], "LeftHip", "{rig}");
+    assert_eq!(rig["mapped"]["right_knee"], "RightKnee", "{rig}");
+    assert_eq!(rig["mapped"]["pelvis"], "Hips", "{rig}");
+    assert!(rig["joints"].as_u64().unwrap() > 22, "{rig}");
+
+    // A tiny corpus file (2 joints) maps onto no body: 422 naming the
+    // missing canonical joints and the file; nothing stored.
+    let err = expect_error(
+        app.upload_raw("rigs", "tiny", corpus("bvh_anim__test_simple.bvh"))
+            .await,
+        422,
+        "skeleton_unmapped",
+    )
+    .await;
+    let message = err["message"].as_str().unwrap();
+    assert!(
+        message.contains("left_knee") && message.contains("right_hand"),
+        "{err}"
+    );
+    assert_eq!(err["file"], "tiny", "{err}");
+    assert_eq!(app.clip_total("rigs").await, 2);
+
+    // One multipart batch of both rigs, then an index over them all that
+    // a CMU clip queries.
+    let mut parts: Vec<(String, Vec<u8>)> = bandai(4).into_iter().skip(1).collect();
+    parts.push(("cmu-walk.bvh".into(), corpus("pybvh__cmu_12_01_walk.bvh")));
+    let parts: Vec<(&str, Vec<u8>)> = parts.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    let r = app.upload_multipart("rigs", &parts).await;
+    assert_eq!(r.status().as_u16(), 201);
+    assert_eq!(app.clip_total("rigs").await, 6);
+    wait_ready(&app, "rigs").await;
+    let (status, a) = app
+        .get_json(&format!("/collections/rigs/clips/{cmu_id}/similar"))
+        .await;
+    assert_eq!(status, 200, "{a}");
+    assert_eq!(a["clips"].as_array().unwrap().len(), 5, "{a}");
+}

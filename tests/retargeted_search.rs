@@ -17,6 +17,9 @@ use motiondb::core::index::{Index, IndexSettings, Preset, build};
 use motiondb::core::rig::{NameStyle, RetargetOptions, map_clip, retarget};
 use rayon::prelude::*;
 
+/// A copy's style, whether its source came first, and its P@10.
+type CopyResult = (NameStyle, bool, f64);
+
 fn content(name: &str) -> &str {
     name.split('_').nth(1).unwrap_or("")
 }
@@ -46,7 +49,7 @@ fn retargeted_copies_of_every_sample_clip_find_their_source_first_and_keep_p10()
     assert!(!index.single_rig());
 
     // (source first, P@10) per copy, and the sources' own P@10.
-    let results: Vec<(f64, Vec<(NameStyle, bool, f64)>)> = (0..clips.len())
+    let results: Vec<(f64, Vec<CopyResult>)> = (0..clips.len())
         .into_par_iter()
         .map(|i| {
             let source = &clips[i];

@@ -222,6 +222,13 @@ async fn the_page_uploads_indexes_searches_plays_and_shows_the_pose_space() {
         &format!("return document.getElementById('main-name').textContent === {last:?};"),
     )
     .await;
+    // ... and shows its rig, from the clip view.
+    b.wait_for(
+        "the playing clip's rig",
+        WAIT,
+        "const t = document.getElementById('main-rig').textContent; return t.includes('Rig: bandai, mapped by names') ? t : '';",
+    )
+    .await;
 
     // A broken file is rejected with the server's own message.
     let broken_dir = tempfile::tempdir().unwrap();

@@ -164,6 +164,11 @@ paths:
         "401": {$ref: "#/components/responses/Unauthorized"}
         "403": {$ref: "#/components/responses/Forbidden"}
         "408": {$ref: "#/components/responses/Timeout"}
+        "409":
+          description: "`mixed_rigs`: the settings are single-rig (skeleton-bound features, the paper preset) and the collection holds clips of several skeletons; nothing changed"
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
     delete:
       summary: Delete a collection and all of its clips
       operationId: deleteCollection
@@ -748,7 +753,7 @@ components:
             code:
               type: string
               description: Stable machine-readable code
-              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, skeleton_unmapped, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, unauthorized, forbidden, http_error, internal]
+              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, skeleton_unmapped, mixed_rigs, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, unauthorized, forbidden, http_error, internal]
             message: {type: string}
             line: {type: integer, description: 1-based line in the BVH file (or JSON body)}
             column: {type: integer, description: 1-based column}

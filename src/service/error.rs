@@ -127,6 +127,9 @@ impl From<StoreError> for AppError {
             )
             .with_joint(difference.joint),
             StoreError::Unmapped { message, .. } => AppError::unmapped(&message),
+            e @ StoreError::MixedRigs => {
+                AppError::new(StatusCode::CONFLICT, "mixed_rigs", e.to_string())
+            }
             other => AppError::internal("store", other),
         }
     }

@@ -50,6 +50,10 @@ pub enum StoreError {
     /// collection that needs it to (`NewClip::unmapped`).
     #[error("clip {index}: {message}")]
     Unmapped { index: usize, message: String },
+    #[error(
+        "the collection holds clips of several skeletons: single-rig settings (skeleton-bound features, the paper preset) need one"
+    )]
+    MixedRigs,
 }
 
 impl From<CodecError> for StoreError {
@@ -82,6 +86,12 @@ pub struct CollectionRecord {
     /// The last generation number handed out for this collection.
     #[serde(default)]
     pub last_generation: u64,
+    /// The collection took a clip whose skeleton differs from `skeleton`
+    /// (the first clip's), which only settings that are not single-rig
+    /// allow; such a collection refuses single-rig settings until it is
+    /// emptied. Absent in records written before (they held one skeleton).
+    #[serde(default)]
+    pub mixed_rigs: bool,
 }
 
 /// Where a collection's current index lives and what it was built from.
@@ -246,6 +256,7 @@ enum Abort {
         index: usize,
         message: String,
     },
+    MixedRigs,
     Corrupt(String),
 }
 
@@ -263,6 +274,7 @@ fn from_tx(e: TransactionError<Abort>) -> StoreError {
         TransactionError::Abort(Abort::Unmapped { index, message }) => {
             StoreError::Unmapped { index, message }
         }
+        TransactionError::Abort(Abort::MixedRigs) => StoreError::MixedRigs,
         TransactionError::Abort(Abort::Corrupt(s)) => StoreError::Corrupt(s),
         TransactionError::Storage(e) => StoreError::Sled(e),
     }
@@ -342,7 +354,9 @@ impl Store {
     }
 
     /// Creates the collection, or replaces the settings of an existing one.
-    /// Answers the record and whether it was created.
+    /// Answers the record and whether it was created. Single-rig settings
+    /// (`IndexSettings::single_rig`) for a collection that holds clips of
+    /// several skeletons answer `MixedRigs`, changing nothing.
     pub async fn put_collection(
         &self,
         name: &str,
@@ -355,6 +369,9 @@ impl Store {
                     None => (new_collection(meta, name)?, true),
                 };
                 if let Some(s) = &settings {
+                    if rec.mixed_rigs && single_rig(s) {
+                        return abort(Abort::MixedRigs);
+                    }
                     rec.settings = s.clone();
                 }
                 write_collection(colls, &rec)?;
@@ -490,7 +507,7 @@ impl Store {
                     match &rec.skeleton {
                         None => rec.skeleton = Some(skeletons[i].clone()),
                         Some(s) if s.fingerprint == skeletons[i].fingerprint => {}
-                        Some(_) if !single_rig => {}
+                        Some(_) if !single_rig => rec.mixed_rigs = true,
                         Some(s) => {
                             let theirs = s
                                 .to_skeleton()
@@ -718,6 +735,7 @@ impl Store {
                 if rec.clips == 0 {
                     // An empty collection takes the skeleton of its next upload.
                     rec.skeleton = None;
+                    rec.mixed_rigs = false;
                 }
                 write_collection(colls, &rec)?;
                 Ok(true)
@@ -929,6 +947,7 @@ impl CollectionRecord {
             revision: 0,
             index: None,
             last_generation: 0,
+            mixed_rigs: false,
         }
     }
 }

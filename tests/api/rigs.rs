@@ -2,7 +2,8 @@
 //! Bandai clip and CMU-rig clips from ../shared/data/bvh-corpus, the clip
 //! view shows each one's rig, its index spans both, and a skeleton that
 //! does not map onto the canonical body answers 422 naming the canonical
-//! joints not found, storing nothing.
+//! joints not found, storing nothing; the paper preset (one skeleton) is
+//! refused for such a collection.
 
 use crate::helpers::*;
 use crate::search::wait_ready;
@@ -67,6 +68,18 @@ async fn a_collection_takes_bandai_and_cmu_rigs_shows_each_rig_and_refuses_an_un
     );
     assert_eq!(err["file"], "tiny", "{err}");
     assert_eq!(app.clip_total("rigs").await, 2);
+
+    // The paper preset's angles need one skeleton: refused, nothing changed.
+    let r = app
+        .client
+        .put(app.url("/collections/rigs"))
+        .body(r#"{"preset": "paper"}"#)
+        .send()
+        .await
+        .unwrap();
+    expect_error(r, 409, "mixed_rigs").await;
+    let (_, c) = app.get_json("/collections/rigs").await;
+    assert_eq!(c["settings"]["preset"], "default", "{c}");
 
     // One multipart batch of both rigs, then an index over them all that
     // a CMU clip queries.

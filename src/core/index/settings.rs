@@ -533,6 +533,34 @@ mod merge_tests {
     use super::*;
 
     #[test]
+    fn stored_settings_read_back_equal_and_those_stored_before_the_canonical_body_differ() {
+        // The indexer rebuilds a stored generation whose settings differ
+        // from the collection's: equal settings must read back equal.
+        for (preset, json) in [
+            (Preset::Default, serde_json::json!({})),
+            (Preset::Paper, serde_json::json!({"preset": "paper"})),
+        ] {
+            let s = IndexSettings::preset(preset);
+            let bytes = serde_json::to_vec(&s).unwrap();
+            assert_eq!(serde_json::from_slice::<IndexSettings>(&bytes).unwrap(), s);
+            assert_eq!(IndexSettings::from_json(&json).unwrap(), s);
+        }
+        assert!(!IndexSettings::preset(Preset::Default).single_rig());
+        assert!(IndexSettings::preset(Preset::Paper).single_rig());
+        // A generation stored before `body` and `origin` existed reads as
+        // the skeleton body: single-rig, and not today's default.
+        let mut old = serde_json::to_value(IndexSettings::preset(Preset::Default)).unwrap();
+        for path in ["/features", "/rerank/features"] {
+            let f = old.pointer_mut(path).unwrap().as_object_mut().unwrap();
+            f.remove("body");
+            f.remove("origin");
+        }
+        let old: IndexSettings = serde_json::from_value(old).unwrap();
+        assert!(old.single_rig());
+        assert_ne!(old, IndexSettings::preset(Preset::Default));
+    }
+
+    #[test]
     fn an_override_may_change_the_kernel_to_the_other_variant() {
         let s =
             IndexSettings::from_json(&serde_json::json!({"embedding": {"kernel": {"fixed": 5.0}}}))

@@ -312,3 +312,40 @@ fn a_collection_no_larger_than_the_candidate_limit_is_scanned_whole() {
         assert!(a == index.query_with(&clips[q], Some(q), Scan::Full).unwrap());
     }
 }
+
+/// Issue 14's mixed rigs: the sample plus the CMU-rig clips of the corpus
+/// in one default collection. A CMU walk (CMU 12_01, 120 fps, 31 joints)
+/// finds Bandai walks: 9 of its top 10 when measured (the tenth another
+/// CMU clip). The reverse is weaker: Bandai walks rank that CMU walk about
+/// 99th of 353 (docs/EVALUATION.md).
+#[test]
+fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
+    let files = sample_files();
+    let mut names: Vec<String> = files
+        .iter()
+        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    let mut clips: Vec<Clip> = files.iter().map(|f| read_clip(f)).collect();
+    for f in [
+        "bvh11__131_01.bvh",
+        "deep-motion-editing__angry_13_000.bvh",
+        "deep-motion-editing__example.bvh",
+        "pybvh__cmu_12_01_walk.bvh",
+    ] {
+        names.push(format!("cmu_{f}"));
+        clips.push(corpus_clip(f));
+    }
+    let walk = clips.len() - 1;
+    let refs: Vec<&Clip> = clips.iter().collect();
+    let settings = IndexSettings::preset(Preset::Default).check().unwrap();
+    let index = build(&refs, &settings, &|_, _| {}).expect("a mixed-rig index builds");
+    let answer = index.query(&clips[walk], Some(walk)).unwrap();
+    let top: Vec<&str> = answer
+        .clips
+        .iter()
+        .take(10)
+        .map(|h| names[h.clip].split('_').nth(1).unwrap_or(""))
+        .collect();
+    let walks = top.iter().filter(|c| **c == "walk").count();
+    assert!(walks >= 8, "top 10 of the CMU walk: {top:?}");
+}

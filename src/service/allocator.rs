@@ -108,15 +108,26 @@ pub fn heap_bytes() -> Option<usize> {
 /// The heap's high-water mark since [`PeakWatch::start`], above where it
 /// started: what one build needed. Builds run one at a time (one index
 /// worker); searches answered meanwhile are counted too, a few MiB at most.
+/// Several watches at once (several servers in one test process) share the
+/// mark: only the first resets it, so none reads below its own start (a
+/// later start lowering it made an earlier watch read 0), and each then
+/// counts the others' heap too.
 pub struct PeakWatch {
     start: Option<usize>,
 }
 
+/// Watches alive now.
+static WATCHES: AtomicUsize = AtomicUsize::new(0);
+
 impl PeakWatch {
     pub fn start() -> PeakWatch {
         let start = heap_bytes();
-        if let Some(now) = start {
-            PEAK.store(now, Ordering::Relaxed);
+        if WATCHES.fetch_add(1, Ordering::Relaxed) == 0 {
+            if let Some(now) = start {
+                PEAK.store(now, Ordering::Relaxed);
+            }
+        } else if let Some(now) = start {
+            PEAK.fetch_max(now, Ordering::Relaxed);
         }
         PeakWatch { start }
     }
@@ -125,5 +136,11 @@ impl PeakWatch {
     pub fn peak_bytes(&self) -> Option<usize> {
         self.start
             .map(|s| PEAK.load(Ordering::Relaxed).saturating_sub(s))
+    }
+}
+
+impl Drop for PeakWatch {
+    fn drop(&mut self) {
+        WATCHES.fetch_sub(1, Ordering::Relaxed);
     }
 }

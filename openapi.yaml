@@ -164,6 +164,11 @@ paths:
         "401": {$ref: "#/components/responses/Unauthorized"}
         "403": {$ref: "#/components/responses/Forbidden"}
         "408": {$ref: "#/components/responses/Timeout"}
+        "409":
+          description: "`mixed_rigs`: the settings are single-rig (skeleton-bound features, the paper preset) and the collection holds clips of several skeletons; nothing changed"
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Error"}
     delete:
       summary: Delete a collection and all of its clips
       operationId: deleteCollection
@@ -215,7 +220,7 @@ paths:
         - {name: name, in: query, schema: {type: string, maxLength: 255}, description: The clip's name}
       requestBody:
         required: true
-        description: One BVH file, or several as multipart file fields. A BVH file's grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`), and a clip whose skeleton differs from the collection's 422.
+        description: One BVH file, or several as multipart file fields. A BVH file's grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`), and a clip whose skeleton does not map onto the canonical body 422 (with skeleton-bound settings, the paper preset: a clip whose skeleton differs from the collection's).
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
@@ -259,14 +264,14 @@ paths:
       - $ref: "#/components/parameters/Collection"
       - $ref: "#/components/parameters/ClipId"
     get:
-      summary: A clip's metadata
+      summary: A clip's metadata and rig
       operationId: getClip
       responses:
         "200":
-          description: The clip
+          description: The clip, and how its skeleton maps onto the canonical body
           content:
             application/json:
-              schema: {$ref: "#/components/schemas/Clip"}
+              schema: {$ref: "#/components/schemas/ClipDetails"}
         "400": {$ref: "#/components/responses/BadRequest"}
         "401": {$ref: "#/components/responses/Unauthorized"}
         "404": {$ref: "#/components/responses/NotFound"}
@@ -565,7 +570,12 @@ components:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
     SkeletonMismatch:
-      description: The clip's skeleton differs from the collection's; `joint` names the first joint that differs
+      description: >-
+        The clip's skeleton does not fit the collection: `skeleton_unmapped` when it does not map
+        onto the canonical body (the message names the canonical joints not found), or
+        `skeleton_mismatch` when the collection's features are skeleton-bound (the paper preset,
+        which holds clips of one skeleton) and it differs from the collection's (`joint` names the
+        first joint that differs)
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}
@@ -674,6 +684,14 @@ components:
       type: object
       additionalProperties: false
       properties:
+        body:
+          type: string
+          enum: [skeleton, canonical]
+          description: >-
+            `canonical` (the default preset): positions of the 21 joints of the canonical body,
+            so the collection takes clips of every rig that maps onto it (no angles with it).
+            `skeleton` (the paper preset, and settings stored before this field): every joint
+            of the clip's own skeleton, and the collection holds clips of one skeleton
         angles: {type: boolean}
         encoding: {type: string, enum: [degrees, sin_cos]}
         drop_heading: {type: boolean}
@@ -684,6 +702,7 @@ components:
         velocity_weight: {type: number, exclusiveMinimum: true, minimum: 0}
         root_motion: {type: boolean}
         root_motion_weight: {type: number, exclusiveMinimum: true, minimum: 0}
+        origin: {type: boolean, description: "With `body: canonical`: the world origin as one more point in the body's heading-free frame"}
     SegmentAnswer:
       type: object
       required: [generation, query, segments]
@@ -819,7 +838,7 @@ components:
             code:
               type: string
               description: Stable machine-readable code
-              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, unauthorized, forbidden, http_error, internal]
+              enum: [index_not_ready, query_failed, invalid_bvh, invalid_name, invalid_id, invalid_parameter, invalid_json, invalid_settings, invalid_body, invalid_multipart, invalid_path, payload_too_large, unsupported_media_type, skeleton_mismatch, skeleton_unmapped, mixed_rigs, not_found, collection_not_found, clip_not_found, method_not_allowed, timeout, unauthorized, forbidden, http_error, internal]
             message: {type: string}
             line: {type: integer, description: 1-based line in the BVH file (or JSON body)}
             column: {type: integer, description: 1-based column}
@@ -840,6 +859,32 @@ components:
         sha256: {type: string, description: Hex SHA-256 of the original bytes}
         created_at: {type: string, format: date-time}
         bytes: {type: integer, description: Size of the original file}
+    ClipDetails:
+      allOf:
+        - $ref: "#/components/schemas/Clip"
+        - type: object
+          required: [rig]
+          properties:
+            rig:
+              description: >-
+                The clip's skeleton mapped onto the 21-joint canonical body, computed from the
+                stored clip when it is viewed; null when it does not map (then `rig_error` says
+                why: only a collection with skeleton-bound settings, the paper preset, holds such
+                a clip)
+              nullable: true
+              type: object
+              required: [family, method, up_axis, sides, joints, mapped]
+              properties:
+                family: {type: string, enum: [bandai, cmu, mixamo, iclone/cc, biped, xsens, smpl, motionbuilder, unknown], description: A guess at the rig's origin from its joint names}
+                method: {type: string, enum: [names, structure, override], description: How the joints were found}
+                up_axis: {type: string, enum: ["y", "z"]}
+                sides: {type: string, enum: [names, pose, guess], description: Where left and right came from}
+                joints: {type: integer, description: Joints of the clip's skeleton}
+                mapped:
+                  type: object
+                  description: Canonical joint (pelvis, left_hip...) -> the skeleton joint's name; optional canonical joints the skeleton lacks are left out
+                  additionalProperties: {type: string}
+            rig_error: {type: string, description: Why the skeleton does not map (when `rig` is null)}
     UploadedClip:
       allOf:
         - $ref: "#/components/schemas/Clip"

@@ -175,14 +175,49 @@ fn the_same_clips_and_settings_give_the_same_index_and_a_stored_index_answers_th
     }
 }
 
+fn corpus_clip(file: &str) -> Clip {
+    read_clip(
+        &Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../shared/data/bvh-corpus")
+            .join(file),
+    )
+}
+
 #[test]
-fn a_query_with_another_skeleton_is_an_error() {
+fn a_query_with_another_skeleton_is_an_error_for_the_paper_preset_only() {
     let (clips, _) = sample();
+    let other = corpus_clip("bvh11__131_01.bvh");
+    // The paper's angles belong to one skeleton.
+    let paper = build_with(&clips[..20], Preset::Paper);
+    assert!(paper.single_rig());
+    assert!(paper.query(&other, None).is_err());
+    // The default preset's canonical body takes any rig that maps...
     let index = build_with(&clips[..20], Preset::Default);
-    let other =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bvh-corpus/bvh11__131_01.bvh");
-    let other = parse(&std::fs::read(other).unwrap(), &ParseLimits::default()).unwrap();
-    assert!(index.query(&other, None).is_err());
+    assert!(!index.single_rig());
+    let answer = index.query(&other, None).unwrap();
+    assert_eq!(answer.clips.len(), 20);
+    // ... and refuses one that does not, naming the joints it lacks.
+    let crab = corpus_clip("bvh_anim__test_simple.bvh");
+    let err = index.query(&crab, None).unwrap_err().to_string();
+    assert!(err.contains("left_knee"), "{err}");
+}
+
+#[test]
+fn an_index_spans_rigs_with_the_default_preset_and_not_with_the_paper_s() {
+    let (clips, _) = sample();
+    let mut mixed: Vec<Clip> = clips[..12].to_vec();
+    mixed.push(corpus_clip("bvh11__131_01.bvh"));
+    mixed.push(corpus_clip("pybvh__cmu_12_01_walk.bvh"));
+    let refs: Vec<&Clip> = mixed.iter().collect();
+    let settings = IndexSettings::preset(Preset::Default).check().unwrap();
+    let index = build(&refs, &settings, &|_, _| {}).expect("a mixed-rig index builds");
+    assert_eq!(index.query(&mixed[13], None).unwrap().clips.len(), 14);
+    let paper = IndexSettings::preset(Preset::Paper).check().unwrap();
+    let err = build(&refs, &paper, &|_, _| {})
+        .err()
+        .expect("paper refuses")
+        .to_string();
+    assert!(err.contains("one skeleton"), "{err}");
 }
 
 /// Every clip of the Bandai sample (350), in file order.
@@ -276,4 +311,41 @@ fn a_collection_no_larger_than_the_candidate_limit_is_scanned_whole() {
         assert_eq!(a.candidates, None);
         assert!(a == index.query_with(&clips[q], Some(q), Scan::Full).unwrap());
     }
+}
+
+/// Issue 14's mixed rigs: the sample plus the CMU-rig clips of the corpus
+/// in one default collection. A CMU walk (CMU 12_01, 120 fps, 31 joints)
+/// finds Bandai walks: 9 of its top 10 when measured (the tenth another
+/// CMU clip). The reverse is weaker: Bandai walks rank that CMU walk about
+/// 99th of 353 (docs/EVALUATION.md).
+#[test]
+fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
+    let files = sample_files();
+    let mut names: Vec<String> = files
+        .iter()
+        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    let mut clips: Vec<Clip> = files.iter().map(|f| read_clip(f)).collect();
+    for f in [
+        "bvh11__131_01.bvh",
+        "deep-motion-editing__angry_13_000.bvh",
+        "deep-motion-editing__example.bvh",
+        "pybvh__cmu_12_01_walk.bvh",
+    ] {
+        names.push(format!("cmu_{f}"));
+        clips.push(corpus_clip(f));
+    }
+    let walk = clips.len() - 1;
+    let refs: Vec<&Clip> = clips.iter().collect();
+    let settings = IndexSettings::preset(Preset::Default).check().unwrap();
+    let index = build(&refs, &settings, &|_, _| {}).expect("a mixed-rig index builds");
+    let answer = index.query(&clips[walk], Some(walk)).unwrap();
+    let top: Vec<&str> = answer
+        .clips
+        .iter()
+        .take(10)
+        .map(|h| names[h.clip].split('_').nth(1).unwrap_or(""))
+        .collect();
+    let walks = top.iter().filter(|c| **c == "walk").count();
+    assert!(walks >= 8, "top 10 of the CMU walk: {top:?}");
 }

@@ -99,9 +99,29 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     return state.positions.get(key);
   }
 
+  // The stored clip's rig (GET .../clips/{id}): family, how it was mapped
+  // onto the canonical body, joints and up axis; the title lists the
+  // mapped joints.
+  async function showRig(id) {
+    const line = $('main-rig');
+    line.textContent = '';
+    line.title = '';
+    try {
+      const c = await Api.call('getClip', { params: { collection: state.collection, id } });
+      const r = c.rig;
+      line.textContent = r
+        ? `Rig: ${r.family}, mapped by ${r.method} · ${r.joints} joints · ${r.up_axis.toUpperCase()}-up`
+        : `Rig: not mapped (${c.rig_error || 'unknown'})`;
+      if (r) line.title = Object.entries(r.mapped).map(([k, v]) => `${k}: ${v}`).join('\n');
+    } catch (err) {
+      line.textContent = `Rig: ${describe(err)}`;
+    }
+  }
+
   /** Plays a stored clip in the main player; with a range, only that range. */
   async function playStored(id, range = null) {
     const collection = state.collection;
+    showRig(id);
     try {
       const d = await positionsOf(id, PLAY_FPS);
       if (collection !== state.collection) return;
@@ -194,6 +214,7 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     mainPlayer.clear('Pick a clip in the library or a search result');
     $('query-name').textContent = '';
     $('main-name').textContent = '';
+    $('main-rig').textContent = '';
     plot.setPoints([], 'Shown once the index is ready');
     plot.setPath(null);
     $('plot-legend').textContent = '';

@@ -84,7 +84,39 @@ pub(super) fn served(state: &AppState, name: &CollectionName) -> AppResult<std::
     })
 }
 
-pub(super) fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
+/// Whether a query clip compares with the collection: skeleton-bound
+/// settings compare the collection's skeleton only, the canonical body any
+/// skeleton that maps onto it (`unmapped`: why it does not).
+pub(super) fn check_query_rig(
+    rec: &CollectionRecord,
+    clip: &Clip,
+    unmapped: Option<&str>,
+) -> AppResult<()> {
+    if crate::store::single_rig(&rec.settings) {
+        return check_skeleton(rec, clip);
+    }
+    match unmapped {
+        Some(message) => Err(AppError::unmapped(message)),
+        None => Ok(()),
+    }
+}
+
+/// Whether the served generation compares with a query of another rig: one
+/// built before the settings became canonical takes its skeleton only.
+pub(super) fn check_served_rig(
+    rec: &CollectionRecord,
+    clip: &Clip,
+    served: &Served,
+) -> AppResult<()> {
+    if !crate::store::single_rig(&rec.settings) && served.index.single_rig() {
+        return check_skeleton(rec, clip);
+    }
+    Ok(())
+}
+
+/// A query from another skeleton than the collection's, when only that one
+/// compares (skeleton-bound features): 422 naming the first differing joint.
+fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<()> {
     let Some(s) = &rec.skeleton else {
         return Ok(());
     };
@@ -100,7 +132,10 @@ pub(super) fn check_skeleton(rec: &CollectionRecord, clip: &Clip) -> AppResult<(
     Err(AppError::new(
         StatusCode::UNPROCESSABLE_ENTITY,
         "skeleton_mismatch",
-        format!("the query's skeleton differs from the collection's at joint {joint}: {reason}"),
+        format!(
+            "the query's skeleton differs from the collection's at joint {joint}: {reason} ({})",
+            super::error::SINGLE_RIG
+        ),
     )
     .with_joint(joint))
 }
@@ -258,8 +293,9 @@ pub async fn search(
         state.parse_limits.clone(),
     )
     .await?;
-    check_skeleton(&rec, &parsed.clip)?;
+    check_query_rig(&rec, &parsed.clip, parsed.unmapped.as_deref())?;
     let served = served(&state, &name)?;
+    check_served_rig(&rec, &parsed.clip, &served)?;
     answer(&state, &rec, served, parsed.clip, None, p).await
 }
 

@@ -14,7 +14,7 @@ use super::AppState;
 use super::error::{AppError, AppResult};
 use super::extract::{ClipId, ClipPath, CollectionName, Query};
 use super::indexer::Served;
-use super::search::{check_skeleton, served};
+use super::search::{check_query_rig, check_served_rig, served};
 use super::upload;
 use crate::core::bvh::Clip;
 use crate::store::CollectionRecord;
@@ -206,8 +206,9 @@ pub async fn search_segments(
         state.parse_limits.clone(),
     )
     .await?;
-    check_skeleton(&rec, &parsed.clip)?;
+    check_query_rig(&rec, &parsed.clip, parsed.unmapped.as_deref())?;
     let served = served(&state, &name)?;
+    check_served_rig(&rec, &parsed.clip, &served)?;
     answer(
         &state,
         &rec,

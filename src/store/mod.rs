@@ -1,6 +1,9 @@
 //! The store: the only module that imports sled.
 //!
-//! A collection holds clips of one skeleton. Each clip is kept three ways,
+//! A collection holds clips of every skeleton that maps onto the canonical
+//! body (`core::rig`), or of one skeleton when its settings are
+//! skeleton-bound (`IndexSettings::single_rig`: the paper preset). Each
+//! clip is kept three ways,
 //! written together in one transaction: its original bytes (`clip_bvh`,
 //! exactly as uploaded: the source of truth, everything else can be rebuilt
 //! from it), its metadata (`clips`) and its parsed pose data (`clip_pose`).
@@ -43,6 +46,14 @@ pub enum StoreError {
         index: usize,
         difference: SkeletonDifference,
     },
+    /// A clip whose skeleton does not map onto the canonical body, for a
+    /// collection that needs it to (`NewClip::unmapped`).
+    #[error("clip {index}: {message}")]
+    Unmapped { index: usize, message: String },
+    #[error(
+        "the collection holds clips of several skeletons: single-rig settings (skeleton-bound features, the paper preset) need one"
+    )]
+    MixedRigs,
 }
 
 impl From<CodecError> for StoreError {
@@ -75,6 +86,12 @@ pub struct CollectionRecord {
     /// The last generation number handed out for this collection.
     #[serde(default)]
     pub last_generation: u64,
+    /// The collection took a clip whose skeleton differs from `skeleton`
+    /// (the first clip's), which only settings that are not single-rig
+    /// allow; such a collection refuses single-rig settings until it is
+    /// emptied. Absent in records written before (they held one skeleton).
+    #[serde(default)]
+    pub mixed_rigs: bool,
 }
 
 /// Where a collection's current index lives and what it was built from.
@@ -183,12 +200,17 @@ pub struct ClipMeta {
     pub bytes: u64,
 }
 
-/// A clip about to be stored: the caller has parsed and hashed it.
+/// A clip about to be stored: the caller has parsed and hashed it, and
+/// tried to map its skeleton onto the canonical body.
 pub struct NewClip {
     pub name: String,
     pub bytes: bytes::Bytes,
     pub clip: Clip,
     pub sha256: [u8; 32],
+    /// Why the skeleton does not map onto the canonical body (the
+    /// `RigError` message), `None` when it maps. A collection whose
+    /// settings are not single-rig refuses such a clip.
+    pub unmapped: Option<String>,
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -230,6 +252,11 @@ enum Abort {
         index: usize,
         difference: SkeletonDifference,
     },
+    Unmapped {
+        index: usize,
+        message: String,
+    },
+    MixedRigs,
     Corrupt(String),
 }
 
@@ -244,9 +271,20 @@ fn from_tx(e: TransactionError<Abort>) -> StoreError {
         TransactionError::Abort(Abort::Skeleton { index, difference }) => {
             StoreError::SkeletonMismatch { index, difference }
         }
+        TransactionError::Abort(Abort::Unmapped { index, message }) => {
+            StoreError::Unmapped { index, message }
+        }
+        TransactionError::Abort(Abort::MixedRigs) => StoreError::MixedRigs,
         TransactionError::Abort(Abort::Corrupt(s)) => StoreError::Corrupt(s),
         TransactionError::Storage(e) => StoreError::Sled(e),
     }
+}
+
+/// Whether a collection with these stored settings holds one skeleton
+/// (`IndexSettings::single_rig`). Settings that do not read (they were
+/// checked when stored) count as single-rig, the stricter rule.
+pub fn single_rig(settings: &serde_json::Value) -> bool {
+    crate::core::index::IndexSettings::from_json(settings).map_or(true, |s| s.single_rig())
 }
 
 fn now_rfc3339() -> String {
@@ -316,7 +354,9 @@ impl Store {
     }
 
     /// Creates the collection, or replaces the settings of an existing one.
-    /// Answers the record and whether it was created.
+    /// Answers the record and whether it was created. Single-rig settings
+    /// (`IndexSettings::single_rig`) for a collection that holds clips of
+    /// several skeletons answer `MixedRigs`, changing nothing.
     pub async fn put_collection(
         &self,
         name: &str,
@@ -329,6 +369,9 @@ impl Store {
                     None => (new_collection(meta, name)?, true),
                 };
                 if let Some(s) = &settings {
+                    if rec.mixed_rigs && single_rig(s) {
+                        return abort(Abort::MixedRigs);
+                    }
                     rec.settings = s.clone();
                 }
                 write_collection(colls, &rec)?;
@@ -406,8 +449,12 @@ impl Store {
 
     /// Stores all of `new` in one transaction, or none of them. Creates the
     /// collection (default settings) when missing. A clip whose bytes are
-    /// already stored answers `Existing` and is not written again; a clip
-    /// whose skeleton differs from the collection's aborts the whole batch.
+    /// already stored answers `Existing` and is not written again. When the
+    /// collection's settings are single-rig (`IndexSettings::single_rig`),
+    /// a clip whose skeleton differs from the collection's aborts the whole
+    /// batch; otherwise a clip whose skeleton does not map onto the
+    /// canonical body does (`NewClip::unmapped`). The collection record
+    /// keeps the first clip's skeleton either way.
     pub async fn insert_clips(
         &self,
         collection: &str,
@@ -448,11 +495,19 @@ impl Store {
                     Some(rec) => rec,
                     None => new_collection(meta, collection)?,
                 };
+                let single_rig = single_rig(&rec.settings);
                 let mut results = Vec::with_capacity(new.len());
                 for (i, n) in new.iter().enumerate() {
+                    if let (false, Some(message)) = (single_rig, &n.unmapped) {
+                        return abort(Abort::Unmapped {
+                            index: i,
+                            message: message.clone(),
+                        });
+                    }
                     match &rec.skeleton {
                         None => rec.skeleton = Some(skeletons[i].clone()),
                         Some(s) if s.fingerprint == skeletons[i].fingerprint => {}
+                        Some(_) if !single_rig => rec.mixed_rigs = true,
                         Some(s) => {
                             let theirs = s
                                 .to_skeleton()
@@ -680,6 +735,7 @@ impl Store {
                 if rec.clips == 0 {
                     // An empty collection takes the skeleton of its next upload.
                     rec.skeleton = None;
+                    rec.mixed_rigs = false;
                 }
                 write_collection(colls, &rec)?;
                 Ok(true)
@@ -891,6 +947,7 @@ impl CollectionRecord {
             revision: 0,
             index: None,
             last_generation: 0,
+            mixed_rigs: false,
         }
     }
 }

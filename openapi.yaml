@@ -680,6 +680,12 @@ components:
             sets: {type: integer, minimum: 0, maximum: 18446744073709551615}
             neighbours: {type: integer, minimum: 1, maximum: 18446744073709551615}
         seed: {type: integer, minimum: 0, maximum: 18446744073709551615}
+        rig:
+          type: object
+          description: "Joint overrides for mapping the collection's skeletons onto the canonical body, for rigs that neither the name tables nor the structure map: canonical joint -> the skeleton's joint name, e.g. {\"left_hip\": \"Bip01 L Thigh\"}. Clips are mapped (uploads, searches, the clip view's `rig`) and indexed with them; a name the skeleton lacks answers 422"
+          propertyNames:
+            enum: [pelvis, spine, chest, neck, head, left_clavicle, left_upper_arm, left_forearm, left_hand, right_clavicle, right_upper_arm, right_forearm, right_hand, left_hip, left_knee, left_ankle, left_toe, right_hip, right_knee, right_ankle, right_toe]
+          additionalProperties: {type: string}
     FeatureSettings:
       type: object
       additionalProperties: false

@@ -252,6 +252,7 @@ impl FeatureParams {
         }
         Ok(CheckedFeatureParams {
             params: self.clone(),
+            overrides: None,
         })
     }
 }
@@ -260,6 +261,9 @@ impl FeatureParams {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CheckedFeatureParams {
     params: FeatureParams,
+    /// The collection's joint overrides for mapping skeletons onto the
+    /// canonical body (`IndexSettings::rig`); `None`: names and structure.
+    overrides: Option<rig::Overrides>,
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -381,6 +385,13 @@ impl FeatureLayout {
 }
 
 impl CheckedFeatureParams {
+    /// These options mapping canonical-body skeletons with `overrides` (no
+    /// overrides when it is empty).
+    pub fn with_overrides(mut self, overrides: &rig::Overrides) -> Self {
+        self.overrides = (!overrides.joints.is_empty()).then(|| overrides.clone());
+        self
+    }
+
     pub fn params(&self) -> &FeatureParams {
         &self.params
     }
@@ -592,7 +603,7 @@ impl CheckedFeatureParams {
     /// [`CANONICAL_REACH`], in "degrees"; and the pelvis' track for root
     /// motion in the same units.
     fn canonical(&self, clip: &Clip) -> Result<(Rows, RootTrack), FeatureError> {
-        let mapping = rig::map_clip(clip, None)?;
+        let mapping = rig::map_clip(clip, self.overrides.as_ref())?;
         let all = rig::canonical_positions(clip, &mapping)?;
         if all.len() != clip.frames * rig::JOINT_COUNT {
             return Err(FeatureError::MotionShape);

@@ -139,6 +139,7 @@ pub async fn body_positions(
         "a playback request",
         state.config.max_body_bytes,
         state.parse_limits.clone(),
+        None,
     )
     .await?;
     let posed = pose(parsed.clip, fps).await?;

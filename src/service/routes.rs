@@ -229,7 +229,12 @@ pub async fn upload_clips(
 ) -> AppResult<Response> {
     let (kind, files) =
         upload::read_upload(req, q.name.as_deref(), state.config.max_body_bytes).await?;
-    let parsed = upload::parse_files(files, state.parse_limits.clone()).await?;
+    // A collection's joint overrides map its rigs; a new collection has none.
+    let overrides = state
+        .store
+        .collection(name.as_str())?
+        .and_then(|rec| crate::store::rig_overrides(&rec.settings));
+    let parsed = upload::parse_files(files, state.parse_limits.clone(), overrides).await?;
     let names: Vec<String> = parsed.iter().map(|p| p.name.clone()).collect();
     let new: Vec<NewClip> = parsed
         .into_iter()
@@ -346,7 +351,8 @@ pub async fn get_clip(
         let Some(stored) = store.clip(&rec, id)? else {
             return Ok(None);
         };
-        let (rig, rig_error) = match rig::map_clip(&stored.clip, None) {
+        let overrides = crate::store::rig_overrides(&rec.settings);
+        let (rig, rig_error) = match rig::map_clip(&stored.clip, overrides.as_ref()) {
             Ok(m) => (Some(RigView::new(&m, &stored.clip.skeleton)), None),
             Err(e) => (None, Some(e.to_string())),
         };

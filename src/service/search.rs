@@ -291,6 +291,7 @@ pub async fn search(
         "a search",
         state.config.max_body_bytes,
         state.parse_limits.clone(),
+        crate::store::rig_overrides(&rec.settings),
     )
     .await?;
     check_query_rig(&rec, &parsed.clip, parsed.unmapped.as_deref())?;

@@ -204,6 +204,7 @@ pub async fn search_segments(
         "a segment search",
         state.config.max_body_bytes,
         state.parse_limits.clone(),
+        crate::store::rig_overrides(&rec.settings),
     )
     .await?;
     check_query_rig(&rec, &parsed.clip, parsed.unmapped.as_deref())?;

@@ -191,6 +191,7 @@ pub async fn read_one_clip(
     what: &str,
     max_body_bytes: usize,
     limits: ParseLimits,
+    overrides: Option<rig::Overrides>,
 ) -> Result<OneClip, AppError> {
     let (_, mut files) = read_upload(req, None, max_body_bytes).await?;
     if files.len() != 1 {
@@ -204,7 +205,9 @@ pub async fn read_one_clip(
         .ok_or_else(|| AppError::internal("read body", "one file counted, none there"))?;
     tokio::task::spawn_blocking(move || {
         let clip = parse_file(&bytes, &limits, name.as_deref())?;
-        let unmapped = rig::map_clip(&clip, None).err().map(|e| e.to_string());
+        let unmapped = rig::map_clip(&clip, overrides.as_ref())
+            .err()
+            .map(|e| e.to_string());
         Ok(OneClip {
             name,
             bytes,
@@ -238,10 +241,12 @@ pub struct ParsedFile {
     pub unmapped: Option<String>,
 }
 
-/// Parses every file on the blocking pool; the first failure names its file.
+/// Parses every file on the blocking pool and maps its skeleton (with the
+/// collection's `overrides`); the first failure names its file.
 pub async fn parse_files(
     files: Vec<UploadFile>,
     limits: ParseLimits,
+    overrides: Option<rig::Overrides>,
 ) -> Result<Vec<ParsedFile>, AppError> {
     tokio::task::spawn_blocking(move || {
         files
@@ -250,7 +255,9 @@ pub async fn parse_files(
                 let sha256: [u8; 32] = Sha256::digest(&f.bytes).into();
                 let name = f.name.unwrap_or_else(|| content_name(&sha256));
                 let clip = parse_file(&f.bytes, &limits, Some(&name))?;
-                let unmapped = rig::map_clip(&clip, None).err().map(|e| e.to_string());
+                let unmapped = rig::map_clip(&clip, overrides.as_ref())
+                    .err()
+                    .map(|e| e.to_string());
                 Ok(ParsedFile {
                     name,
                     bytes: f.bytes,

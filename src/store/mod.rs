@@ -287,6 +287,14 @@ pub fn single_rig(settings: &serde_json::Value) -> bool {
     crate::core::index::IndexSettings::from_json(settings).map_or(true, |s| s.single_rig())
 }
 
+/// The joint overrides of a collection's settings (`rig`), if any.
+pub fn rig_overrides(settings: &serde_json::Value) -> Option<crate::core::rig::Overrides> {
+    crate::core::index::IndexSettings::from_json(settings)
+        .ok()
+        .map(|s| s.rig)
+        .filter(|o| !o.is_empty())
+}
+
 fn now_rfc3339() -> String {
     time::OffsetDateTime::now_utc()
         .format(&time::format_description::well_known::Rfc3339)

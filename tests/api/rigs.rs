@@ -96,3 +96,73 @@ async fn a_collection_takes_bandai_and_cmu_rigs_shows_each_rig_and_refuses_an_un
     assert_eq!(status, 200, "{a}");
     assert_eq!(a["clips"].as_array().unwrap().len(), 5, "{a}");
 }
+
+#[tokio::test]
+async fn joint_overrides_in_the_settings_map_the_collections_rigs() {
+    let app = spawn_app().await;
+    let put = |name: &'static str, body: serde_json::Value| {
+        let app = &app;
+        async move {
+            app.client
+                .put(app.url(&format!("/collections/{name}")))
+                .json(&body)
+                .send()
+                .await
+                .unwrap()
+        }
+    };
+    // The arms' sides swapped by override (a rig whose L and R are the
+    // wrong way round): the clip view says so and names them.
+    let r = put(
+        "ov",
+        serde_json::json!({"rig": {
+            "left_clavicle": "Shoulder_R", "left_upper_arm": "UpperArm_R",
+            "left_forearm": "LowerArm_R", "left_hand": "Hand_R",
+            "right_clavicle": "Shoulder_L", "right_upper_arm": "UpperArm_L",
+            "right_forearm": "LowerArm_L", "right_hand": "Hand_L",
+        }}),
+    )
+    .await;
+    assert!(r.status().is_success(), "{}", r.status());
+    let (_, walk) = bandai(1).remove(0);
+    let r = app.upload_raw("ov", "bandai", walk.clone()).await;
+    let status = r.status().as_u16();
+    let body: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(status, 201, "{body}");
+    let id = body["id"].as_str().unwrap().to_owned();
+    let rig = rig_of(&app, "ov", &id).await;
+    assert_eq!(rig["method"], "override", "{rig}");
+    assert_eq!(rig["mapped"]["left_hand"], "Hand_R", "{rig}");
+    assert_eq!(rig["mapped"]["right_hand"], "Hand_L", "{rig}");
+    let (_, c) = app.get_json("/collections/ov").await;
+    assert_eq!(c["settings"]["rig"]["left_hand"], "Hand_R", "{c}");
+
+    // An unknown canonical joint is a bad setting.
+    let r = put(
+        "ov2",
+        serde_json::json!({"rig": {"left_elbow": "LowerArm_L"}}),
+    )
+    .await;
+    let e = expect_error(r, 400, "invalid_settings").await;
+    assert!(e["message"].as_str().unwrap().contains("left_elbow"), "{e}");
+
+    // An override naming a joint the skeleton lacks: the upload answers
+    // 422 naming it, and nothing is stored.
+    let r = put(
+        "ov3",
+        serde_json::json!({"rig": {"left_hand": "NoSuchJoint"}}),
+    )
+    .await;
+    assert!(r.status().is_success());
+    let e = expect_error(
+        app.upload_raw("ov3", "bandai", walk).await,
+        422,
+        "skeleton_unmapped",
+    )
+    .await;
+    assert!(
+        e["message"].as_str().unwrap().contains("NoSuchJoint"),
+        "{e}"
+    );
+    assert_eq!(app.clip_total("ov3").await, 0);
+}

@@ -161,6 +161,12 @@ pub struct IndexSettings {
     /// read with the defaults.
     pub candidates: CandidateSettings,
     pub seed: u64,
+    /// Joint overrides for mapping the collection's skeletons onto the
+    /// canonical body, for rigs that neither the name tables nor the
+    /// structure map: `{"left_hip": "Bip01 L Thigh", ...}` (canonical joint
+    /// -> the skeleton's joint name). Empty: names, else structure.
+    #[serde(skip_serializing_if = "crate::core::rig::Overrides::is_empty")]
+    pub rig: crate::core::rig::Overrides,
 }
 
 impl Default for EmbeddingSettings {
@@ -253,6 +259,7 @@ impl IndexSettings {
                 rerank: Some(RerankSettings::default()),
                 candidates: CandidateSettings::default(),
                 seed: 0,
+                rig: crate::core::rig::Overrides::default(),
             },
             // The paper: raw angles in degrees with the wrapped distance,
             // LE to 5-D with c = 50000, CLARA k = 10 (5 in the paper, for one
@@ -289,6 +296,7 @@ impl IndexSettings {
                 rerank: None,
                 candidates: CandidateSettings::default(),
                 seed: 0,
+                rig: crate::core::rig::Overrides::default(),
             },
         }
     }
@@ -335,7 +343,8 @@ impl IndexSettings {
         let features = self
             .features
             .check()
-            .map_err(|e| SettingsError::new("features", e.to_string()))?;
+            .map_err(|e| SettingsError::new("features", e.to_string()))?
+            .with_overrides(&self.rig);
         let e = &self.embedding;
         let embed = EmbedParams {
             method: match e.method {
@@ -428,7 +437,8 @@ impl IndexSettings {
                 let features = r
                     .features
                     .check()
-                    .map_err(|err| SettingsError::new("rerank.features", err.to_string()))?;
+                    .map_err(|err| SettingsError::new("rerank.features", err.to_string()))?
+                    .with_overrides(&self.rig);
                 let pca = EmbedParams {
                     method: Method::Pca,
                     dims: r.dims,

@@ -347,6 +347,12 @@ pub struct Overrides {
     pub joints: BTreeMap<CanonicalJoint, String>,
 }
 
+impl Overrides {
+    pub fn is_empty(&self) -> bool {
+        self.joints.is_empty()
+    }
+}
+
 /// Why a skeleton does not map.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RigError {

@@ -256,22 +256,22 @@ fn a_collections_joint_overrides_reach_both_feature_blocks() {
     let clip = bandai("dataset-2_walk_normal_001.bvh");
     let plain = IndexSettings::default().check().unwrap();
     // Overrides that say what the names say: the same features.
-    let mut same = IndexSettings::default();
-    same.rig = Overrides {
-        joints: [(CanonicalJoint::LeftHip, "UpperLeg_L".to_owned())].into(),
+    let with = |joint: CanonicalJoint, name: &str| IndexSettings {
+        rig: Overrides {
+            joints: [(joint, name.to_owned())].into(),
+        },
+        ..IndexSettings::default()
     };
-    let same = same.check().unwrap();
+    let same = with(CanonicalJoint::LeftHip, "UpperLeg_L").check().unwrap();
     assert_eq!(
         plain.features.extract(&clip).unwrap(),
         same.features.extract(&clip).unwrap()
     );
     // An override naming a joint the skeleton lacks fails the pose and the
     // re-ranking features alike: both map with the collection's overrides.
-    let mut bad = IndexSettings::default();
-    bad.rig = Overrides {
-        joints: [(CanonicalJoint::LeftHand, "NoSuchJoint".to_owned())].into(),
-    };
-    let bad = bad.check().unwrap();
+    let bad = with(CanonicalJoint::LeftHand, "NoSuchJoint")
+        .check()
+        .unwrap();
     assert!(bad.features.extract(&clip).is_err());
     assert!(bad.rerank.unwrap().features.extract(&clip).is_err());
 }

@@ -8,30 +8,6 @@ mod data;
 use motiondb::core::bvh::Clip;
 use motiondb::core::index::{Exclude, Index, IndexSettings, SegmentHit, build};
 
-/// A take of several clips played back to back (one skeleton, one frame
-/// time); the frame at which each part starts.
-fn take_of(parts: &[&Clip]) -> (Clip, Vec<usize>) {
-    let first = parts[0];
-    let mut motion = Vec::new();
-    let mut starts = Vec::new();
-    for p in parts {
-        assert_eq!(p.frame_time, first.frame_time, "one frame time");
-        assert_eq!(p.skeleton.channel_count, first.skeleton.channel_count);
-        starts.push(motion.len() / first.skeleton.channel_count);
-        motion.extend_from_slice(&p.motion);
-    }
-    let frames = motion.len() / first.skeleton.channel_count;
-    (
-        Clip {
-            skeleton: first.skeleton.clone(),
-            frame_time: first.frame_time,
-            motion,
-            frames,
-        },
-        starts,
-    )
-}
-
 struct Fixture {
     index: Index,
     sample: Vec<Clip>,
@@ -48,7 +24,7 @@ fn fixture() -> Fixture {
     for t in 0..20 {
         let ids: Vec<usize> = (0..4).map(|k| (t * 3 + k * 87) % sample.len()).collect();
         let parts: Vec<&Clip> = ids.iter().map(|&i| &sample[i]).collect();
-        let (take, starts) = take_of(&parts);
+        let (take, starts) = data::back_to_back(&parts);
         takes.push((all.len(), ids.into_iter().zip(starts).collect()));
         all.push(take);
     }
@@ -140,7 +116,7 @@ fn hits_in_one_clip_overlap_by_at_most_half_and_a_range_query_leaves_its_own_ran
     let (take, parts) = &f.takes[0];
     let take_clip = {
         let ids: Vec<&Clip> = parts.iter().map(|&(i, _)| &f.sample[i]).collect();
-        take_of(&ids).0
+        data::back_to_back(&ids).0
     };
     // Query with the take's second part, taken from the take itself.
     let (src, at) = parts[1];

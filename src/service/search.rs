@@ -84,14 +84,34 @@ pub(super) fn served(state: &AppState, name: &CollectionName) -> AppResult<std::
     })
 }
 
+/// The query clip of a request body (`what` names the request in errors),
+/// parsed and mapped with the collection's joint overrides, checked against
+/// the collection's rigs, and the served index it is asked of.
+pub(super) async fn read_query(
+    state: &AppState,
+    rec: &CollectionRecord,
+    name: &CollectionName,
+    req: Request,
+    what: &str,
+) -> AppResult<(Clip, std::sync::Arc<Served>)> {
+    let parsed = upload::read_one_clip(
+        req,
+        what,
+        state.config.max_body_bytes,
+        state.parse_limits.clone(),
+        crate::store::rig_overrides(&rec.settings),
+    )
+    .await?;
+    check_query_rig(rec, &parsed.clip, parsed.unmapped.as_deref())?;
+    let served = served(state, name)?;
+    check_served_rig(rec, &parsed.clip, &served)?;
+    Ok((parsed.clip, served))
+}
+
 /// Whether a query clip compares with the collection: skeleton-bound
 /// settings compare the collection's skeleton only, the canonical body any
 /// skeleton that maps onto it (`unmapped`: why it does not).
-pub(super) fn check_query_rig(
-    rec: &CollectionRecord,
-    clip: &Clip,
-    unmapped: Option<&str>,
-) -> AppResult<()> {
+fn check_query_rig(rec: &CollectionRecord, clip: &Clip, unmapped: Option<&str>) -> AppResult<()> {
     if crate::store::single_rig(&rec.settings) {
         return check_skeleton(rec, clip);
     }
@@ -103,11 +123,7 @@ pub(super) fn check_query_rig(
 
 /// Whether the served generation compares with a query of another rig: one
 /// built before the settings became canonical takes its skeleton only.
-pub(super) fn check_served_rig(
-    rec: &CollectionRecord,
-    clip: &Clip,
-    served: &Served,
-) -> AppResult<()> {
+fn check_served_rig(rec: &CollectionRecord, clip: &Clip, served: &Served) -> AppResult<()> {
     if !crate::store::single_rig(&rec.settings) && served.index.single_rig() {
         return check_skeleton(rec, clip);
     }
@@ -286,18 +302,8 @@ pub async fn search(
 ) -> AppResult<Response> {
     let p = q.check()?;
     let rec = state.collection(&name)?;
-    let parsed = upload::read_one_clip(
-        req,
-        "a search",
-        state.config.max_body_bytes,
-        state.parse_limits.clone(),
-        crate::store::rig_overrides(&rec.settings),
-    )
-    .await?;
-    check_query_rig(&rec, &parsed.clip, parsed.unmapped.as_deref())?;
-    let served = served(&state, &name)?;
-    check_served_rig(&rec, &parsed.clip, &served)?;
-    answer(&state, &rec, served, parsed.clip, None, p).await
+    let (clip, served) = read_query(&state, &rec, &name, req, "a search").await?;
+    answer(&state, &rec, served, clip, None, p).await
 }
 
 pub async fn similar(

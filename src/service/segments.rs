@@ -14,8 +14,7 @@ use super::AppState;
 use super::error::{AppError, AppResult};
 use super::extract::{ClipId, ClipPath, CollectionName, Query};
 use super::indexer::Served;
-use super::search::{check_query_rig, check_served_rig, served};
-use super::upload;
+use super::search::{read_query, served};
 use crate::core::bvh::Clip;
 use crate::store::CollectionRecord;
 
@@ -199,26 +198,8 @@ pub async fn search_segments(
 ) -> AppResult<Response> {
     let limit = checked_limit(q.limit)?;
     let rec = state.collection(&name)?;
-    let parsed = upload::read_one_clip(
-        req,
-        "a segment search",
-        state.config.max_body_bytes,
-        state.parse_limits.clone(),
-        crate::store::rig_overrides(&rec.settings),
-    )
-    .await?;
-    check_query_rig(&rec, &parsed.clip, parsed.unmapped.as_deref())?;
-    let served = served(&state, &name)?;
-    check_served_rig(&rec, &parsed.clip, &served)?;
-    answer(
-        &state,
-        &rec,
-        served,
-        QueryOf::Clip(parsed.clip),
-        None,
-        limit,
-    )
-    .await
+    let (clip, served) = read_query(&state, &rec, &name, req, "a segment search").await?;
+    answer(&state, &rec, served, QueryOf::Clip(clip), None, limit).await
 }
 
 pub async fn similar_segments(

@@ -13,15 +13,8 @@ fn long_take(files: &[(String, Vec<u8>)]) -> (Vec<u8>, Vec<usize>) {
         .iter()
         .map(|(_, b)| parse(b, &ParseLimits::default()).unwrap())
         .collect();
-    let c = parts[0].skeleton.channel_count;
-    let mut take = parts[0].clone();
-    take.motion.clear();
-    let mut starts = Vec::new();
-    for p in &parts {
-        starts.push(take.motion.len() / c);
-        take.motion.extend_from_slice(&p.motion);
-    }
-    take.frames = take.motion.len() / c;
+    let refs: Vec<&Clip> = parts.iter().collect();
+    let (take, starts) = crate::support::data::back_to_back(&refs);
     (write(&take).into_bytes(), starts)
 }
 

@@ -312,15 +312,8 @@ fn long_take(dir: &Path, name: &str, parts: &[PathBuf]) -> (PathBuf, Vec<usize>)
         .iter()
         .map(|p| motiondb::core::bvh::parse(&std::fs::read(p).unwrap(), &limits).unwrap())
         .collect();
-    let c = clips[0].skeleton.channel_count;
-    let mut take = clips[0].clone();
-    take.motion.clear();
-    let mut starts = Vec::new();
-    for clip in &clips {
-        starts.push(take.motion.len() / c);
-        take.motion.extend_from_slice(&clip.motion);
-    }
-    take.frames = take.motion.len() / c;
+    let refs: Vec<&motiondb::core::bvh::Clip> = clips.iter().collect();
+    let (take, starts) = support::data::back_to_back(&refs);
     let path = dir.join(name);
     std::fs::write(&path, motiondb::core::bvh::write(&take)).unwrap();
     (path.canonicalize().unwrap(), starts)

@@ -70,3 +70,23 @@ pub fn noisy_copies(
     }
     out
 }
+
+/// Clips of one skeleton and frame time played back to back, as one long
+/// take; the frame at which each part starts.
+pub fn back_to_back(
+    parts: &[&motiondb::core::bvh::Clip],
+) -> (motiondb::core::bvh::Clip, Vec<usize>) {
+    let first = parts[0];
+    let c = first.skeleton.channel_count;
+    let mut take = first.clone();
+    take.motion.clear();
+    let mut starts = Vec::new();
+    for p in parts {
+        assert_eq!(p.frame_time, first.frame_time, "one frame time");
+        assert_eq!(p.skeleton.channel_count, c, "one skeleton");
+        starts.push(take.motion.len() / c);
+        take.motion.extend_from_slice(&p.motion);
+    }
+    take.frames = take.motion.len() / c;
+    (take, starts)
+}

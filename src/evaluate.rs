@@ -375,15 +375,11 @@ pub fn run_segments(
                             .iter()
                             .map(|h| {
                                 let take = &takes.takes[h.clip];
-                                let stride = index.sequence_stride(take.frame_time);
-                                let end = if h.end >= h.rows {
-                                    take.frames
-                                } else {
-                                    (h.end * stride).min(take.frames)
-                                };
+                                let (start, end) =
+                                    index.hit_frames(h, take.frame_time, take.frames);
                                 RangeHit {
                                     take: h.clip,
-                                    start: (h.start * stride).min(take.frames),
+                                    start,
                                     end,
                                 }
                             })

@@ -40,13 +40,7 @@ fn fixture() -> Fixture {
 
 /// Frames of a hit in its clip.
 fn frames_of(index: &Index, h: &SegmentHit, clip: &Clip) -> (usize, usize) {
-    let stride = index.sequence_stride(clip.frame_time);
-    let end = if h.end >= h.rows {
-        clip.frames
-    } else {
-        (h.end * stride).min(clip.frames)
-    };
-    (h.start * stride, end)
+    index.hit_frames(h, clip.frame_time, clip.frames)
 }
 
 #[test]

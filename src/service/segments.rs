@@ -133,8 +133,7 @@ async fn answer(
             // A clip stored after the build: its frames are not in the
             // index, so its own range is never a hit.
             QueryOf::Range { clip, range } => {
-                s.index
-                    .segments(&range_of(&clip, range.0, range.1), None, asked)
+                s.index.segments(&clip.range(range.0, range.1), None, asked)
             }
         })
         .await?
@@ -155,13 +154,12 @@ async fn answer(
         let Some(meta) = state.store.clip_meta(rec, id)? else {
             continue;
         };
-        let stride = served.index.sequence_stride(meta.frame_time) as u64;
-        let start = (h.start as u64 * stride).min(meta.frames);
-        let end = if h.end >= h.rows {
-            meta.frames
-        } else {
-            (h.end as u64 * stride).min(meta.frames)
-        };
+        let frames = usize::try_from(meta.frames).unwrap_or(usize::MAX);
+        let (start, end) = served.index.hit_frames(h, meta.frame_time, frames);
+        let (start, end) = (
+            u64::try_from(start).unwrap_or(meta.frames),
+            u64::try_from(end).unwrap_or(meta.frames),
+        );
         segments.push(SegmentView {
             id: ClipId::render(id),
             name: &served.names[h.clip],
@@ -254,15 +252,4 @@ pub async fn similar_segments(
         end,
     };
     answer(&state, &rec, served, query, Some(source), limit).await
-}
-
-/// Frames `start..end` of `clip` (checked by the caller) as a clip.
-fn range_of(clip: &Clip, start: usize, end: usize) -> Clip {
-    let c = clip.skeleton.channel_count;
-    Clip {
-        skeleton: clip.skeleton.clone(),
-        frame_time: clip.frame_time,
-        motion: clip.motion[start * c..end * c].to_vec(),
-        frames: end - start,
-    }
 }

@@ -107,6 +107,20 @@ pub struct Clip {
 }
 
 impl Clip {
+    /// Frames `from..to` as a clip of their own, `to` capped at the clip's
+    /// end (empty when `from` is past it).
+    pub fn range(&self, from: usize, to: usize) -> Clip {
+        let c = self.skeleton.channel_count;
+        let to = to.min(self.frames);
+        let from = from.min(to);
+        Clip {
+            skeleton: self.skeleton.clone(),
+            frame_time: self.frame_time,
+            motion: self.motion[from * c..to * c].to_vec(),
+            frames: to - from,
+        }
+    }
+
     /// The values of frame `i`, one per channel.
     pub fn frame(&self, i: usize) -> &[f32] {
         let c = self.skeleton.channel_count;

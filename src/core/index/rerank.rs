@@ -3,6 +3,10 @@
 //! the query's sequence and a candidate's. Measured on the Bandai sample,
 //! these features under DTW separate motions that differ in pace (walk and
 //! run, raising and waving a hand) far better than joint angles do.
+//! Velocities are one-sided at a cut, where a clip's pose jumps once (two
+//! recordings spliced end to end), as at a clip's ends: a difference
+//! across a cut is no motion, and its spike kept segment hits off the
+//! first and last frames of a spliced piece.
 
 use std::borrow::Cow;
 

@@ -14,26 +14,26 @@ use crate::core::strings::{CostModel, MotionString};
 const MAGIC: &[u8; 4] = b"MDBI";
 const VERSION: u8 = 1;
 
-struct Writer(Vec<u8>);
+pub(super) struct Writer(pub(super) Vec<u8>);
 
 impl Writer {
-    fn u32(&mut self, v: u32) {
+    pub(super) fn u32(&mut self, v: u32) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn u64(&mut self, v: u64) {
+    pub(super) fn u64(&mut self, v: u64) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn usize(&mut self, v: usize) {
+    pub(super) fn usize(&mut self, v: usize) {
         self.u64(v as u64);
     }
-    fn f64(&mut self, v: f64) {
+    pub(super) fn f64(&mut self, v: f64) {
         self.0.extend_from_slice(&v.to_le_bytes());
     }
-    fn bytes(&mut self, b: &[u8]) {
+    pub(super) fn bytes(&mut self, b: &[u8]) {
         self.usize(b.len());
         self.0.extend_from_slice(b);
     }
-    fn rows(&mut self, r: &Rows) {
+    pub(super) fn rows(&mut self, r: &Rows) {
         self.usize(r.rows());
         self.usize(r.cols());
         for v in r.as_slice() {
@@ -42,17 +42,17 @@ impl Writer {
     }
 }
 
-struct Reader<'a> {
-    b: &'a [u8],
-    pos: usize,
+pub(super) struct Reader<'a> {
+    pub(super) b: &'a [u8],
+    pub(super) pos: usize,
 }
 
-fn corrupt(what: &str) -> IndexError {
+pub(super) fn corrupt(what: &str) -> IndexError {
     IndexError::Corrupt(what.to_owned())
 }
 
 impl<'a> Reader<'a> {
-    fn take(&mut self, n: usize) -> Result<&'a [u8], IndexError> {
+    pub(super) fn take(&mut self, n: usize) -> Result<&'a [u8], IndexError> {
         if n > self.b.len() - self.pos {
             return Err(corrupt("truncated"));
         }
@@ -60,19 +60,19 @@ impl<'a> Reader<'a> {
         self.pos += n;
         Ok(s)
     }
-    fn u32(&mut self) -> Result<u32, IndexError> {
+    pub(super) fn u32(&mut self) -> Result<u32, IndexError> {
         let mut a = [0u8; 4];
         a.copy_from_slice(self.take(4)?);
         Ok(u32::from_le_bytes(a))
     }
-    fn u64(&mut self) -> Result<u64, IndexError> {
+    pub(super) fn u64(&mut self) -> Result<u64, IndexError> {
         let mut a = [0u8; 8];
         a.copy_from_slice(self.take(8)?);
         Ok(u64::from_le_bytes(a))
     }
     /// A count, refused when `unit`-byte items of that count cannot fit in
     /// what is left (so a damaged count never drives an allocation).
-    fn count(&mut self, unit: usize) -> Result<usize, IndexError> {
+    pub(super) fn count(&mut self, unit: usize) -> Result<usize, IndexError> {
         let n = usize::try_from(self.u64()?).map_err(|_| corrupt("count"))?;
         if n.checked_mul(unit.max(1))
             .is_none_or(|b| b > self.b.len() - self.pos)
@@ -82,17 +82,17 @@ impl<'a> Reader<'a> {
         Ok(n)
     }
     /// A plain number (an index or a statistic, not a count of items).
-    fn value(&mut self) -> Result<usize, IndexError> {
+    pub(super) fn value(&mut self) -> Result<usize, IndexError> {
         usize::try_from(self.u64()?).map_err(|_| corrupt("value"))
     }
-    fn f64(&mut self) -> Result<f64, IndexError> {
+    pub(super) fn f64(&mut self) -> Result<f64, IndexError> {
         Ok(f64::from_bits(self.u64()?))
     }
-    fn bytes(&mut self) -> Result<&'a [u8], IndexError> {
+    pub(super) fn bytes(&mut self) -> Result<&'a [u8], IndexError> {
         let n = self.count(1)?;
         self.take(n)
     }
-    fn rows(&mut self) -> Result<Rows, IndexError> {
+    pub(super) fn rows(&mut self) -> Result<Rows, IndexError> {
         let rows = self.value()?;
         let cols = self.value()?;
         let n = rows

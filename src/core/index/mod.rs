@@ -17,6 +17,7 @@
 //! often stored in label order, and order-based ties inflate precision).
 
 mod codec;
+mod delta;
 pub mod methods;
 mod rerank;
 mod segments;
@@ -38,6 +39,7 @@ use crate::core::sets::{self, MotionSet, SetError};
 use crate::core::strings::{self, CostModel, MotionString, StringError};
 use crate::core::words::{WordError, WordIndex};
 
+pub use delta::Delta;
 pub use segments::{Exclude, SegmentAnswer, SegmentHit};
 pub use settings::{CheckedSettings, IndexSettings, Preset, SettingsError};
 
@@ -847,122 +849,20 @@ impl Index {
             }
             _ => (0..self.sets.len()).collect(),
         };
-        let kept = (scored.len() < self.sets.len()).then_some(scored.len());
-        let n = self.strings.len();
-        clock.lap("summaries");
-
-        // Score the sets' HMMs; a set is ranked by its log-likelihood per frame.
-        let hmm_view = every_nth(
-            &coords,
-            hmm_stride(&self.settings, query.frame_time, stride),
-        );
-        // A set's score takes a microsecond or two: sets go to rayon in runs.
-        let scores: Vec<f64> = scored
-            .par_iter()
-            .with_min_len(16)
-            .map(|&s| self.hmms[s].score(&hmm_view))
-            .collect::<Result<_, _>>()
-            .map_err(|e| IndexError::Query(e.to_string()))?;
-        if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
-            return Err(IndexError::Query(format!(
-                "set {} scored a non-finite likelihood",
-                scored[i]
-            )));
-        }
-        let mut order: Vec<usize> = (0..scored.len()).collect();
-        order.sort_by(|&a, &b| {
-            scores[b]
-                .total_cmp(&scores[a])
-                .then(scored[a].cmp(&scored[b]))
-        });
-        clock.lap("hmms");
-
-        // Levenshtein distance of the query to every clip of a scored set,
-        // computed once.
-        let dist: Vec<f64> = match kept {
-            None => strings::distances_to(&string, &self.strings, &self.costs)?,
-            Some(_) => {
-                let mut members: Vec<usize> = scored
-                    .iter()
-                    .flat_map(|&s| self.sets[s].members.iter().copied())
-                    .collect();
-                members.sort_unstable();
-                members.dedup();
-                let d = strings::distances_to_some(&string, &self.strings, &members, &self.costs)?;
-                let mut all = vec![f64::NAN; n];
-                for (m, d) in members.into_iter().zip(d) {
-                    all[m] = d;
-                }
-                all
-            }
-        };
-        let mut sets = Vec::with_capacity(order.len());
-        let mut clips = Vec::new();
-        let mut seen = vec![false; n];
-        if let Some(e) = exclude
-            && let Some(s) = seen.get_mut(e)
-        {
-            *s = true;
-        }
-        for &o in &order {
-            let s = scored[o];
-            let mut members: Vec<(usize, f64)> = self.sets[s]
-                .members
-                .iter()
-                .filter(|&&c| Some(c) != exclude)
-                .map(|&c| (c, dist[c]))
-                .collect();
-            members.sort_by(|a, b| {
-                a.1.total_cmp(&b.1)
-                    .then(self.priority[a.0].cmp(&self.priority[b.0]))
-            });
-            for &(c, d) in &members {
-                if !seen[c] {
-                    seen[c] = true;
-                    clips.push(ClipHit {
-                        clip: c,
-                        set: s,
-                        distance: d,
-                        dtw: None,
-                    });
-                }
-            }
-            if !members.is_empty() {
-                sets.push(SetHit {
-                    set: s,
-                    score: scores[o],
-                    members,
-                });
-            }
-        }
-        clock.lap("levenshtein");
-        if let (Some(r), Some(q)) = (&self.rerank, &ranking) {
-            let n = r.candidates.min(clips.len());
-            let head = &mut clips[..n];
-            let ids: Vec<usize> = head.iter().map(|h| h.clip).collect();
-            for (h, d) in head.iter_mut().zip(r.distances(q, &ids)) {
-                h.dtw = Some(d);
-            }
-            head.sort_by(|a, b| {
-                let (da, db) = (
-                    a.dtw.unwrap_or(f64::INFINITY),
-                    b.dtw.unwrap_or(f64::INFINITY),
-                );
-                da.total_cmp(&db)
-                    .then(self.priority[a.clip].cmp(&self.priority[b.clip]))
-            });
-            clock.lap("rerank");
-        }
-        Ok(Answer {
-            frames: query.frames,
-            string: string.symbols().to_vec(),
-            coords,
-            stride,
-            candidates: kept,
-            sets,
-            clips,
-            seconds: clock.laps,
-        })
+        rank(
+            self,
+            self,
+            query,
+            QueryFront {
+                stride,
+                coords,
+                string,
+                ranking,
+            },
+            scored,
+            exclude,
+            clock,
+        )
     }
 
     /// What every query computes first: its embedded frames, motion string
@@ -1037,4 +937,183 @@ impl Index {
         }
         .check()?)
     }
+}
+
+/// What the ranking half of a query reads: a built index, or one with the
+/// changes of its incremental generations (`delta::Live`). Clip and set
+/// numbers are the view's own.
+trait View: Sync {
+    fn n_clips(&self) -> usize;
+    fn n_sets(&self) -> usize;
+    /// Set `set`'s members, ascending (empty for a set the view removed).
+    fn members(&self, set: usize) -> &[usize];
+    fn hmm(&self, set: usize) -> &GaussianHmm;
+    fn priority(&self, clip: usize) -> u64;
+    /// Weighted Levenshtein distance of `query` to each of `clips`, in order.
+    fn distances(&self, query: &MotionString, clips: &[usize]) -> Result<Vec<f64>, IndexError>;
+    /// DTW distance of the ranking sequence `query` to each of `clips`.
+    fn rerank(&self, query: &Rows, clips: &[usize]) -> Vec<f64>;
+}
+
+impl View for Index {
+    fn n_clips(&self) -> usize {
+        self.strings.len()
+    }
+    fn n_sets(&self) -> usize {
+        self.sets.len()
+    }
+    fn members(&self, set: usize) -> &[usize] {
+        &self.sets[set].members
+    }
+    fn hmm(&self, set: usize) -> &GaussianHmm {
+        &self.hmms[set]
+    }
+    fn priority(&self, clip: usize) -> u64 {
+        self.priority[clip]
+    }
+    fn distances(&self, query: &MotionString, clips: &[usize]) -> Result<Vec<f64>, IndexError> {
+        Ok(strings::distances_to_some(
+            query,
+            &self.strings,
+            clips,
+            &self.costs,
+        )?)
+    }
+    fn rerank(&self, query: &Rows, clips: &[usize]) -> Vec<f64> {
+        self.rerank
+            .as_ref()
+            .map_or_else(Vec::new, |r| r.distances(query, clips))
+    }
+}
+
+/// The ranking half of a query: the `scored` sets' HMMs score the query,
+/// sets by score, members by Levenshtein, the flat list without repeats,
+/// its head re-ranked by DTW. `base` gives the settings and re-ranking
+/// options; `view` the clips and sets.
+#[allow(clippy::too_many_arguments)]
+fn rank(
+    base: &Index,
+    view: &dyn View,
+    query: &Clip,
+    front: QueryFront,
+    scored: Vec<usize>,
+    exclude: Option<usize>,
+    mut clock: StageClock,
+) -> Result<Answer, IndexError> {
+    let QueryFront {
+        stride,
+        coords,
+        string,
+        ranking,
+    } = front;
+    let kept = (scored.len() < view.n_sets()).then_some(scored.len());
+    let n = view.n_clips();
+    clock.lap("summaries");
+
+    // Score the sets' HMMs; a set is ranked by its log-likelihood per frame.
+    let hmm_view = every_nth(
+        &coords,
+        hmm_stride(&base.settings, query.frame_time, stride),
+    );
+    // A set's score takes a microsecond or two: sets go to rayon in runs.
+    let scores: Vec<f64> = scored
+        .par_iter()
+        .with_min_len(16)
+        .map(|&s| view.hmm(s).score(&hmm_view))
+        .collect::<Result<_, _>>()
+        .map_err(|e| IndexError::Query(e.to_string()))?;
+    if let Some(i) = scores.iter().position(|s| !s.is_finite()) {
+        return Err(IndexError::Query(format!(
+            "set {} scored a non-finite likelihood",
+            scored[i]
+        )));
+    }
+    let mut order: Vec<usize> = (0..scored.len()).collect();
+    order.sort_by(|&a, &b| {
+        scores[b]
+            .total_cmp(&scores[a])
+            .then(scored[a].cmp(&scored[b]))
+    });
+    clock.lap("hmms");
+
+    // Levenshtein distance of the query to every clip of a scored set,
+    // computed once (the same bits as to every clip).
+    let mut members: Vec<usize> = scored
+        .iter()
+        .flat_map(|&s| view.members(s).iter().copied())
+        .collect();
+    members.sort_unstable();
+    members.dedup();
+    let d = view.distances(&string, &members)?;
+    let mut dist = vec![f64::NAN; n];
+    for (m, d) in members.into_iter().zip(d) {
+        dist[m] = d;
+    }
+    let mut sets = Vec::with_capacity(order.len());
+    let mut clips = Vec::new();
+    let mut seen = vec![false; n];
+    if let Some(e) = exclude
+        && let Some(s) = seen.get_mut(e)
+    {
+        *s = true;
+    }
+    for &o in &order {
+        let s = scored[o];
+        let mut members: Vec<(usize, f64)> = view
+            .members(s)
+            .iter()
+            .filter(|&&c| Some(c) != exclude)
+            .map(|&c| (c, dist[c]))
+            .collect();
+        members.sort_by(|a, b| {
+            a.1.total_cmp(&b.1)
+                .then(view.priority(a.0).cmp(&view.priority(b.0)))
+        });
+        for &(c, d) in &members {
+            if !seen[c] {
+                seen[c] = true;
+                clips.push(ClipHit {
+                    clip: c,
+                    set: s,
+                    distance: d,
+                    dtw: None,
+                });
+            }
+        }
+        if !members.is_empty() {
+            sets.push(SetHit {
+                set: s,
+                score: scores[o],
+                members,
+            });
+        }
+    }
+    clock.lap("levenshtein");
+    if let (Some(r), Some(q)) = (&base.rerank, &ranking) {
+        let n = r.candidates.min(clips.len());
+        let head = &mut clips[..n];
+        let ids: Vec<usize> = head.iter().map(|h| h.clip).collect();
+        for (h, d) in head.iter_mut().zip(view.rerank(q, &ids)) {
+            h.dtw = Some(d);
+        }
+        head.sort_by(|a, b| {
+            let (da, db) = (
+                a.dtw.unwrap_or(f64::INFINITY),
+                b.dtw.unwrap_or(f64::INFINITY),
+            );
+            da.total_cmp(&db)
+                .then(view.priority(a.clip).cmp(&view.priority(b.clip)))
+        });
+        clock.lap("rerank");
+    }
+    Ok(Answer {
+        frames: query.frames,
+        string: string.symbols().to_vec(),
+        coords,
+        stride,
+        candidates: kept,
+        sets,
+        clips,
+        seconds: clock.laps,
+    })
 }

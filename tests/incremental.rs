@@ -1,0 +1,133 @@
+//! Incremental generations (issue 16) on the real sample: a base built on
+//! some clips, others added and removed through `Delta::apply`, queried
+//! as one index. Once with the default settings (the sample is small
+//! enough that queries score every set) and once with candidate lists
+//! small enough that the candidate stage prunes, as in a large library.
+
+mod support;
+
+use motiondb::core::bvh::Clip;
+use motiondb::core::index::{Delta, Index, IndexSettings, Scan, build};
+
+fn settings(pruning: bool) -> IndexSettings {
+    let mut s = IndexSettings::default();
+    if pruning {
+        s.candidates.clips = 40;
+        s.candidates.nearest = 40;
+        s.candidates.sets = 30;
+        s.candidates.neighbours = 60;
+    }
+    s
+}
+
+fn build_on(clips: &[&Clip], s: &IndexSettings) -> Index {
+    build(clips, &s.check().unwrap(), &|_, _| {}).expect("index builds")
+}
+
+/// The sample's clips; every seventh is held out of the base.
+fn split(all: &[Clip]) -> (Vec<&Clip>, Vec<&Clip>) {
+    let base = all.iter().enumerate().filter(|(i, _)| i % 7 != 3);
+    let added = all.iter().enumerate().filter(|(i, _)| i % 7 == 3);
+    (
+        base.map(|(_, c)| c).collect(),
+        added.map(|(_, c)| c).collect(),
+    )
+}
+
+#[test]
+fn an_empty_delta_answers_exactly_like_its_base_and_round_trips() {
+    let all = support::data::bandai_clips();
+    for pruning in [false, true] {
+        let s = settings(pruning);
+        let (base, _) = split(&all);
+        let index = build_on(&base, &s);
+        let delta = Delta::empty(&index);
+        let stored = Delta::from_bytes(&index, &delta.to_bytes()).unwrap();
+        for q in base.iter().step_by(23) {
+            for scan in [Scan::Candidates, Scan::Full] {
+                let want = index.query_with(q, None, scan).unwrap();
+                assert_eq!(delta.query_with(&index, q, None, scan).unwrap(), want);
+                assert_eq!(stored.query_with(&index, q, None, scan).unwrap(), want);
+            }
+        }
+    }
+}
+
+#[test]
+fn added_clips_find_themselves_first_and_removed_clips_never_appear() {
+    let all = support::data::bandai_clips();
+    for pruning in [false, true] {
+        let s = settings(pruning);
+        let (base, added) = split(&all);
+        let index = build_on(&base, &s);
+        let frame_time = |c: usize| base[c].frame_time;
+        // Added in steps of a few clips, as uploads come.
+        let mut delta = Delta::empty(&index);
+        for chunk in added.chunks(7) {
+            delta = delta.apply(&index, chunk, &[], &frame_time).unwrap();
+        }
+        assert_eq!(delta.added(), added.len());
+        assert_eq!(delta.alive(), all.len());
+        for (i, q) in added.iter().enumerate() {
+            let a = delta.query(&index, q, None).unwrap();
+            assert_eq!(
+                a.clips[0].clip,
+                base.len() + i,
+                "added clip {i} (pruning {pruning}) is not first in its own answer"
+            );
+        }
+        // Removing: base clips and added ones, in one step.
+        let gone = [0, 5, base.len() + 1, base.len() + 9];
+        let after = delta.apply(&index, &[], &gone, &frame_time).unwrap();
+        assert_eq!(after.alive(), all.len() - gone.len());
+        for q in base.iter().step_by(11).chain(added.iter().step_by(5)) {
+            for scan in [Scan::Candidates, Scan::Full] {
+                let a = after.query_with(&index, q, None, scan).unwrap();
+                assert!(a.clips.iter().all(|h| !gone.contains(&h.clip)));
+                assert!(
+                    a.sets
+                        .iter()
+                        .all(|s| s.members.iter().all(|(c, _)| !gone.contains(c)))
+                );
+                let mut seen: Vec<usize> = a.clips.iter().map(|h| h.clip).collect();
+                seen.sort_unstable();
+                seen.dedup();
+                assert_eq!(seen.len(), a.clips.len(), "a clip appears twice");
+            }
+        }
+        // The stored form answers the same.
+        let stored = Delta::from_bytes(&index, &after.to_bytes()).unwrap();
+        assert_eq!(stored.to_bytes(), after.to_bytes());
+        for q in added.iter().step_by(6) {
+            assert_eq!(
+                stored.query(&index, q, None).unwrap(),
+                after.query(&index, q, None).unwrap()
+            );
+        }
+        // Deterministic: the same steps give the same bytes.
+        let mut again = Delta::empty(&index);
+        for chunk in added.chunks(7) {
+            again = again.apply(&index, chunk, &[], &frame_time).unwrap();
+        }
+        let again = again.apply(&index, &[], &gone, &frame_time).unwrap();
+        assert_eq!(again.to_bytes(), after.to_bytes());
+    }
+}
+
+#[test]
+fn a_damaged_delta_is_an_error_not_a_panic() {
+    let all = support::data::bandai_clips();
+    let s = settings(false);
+    let (base, added) = split(&all);
+    let index = build_on(&base[..120], &s);
+    let frame_time = |c: usize| base[c].frame_time;
+    let delta = Delta::empty(&index)
+        .apply(&index, &added[..3], &[2], &frame_time)
+        .unwrap();
+    let bytes = delta.to_bytes();
+    for cut in [0, 3, 5, 20, bytes.len() / 2, bytes.len() - 1] {
+        assert!(Delta::from_bytes(&index, &bytes[..cut]).is_err());
+    }
+    let other = build_on(&base[..100], &s);
+    assert!(Delta::from_bytes(&other, &bytes).is_err());
+}

@@ -446,7 +446,7 @@ paths:
     parameters:
       - $ref: "#/components/parameters/Collection"
     post:
-      summary: Queue a rebuild of the collection's index
+      summary: Queue a full rebuild of the collection's index (never an incremental step)
       operationId: rebuildIndex
       responses:
         "202":
@@ -814,7 +814,7 @@ components:
       properties:
         state: {type: string, enum: [empty, queued, building, ready, failed]}
         generation: {type: integer, nullable: true}
-        stale: {type: boolean, description: Clips changed since the served index was built}
+        stale: {type: boolean, description: Clips changed since the served generation (full or incremental) was written}
         stage: {type: string, nullable: true}
         progress: {type: number, nullable: true, minimum: 0, maximum: 1}
         clips: {type: integer, nullable: true}
@@ -832,7 +832,39 @@ components:
             above what the server held when it started; null for a generation loaded at
             start-up
         last_error: {type: string, nullable: true}
-        builds: {type: integer, description: Builds completed since the server started}
+        builds: {type: integer, description: Full builds completed since the server started}
+        kind:
+          type: string
+          nullable: true
+          enum: [full, incremental, null]
+          description: >-
+            full: the served generation was built from every clip; incremental: it is a full
+            generation with the clips added and removed since applied on top (an upload is
+            searchable without a rebuild)
+        incremental_steps: {type: integer, description: Incremental generations written since the server started}
+        since_full_build:
+          type: object
+          nullable: true
+          description: The full generation under the served one, and what changed since
+          properties:
+            generation: {type: integer}
+            built_at: {type: string}
+            clips: {type: integer, description: Clips the full build was built from}
+            added: {type: integer}
+            removed: {type: integer}
+            steps: {type: integer, description: Incremental generations on top of it}
+        next_full_build:
+          type: object
+          nullable: true
+          description: >-
+            A full build runs in the background when the clips added and removed since the
+            last one exceed a tenth of the clips it was built from, or after 500 incremental
+            generations; searches and uploads go on meanwhile
+          properties:
+            running: {type: boolean}
+            due: {type: boolean, description: Asked for or past the rule, and not yet served}
+            after_changes: {type: integer, description: Changes (clips added or removed) left before the rule asks for one}
+            after_steps: {type: integer, description: Incremental generations left before the rule asks for one}
     Error:
       type: object
       required: [error]

@@ -10,6 +10,18 @@
 //! generation keeps serving. Rebuilds are coalesced: a collection is queued
 //! once however many changes arrive, and the worker waits `debounce` after
 //! the last change before building.
+//!
+//! Incremental generations (issue 16): a queued collection whose served
+//! index was built with its current settings is brought up to date without
+//! a rebuild. The worker compares the stored clip ids with the served ones,
+//! reads only the added clips, and `Delta::apply` adds and removes them on
+//! the blocking pool; the delta is written to the store as its own small
+//! generation on top of the full one (`Store::write_delta`) and only then
+//! served. A full build runs when there is no index, the settings changed,
+//! a rebuild was asked for, or when it pays (`full_build_due`); the worker
+//! runs it as a task of its own, so incremental steps go on meanwhile
+//! against the old base, and the finished build is swapped in like any
+//! generation (the changes it missed follow as an incremental step on it).
 
 use std::collections::{HashMap, VecDeque};
 use std::panic::AssertUnwindSafe;
@@ -20,8 +32,32 @@ use tokio::sync::Notify;
 
 use super::metrics::Histogram;
 use crate::core::bvh::Clip;
-use crate::core::index::{self, Index, IndexSettings, Stage};
+use crate::core::index::{self, Answer, Delta, Index, IndexError, IndexSettings, Stage};
 use crate::store::Store;
+
+/// A full rebuild is due when the clips added and removed since the last
+/// full build exceed this share of the clips it was built from: then
+/// landmarks, pose clusters and sets have drifted enough from the library
+/// to pay for one (at 64x a rebuild costs minutes of both cores).
+pub const REBUILD_SHARE: f64 = 0.10;
+/// ... or after this many incremental steps, whatever their size: each step
+/// rewrites the whole delta record.
+pub const REBUILD_STEPS: u64 = 500;
+
+/// The most clips one incremental step takes past the rule: a larger
+/// batch waits for a full build.
+pub const INCREMENTAL_BATCH: usize = 64;
+
+/// Whether changes to an index of `base_clips` clips call for a full build.
+pub fn full_build_due(base_clips: usize, changes: usize, steps: u64) -> bool {
+    changes as f64 > REBUILD_SHARE * base_clips as f64 || steps >= REBUILD_STEPS
+}
+
+/// How many more changes an index of `base_clips` clips takes before a
+/// full build is due.
+pub fn changes_until_full(base_clips: usize, changes: usize) -> usize {
+    ((REBUILD_SHARE * base_clips as f64).floor() as usize).saturating_sub(changes)
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum State {
@@ -66,7 +102,12 @@ pub struct Status {
     pub stage: Option<&'static str>,
     pub progress: f64,
     pub last_error: Option<String>,
+    /// Full builds since start-up.
     pub builds: u64,
+    /// Incremental steps since start-up.
+    pub incremental_steps: u64,
+    /// A full build is running (incremental steps go on meanwhile).
+    pub full_building: bool,
 }
 
 impl Default for Status {
@@ -77,6 +118,8 @@ impl Default for Status {
             progress: 0.0,
             last_error: None,
             builds: 0,
+            incremental_steps: 0,
+            full_building: false,
         }
     }
 }
@@ -91,20 +134,128 @@ pub struct BuildTotals {
     pub seconds: Histogram,
 }
 
-/// A served index and what maps its clip positions to stored clips.
+/// A served index and what maps its clip positions to stored clips: a full
+/// generation (`base`, with an empty delta) or an incremental one on top
+/// of it.
 pub struct Served {
+    /// The generation answers name: the delta's when there is one.
     pub generation: u64,
+    /// The full generation under it.
+    pub base_generation: u64,
+    /// The clip revision the served answers reflect.
     pub revision: u64,
+    /// The clip revision the full generation was built from.
+    pub base_revision: u64,
     pub built_at: String,
+    /// When the full generation was built.
+    pub base_built_at: String,
     pub build_seconds: f64,
     /// The most heap the build needed above what the server held when it
     /// started (`None` for a generation loaded at start-up, or without the
     /// counting allocator).
     pub peak_bytes: Option<u64>,
-    /// Store ids of the index's clips, in index order.
+    /// Store ids of the index's clips, in index order: the full
+    /// generation's, then those the delta added (removed ones included).
     pub clip_ids: Vec<u64>,
     pub names: Vec<String>,
-    pub index: Index,
+    /// The full generation's index, shared by the incremental ones on it.
+    pub index: Arc<Index>,
+    pub delta: Arc<Delta>,
+}
+
+impl Served {
+    /// The query of the served generation (base and delta).
+    pub fn query(&self, clip: &Clip, exclude: Option<usize>) -> Result<Answer, IndexError> {
+        if self.delta.steps() == 0 {
+            self.index.query(clip, exclude)
+        } else {
+            self.delta.query(&self.index, clip, exclude)
+        }
+    }
+
+    /// "full" or "incremental".
+    pub fn kind(&self) -> &'static str {
+        if self.delta.steps() == 0 {
+            "full"
+        } else {
+            "incremental"
+        }
+    }
+
+    /// Clips the served generation answers with.
+    pub fn clips(&self) -> usize {
+        self.delta.alive()
+    }
+
+    /// Sets the served generation answers with.
+    pub fn sets(&self) -> usize {
+        self.delta.live_sets()
+    }
+
+    /// Clips added and removed since the full generation was built.
+    pub fn changes(&self) -> usize {
+        self.delta.added() + self.delta.removed()
+    }
+
+    fn full(
+        pointer: &crate::store::IndexPointer,
+        clip_ids: Vec<u64>,
+        names: Vec<String>,
+        index: Index,
+        peak_bytes: Option<u64>,
+    ) -> Served {
+        let delta = Arc::new(Delta::empty(&index));
+        Served {
+            generation: pointer.generation,
+            base_generation: pointer.generation,
+            revision: pointer.revision,
+            base_revision: pointer.revision,
+            built_at: pointer.built_at.clone(),
+            base_built_at: pointer.built_at.clone(),
+            build_seconds: pointer.build_seconds,
+            peak_bytes,
+            clip_ids,
+            names,
+            index: Arc::new(index),
+            delta,
+        }
+    }
+}
+
+/// The stored form of an incremental generation: the added clips' ids and
+/// names, then the delta bytes.
+fn encode_delta(ids: &[u64], names: &[String], delta: &Delta) -> Vec<u8> {
+    let header = serde_json::to_vec(&(ids, names)).unwrap_or_default();
+    let mut out = Vec::with_capacity(8 + header.len());
+    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    out.extend_from_slice(&header);
+    out.extend_from_slice(&delta.to_bytes());
+    out
+}
+
+fn decode_delta(base: &Index, bytes: &[u8]) -> Result<(Vec<u64>, Vec<String>, Delta), String> {
+    let (ids, names, rest) = split_header(bytes)?;
+    let delta = Delta::from_bytes(base, rest).map_err(|e| e.to_string())?;
+    if ids.len() != delta.added() || names.len() != ids.len() {
+        return Err("delta header does not match its delta".into());
+    }
+    Ok((ids, names, delta))
+}
+
+/// A stored generation's clip ids and names, and the bytes after them.
+type Header<'a> = (Vec<u64>, Vec<String>, &'a [u8]);
+
+/// The `(ids, names)` header of a stored generation, and what follows it.
+fn split_header(bytes: &[u8]) -> Result<Header<'_>, String> {
+    let n = bytes.get(..8).ok_or("truncated generation")?;
+    let n = usize::try_from(u64::from_le_bytes(n.try_into().map_err(|_| "header")?))
+        .map_err(|_| "header")?;
+    let header = bytes
+        .get(8..8usize.saturating_add(n))
+        .ok_or("truncated generation header")?;
+    let (ids, names): (Vec<u64>, Vec<String>) =
+        serde_json::from_slice(header).map_err(|e| e.to_string())?;
+    Ok((ids, names, &bytes[8 + n..]))
 }
 
 /// The stored form of a generation: ids and names, then the index bytes.
@@ -118,15 +269,8 @@ fn encode_generation(ids: &[u64], names: &[String], index: &Index) -> Vec<u8> {
 }
 
 fn decode_generation(bytes: &[u8]) -> Result<(Vec<u64>, Vec<String>, Index), String> {
-    let n = bytes.get(..8).ok_or("truncated generation")?;
-    let n = usize::try_from(u64::from_le_bytes(n.try_into().map_err(|_| "header")?))
-        .map_err(|_| "header")?;
-    let header = bytes
-        .get(8..8usize.saturating_add(n))
-        .ok_or("truncated generation header")?;
-    let (ids, names): (Vec<u64>, Vec<String>) =
-        serde_json::from_slice(header).map_err(|e| e.to_string())?;
-    let index = Index::from_bytes(&bytes[8 + n..]).map_err(|e| e.to_string())?;
+    let (ids, names, rest) = split_header(bytes)?;
+    let index = Index::from_bytes(rest).map_err(|e| e.to_string())?;
     if ids.len() != index.clips() || names.len() != ids.len() {
         return Err("generation header does not match its index".into());
     }
@@ -142,6 +286,13 @@ pub struct Indexer {
     last_change: Mutex<Instant>,
     wake: Notify,
     debounce: Duration,
+    /// Collections whose next step is a full build (asked for, or due).
+    full_wanted: Mutex<std::collections::HashSet<String>>,
+    /// Collections with a full build running as its own task.
+    full_running: Mutex<std::collections::HashSet<String>>,
+    /// One generation written at a time: a write removes the chunks no
+    /// pointer names, which must not include another write's.
+    writing: tokio::sync::Mutex<()>,
 }
 
 /// What one worker step did.
@@ -150,6 +301,17 @@ pub enum Outcome {
     Built {
         collection: String,
         generation: u64,
+    },
+    /// An incremental generation was written and is served.
+    Applied {
+        collection: String,
+        generation: u64,
+        added: usize,
+        removed: usize,
+    },
+    /// A full build was started as its own task (the worker loop only).
+    Started {
+        collection: String,
     },
     Failed {
         collection: String,
@@ -179,6 +341,9 @@ impl Indexer {
             last_change: Mutex::new(Instant::now()),
             wake: Notify::new(),
             debounce,
+            full_wanted: Mutex::new(Default::default()),
+            full_running: Mutex::new(Default::default()),
+            writing: tokio::sync::Mutex::new(()),
         });
         if let Err(e) = ix.store.remove_orphan_generations() {
             tracing::warn!(%e, "could not remove orphan index generations");
@@ -201,18 +366,34 @@ impl Indexer {
                         // preset's move to the canonical body), the old
                         // generation serves until its rebuild is done.
                         let current = IndexSettings::from_json(&rec.settings).ok();
-                        stale = p.revision != rec.revision
-                            || current.is_some_and(|s| s != *index.settings());
-                        let served = Served {
-                            generation: p.generation,
-                            revision: p.revision,
-                            built_at: p.built_at.clone(),
-                            build_seconds: p.build_seconds,
-                            peak_bytes: None,
-                            clip_ids,
-                            names,
-                            index,
-                        };
+                        let mut served = Served::full(p, clip_ids, names, index, None);
+                        // The incremental generation on top, if any: one
+                        // that does not load leaves the full one serving,
+                        // and the next step redoes its changes.
+                        match ix
+                            .store
+                            .read_delta(&rec)
+                            .map_err(|e| e.to_string())
+                            .and_then(|b| b.map(|b| decode_delta(&served.index, &b)).transpose())
+                        {
+                            Ok(Some((ids, names, delta))) => {
+                                if let Some(d) = &p.delta {
+                                    served.generation = d.generation;
+                                    served.revision = d.revision;
+                                    served.built_at = d.built_at.clone();
+                                    served.build_seconds = d.build_seconds;
+                                }
+                                served.clip_ids.extend(ids);
+                                served.names.extend(names);
+                                served.delta = Arc::new(delta);
+                            }
+                            Ok(None) => {}
+                            Err(e) => {
+                                tracing::warn!(collection = %rec.name, %e, "stored index delta does not load; serving its full generation")
+                            }
+                        }
+                        stale = served.revision != rec.revision
+                            || current.is_some_and(|s| s != *served.index.settings());
                         ix.served
                             .write()
                             .unwrap_or_else(|e| e.into_inner())
@@ -278,6 +459,39 @@ impl Indexer {
         self.wake.notify_one();
     }
 
+    /// Queues a full rebuild of `name` (`POST .../index/rebuild`, a
+    /// settings change): its next step builds from every clip.
+    pub fn request_full(&self, name: &str) {
+        self.full_wanted
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(name.to_owned());
+        self.mark_stale(name);
+    }
+
+    /// Whether a full build of `name` is running or asked for.
+    pub fn full_pending(&self, name: &str) -> bool {
+        self.full_wanted
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains(name)
+            || self.full_running(name)
+    }
+
+    fn full_running(&self, name: &str) -> bool {
+        self.full_running
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains(name)
+    }
+
+    fn serve(&self, name: &str, served: Served) {
+        self.served
+            .write()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(name.to_owned(), Arc::new(served));
+    }
+
     /// Forgets a deleted collection.
     pub fn forget(&self, name: &str) {
         self.queue
@@ -317,21 +531,295 @@ impl Indexer {
                 }
                 tokio::time::sleep(self.debounce - since).await;
             }
-            if let Some(outcome) = self.try_execute_task().await {
-                tracing::info!(?outcome, "index task");
-            }
+            let Some(name) = self.pop() else { continue };
+            // A full build runs as its own task, so that incremental steps
+            // (of this collection against its old base, and of others) go
+            // on while it runs.
+            let outcome = match self.plan(&name) {
+                Plan::Wait => continue,
+                Plan::Full if self.full_running(&name) => {
+                    // New settings while another build runs: build again
+                    // when it ends.
+                    self.full_wanted
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .insert(name.clone());
+                    continue;
+                }
+                Plan::Full => {
+                    self.begin_full(&name);
+                    let this = Arc::clone(&self);
+                    tokio::spawn(async move {
+                        let outcome = this.full(&name).await;
+                        tracing::info!(?outcome, "index task");
+                    });
+                    continue;
+                }
+                Plan::Incremental(served) => self.incremental(&name, served).await,
+            };
+            tracing::info!(?outcome, "index task");
         }
     }
 
-    /// Builds the first queued collection, if any: one step of the worker,
-    /// callable from tests.
+    fn pop(&self) -> Option<String> {
+        self.queue
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .pop_front()
+    }
+
+    /// Brings the first queued collection up to date, if any: one step of
+    /// the worker, callable from tests. Unlike the worker loop, it waits
+    /// for a full build to end.
     pub async fn try_execute_task(self: &Arc<Self>) -> Option<Outcome> {
-        let name = self
+        let name = self.pop()?;
+        Some(match self.plan(&name) {
+            Plan::Full | Plan::Wait => {
+                self.begin_full(&name);
+                self.full(&name).await
+            }
+            Plan::Incremental(served) => self.incremental(&name, served).await,
+        })
+    }
+
+    /// What the next step of `name` is: incremental when its served index
+    /// was built with the collection's settings and no full build is asked
+    /// for, else full.
+    fn plan(&self, name: &str) -> Plan {
+        let wanted = self
+            .full_wanted
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains(name);
+        let Some(served) = self.current(name) else {
+            return Plan::Full;
+        };
+        let Ok(Some(rec)) = self.store.collection(name) else {
+            return Plan::Full;
+        };
+        let same = IndexSettings::from_json(&rec.settings)
+            .ok()
+            .is_some_and(|s| s == *served.index.settings());
+        if !same {
+            return Plan::Full;
+        }
+        // Every change moves the revision once: at most this many clips
+        // came and went since the served generation.
+        let pending =
+            usize::try_from(rec.revision.saturating_sub(served.revision)).unwrap_or(usize::MAX);
+        let room = changes_until_full(served.index.clips(), served.changes());
+        let running = self.full_running(name);
+        // A batch the rule would not take goes to a full build (a bulk
+        // import is no incremental step); a small one is applied even when
+        // it crosses the rule, which then asks for a full build.
+        let small = pending <= room || pending <= INCREMENTAL_BATCH;
+        if running {
+            if small {
+                Plan::Incremental(served)
+            } else {
+                Plan::Wait
+            }
+        } else if wanted || !small {
+            Plan::Full
+        } else {
+            Plan::Incremental(served)
+        }
+    }
+
+    fn begin_full(&self, name: &str) {
+        self.full_wanted
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(name);
+        self.full_running
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(name.to_owned());
+        self.set_status(name, |s| s.full_building = true);
+    }
+
+    async fn full(self: &Arc<Self>, name: &str) -> Outcome {
+        let outcome = self.build(name).await;
+        self.full_running
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(name);
+        self.set_status(name, |s| s.full_building = false);
+        // Changes that came in while it ran follow as an incremental step
+        // on the new base.
+        let again = self
+            .full_wanted
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains(name);
+        let moved = match (self.current(name), self.store.collection(name)) {
+            (Some(served), Ok(Some(rec))) => served.revision != rec.revision,
+            _ => false,
+        };
+        if again || (matches!(outcome, Outcome::Built { .. }) && moved) {
+            self.mark_stale(name);
+        }
+        outcome
+    }
+
+    /// One incremental step: the clips stored and deleted since the served
+    /// generation, applied to its delta, written, then served.
+    async fn incremental(self: &Arc<Self>, name: &str, served: Arc<Served>) -> Outcome {
+        let skipped = Outcome::Skipped {
+            collection: name.to_owned(),
+        };
+        let Ok(Some(rec)) = self.store.collection(name) else {
+            return skipped;
+        };
+        let metas = match self.store.list_clips(&rec, usize::MAX, 0) {
+            Ok(m) => m,
+            Err(e) => return self.fail(name, e.to_string()),
+        };
+        let stored: HashMap<u64, f64> = metas.iter().map(|m| (m.id, m.frame_time)).collect();
+        let position: HashMap<u64, usize> = served
+            .clip_ids
+            .iter()
+            .enumerate()
+            .map(|(i, &id)| (id, i))
+            .collect();
+        let removes: Vec<usize> = (0..served.clip_ids.len())
+            .filter(|&i| !served.delta.is_removed(i) && !stored.contains_key(&served.clip_ids[i]))
+            .collect();
+        let mut adds = Vec::new();
+        for m in metas.iter().filter(|m| !position.contains_key(&m.id)) {
+            match self.store.clip(&rec, m.id) {
+                Ok(Some(c)) => adds.push(c),
+                Ok(None) => {}
+                Err(e) => return self.fail(name, e.to_string()),
+            }
+        }
+        match self.store.collection(name) {
+            Ok(Some(after)) if after.revision == rec.revision => {}
+            Ok(Some(_)) => {
+                self.mark_stale(name);
+                return Outcome::Requeued {
+                    collection: name.to_owned(),
+                };
+            }
+            _ => return skipped,
+        }
+        let alive = served.clips() + adds.len() - removes.len();
+        if alive < index::MIN_CLIPS {
+            // Too few clips for any index: the full path decides.
+            self.request_full(name);
+            return Outcome::Requeued {
+                collection: name.to_owned(),
+            };
+        }
+        if adds.is_empty() && removes.is_empty() {
+            self.set_status(name, |s| {
+                if s.state != State::Building {
+                    s.state = State::Ready;
+                }
+            });
+            return skipped;
+        }
+        let started = Instant::now();
+        let (n_add, n_remove) = (adds.len(), removes.len());
+        let ids: Vec<u64> = adds.iter().map(|c| c.meta.id).collect();
+        let added_names: Vec<String> = adds.iter().map(|c| c.meta.name.clone()).collect();
+        let on = Arc::clone(&served);
+        let applied = tokio::task::spawn_blocking(move || {
+            let clips: Vec<&Clip> = adds.iter().map(|c| &c.clip).collect();
+            let frame_time = |c: usize| stored.get(&on.clip_ids[c]).copied().unwrap_or(1.0 / 30.0);
+            std::panic::catch_unwind(AssertUnwindSafe(|| {
+                on.delta.apply(&on.index, &clips, &removes, &frame_time)
+            }))
+        })
+        .await;
+        let delta = match applied {
+            Ok(Ok(Ok(d))) => d,
+            Ok(Ok(Err(e))) => return self.fail(name, e.to_string()),
+            Ok(Err(_)) => return self.fail(name, "the incremental step panicked".into()),
+            Err(e) => return self.fail(name, format!("the incremental step failed: {e}")),
+        };
+        let all_ids: Vec<u64> = served.clip_ids[served.index.clips()..]
+            .iter()
+            .copied()
+            .chain(ids.iter().copied())
+            .collect();
+        let all_names: Vec<String> = served.names[served.index.clips()..]
+            .iter()
+            .cloned()
+            .chain(added_names.iter().cloned())
+            .collect();
+        let bytes = encode_delta(&all_ids, &all_names, &delta);
+        let seconds = started.elapsed().as_secs_f64();
+        let pointer = {
+            let _one = self.writing.lock().await;
+            match self
+                .store
+                .write_delta(name, served.base_generation, rec.revision, seconds, bytes)
+                .await
+            {
+                Ok(Some(p)) => p,
+                // A full build swapped in meanwhile: redo on its base.
+                Ok(None) => {
+                    self.mark_stale(name);
+                    return Outcome::Requeued {
+                        collection: name.to_owned(),
+                    };
+                }
+                Err(e) => return self.fail(name, e.to_string()),
+            }
+        };
+        let mut clip_ids = served.clip_ids.clone();
+        clip_ids.extend(ids);
+        let mut names = served.names.clone();
+        names.extend(added_names);
+        let due = full_build_due(
+            served.index.clips(),
+            delta.added() + delta.removed(),
+            delta.steps(),
+        );
+        self.serve(
+            name,
+            Served {
+                generation: pointer.generation,
+                base_generation: served.base_generation,
+                revision: pointer.revision,
+                base_revision: served.base_revision,
+                built_at: pointer.built_at,
+                base_built_at: served.base_built_at.clone(),
+                build_seconds: seconds,
+                peak_bytes: None,
+                clip_ids,
+                names,
+                index: Arc::clone(&served.index),
+                delta: Arc::new(delta),
+            },
+        );
+        let queued_again = self
             .queue
             .lock()
             .unwrap_or_else(|e| e.into_inner())
-            .pop_front()?;
-        Some(self.build(&name).await)
+            .iter()
+            .any(|n| n == name);
+        self.set_status(name, |s| {
+            if s.state != State::Building {
+                s.state = if queued_again {
+                    State::Queued
+                } else {
+                    State::Ready
+                };
+            }
+            s.last_error = None;
+            s.incremental_steps += 1;
+        });
+        if due && !self.full_pending(name) {
+            self.request_full(name);
+        }
+        Outcome::Applied {
+            collection: name.to_owned(),
+            generation: pointer.generation,
+            added: n_add,
+            removed: n_remove,
+        }
     }
 
     async fn build(self: &Arc<Self>, name: &str) -> Outcome {
@@ -404,29 +892,26 @@ impl Indexer {
         };
         let seconds = started.elapsed().as_secs_f64();
         let bytes = encode_generation(&ids, &names, &index);
-        let pointer = match self
-            .store
-            .write_generation(name, rec.revision, seconds, bytes)
-            .await
-        {
-            Ok(Some(p)) => p,
-            Ok(None) => return skipped,
-            Err(e) => return self.fail(name, e.to_string()),
+        let pointer = {
+            let _one = self.writing.lock().await;
+            match self
+                .store
+                .write_generation(name, rec.revision, seconds, bytes)
+                .await
+            {
+                Ok(Some(p)) => p,
+                Ok(None) => return skipped,
+                Err(e) => return self.fail(name, e.to_string()),
+            }
         };
-        let served = Served {
-            generation: pointer.generation,
-            revision: pointer.revision,
-            built_at: pointer.built_at,
-            build_seconds: seconds,
-            peak_bytes: watch.peak_bytes().map(|b| b as u64),
-            clip_ids: ids,
+        let served = Served::full(
+            &pointer,
+            ids,
             names,
             index,
-        };
-        self.served
-            .write()
-            .unwrap_or_else(|e| e.into_inner())
-            .insert(name.to_owned(), Arc::new(served));
+            watch.peak_bytes().map(|b| b as u64),
+        );
+        self.serve(name, served);
         // The build's matrices (and, unless a query still holds it, the
         // replaced generation) are free now: hand their pages back.
         super::allocator::release_freed_memory();
@@ -471,4 +956,13 @@ impl Indexer {
             error,
         }
     }
+}
+
+/// The next step of a queued collection.
+enum Plan {
+    Full,
+    Incremental(Arc<Served>),
+    /// A full build is running and the changes are too many for a step:
+    /// its end queues the collection again.
+    Wait,
 }

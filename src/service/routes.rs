@@ -193,7 +193,9 @@ pub async fn put_collection(
     let changed = settings.is_some();
     let (rec, created) = state.store.put_collection(name.as_str(), settings).await?;
     if changed && rec.clips > 0 {
-        state.indexer.mark_stale(name.as_str());
+        // New settings mean new landmarks, clusters and sets: never an
+        // incremental step.
+        state.indexer.request_full(name.as_str());
     }
     let status = if created {
         StatusCode::CREATED

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use super::AppState;
 use super::error::{AppError, AppResult};
 use super::extract::{ClipId, ClipPath, CollectionName, Query};
-use super::indexer::{Served, State as IndexState};
+use super::indexer::{self, Served, State as IndexState};
 use super::upload;
 use crate::core::bvh::Clip;
 use crate::store::CollectionRecord;
@@ -219,7 +219,7 @@ async fn answer(
         .queries
         .run(move || {
             let skip = exclude.and_then(|id| s.clip_ids.iter().position(|&c| c == id));
-            s.index.query(&clip, skip)
+            s.query(&clip, skip)
         })
         .await?
         .map_err(|e| {
@@ -332,22 +332,48 @@ pub async fn index_status(
         .as_ref()
         .map_or(rec.clips > 0, |s| s.revision != rec.revision);
     let stats = served.as_ref().map(|s| s.index.stats().clone());
+    // Since the last full build: what came and went, and when the next is
+    // due (`indexer::full_build_due`).
+    let since_full = served.as_ref().map(|s| {
+        serde_json::json!({
+            "generation": s.base_generation,
+            "built_at": s.base_built_at,
+            "clips": s.index.clips(),
+            "added": s.delta.added(),
+            "removed": s.delta.removed(),
+            "steps": s.delta.steps(),
+        })
+    });
+    let next_full = served.as_ref().map(|s| {
+        let until = indexer::changes_until_full(s.index.clips(), s.changes());
+        serde_json::json!({
+            "running": status.full_building,
+            "due": state.indexer.full_pending(name.as_str())
+                || indexer::full_build_due(s.index.clips(), s.changes(), s.delta.steps()),
+            "after_changes": until,
+            "after_steps": indexer::REBUILD_STEPS.saturating_sub(s.delta.steps()),
+        })
+    });
     Ok(Json(serde_json::json!({
         "state": status.state,
         "generation": served.as_ref().map(|s| s.generation),
+        "kind": served.as_ref().map(|s| s.kind()),
         "stale": stale,
         "stage": status.stage.filter(|_| status.state == IndexState::Building),
         "progress": if status.state == IndexState::Building { Some(status.progress) } else { None },
-        "clips": stats.as_ref().map(|s| s.clips),
+        "clips": served.as_ref().map(|s| s.clips()),
         "frames": stats.as_ref().map(|s| s.frames),
         "landmarks": stats.as_ref().map(|s| s.landmarks),
         "clusters": stats.as_ref().map(|s| s.clusters),
-        "sets": stats.as_ref().map(|s| s.sets),
+        "sets": served.as_ref().map(|s| s.sets()),
         "built_at": served.as_ref().map(|s| s.built_at.clone()),
         "build_seconds": served.as_ref().map(|s| s.build_seconds),
         "peak_bytes": served.as_ref().and_then(|s| s.peak_bytes),
         "last_error": status.last_error,
         "builds": status.builds,
+        "incremental_steps": status.incremental_steps,
+        "since_full_build": since_full,
+        "next_full_build": next_full,
     })))
 }
 
@@ -356,7 +382,7 @@ pub async fn rebuild(
     name: CollectionName,
 ) -> AppResult<(StatusCode, Json<serde_json::Value>)> {
     state.collection(&name)?;
-    state.indexer.mark_stale(name.as_str());
+    state.indexer.request_full(name.as_str());
     Ok((
         StatusCode::ACCEPTED,
         Json(serde_json::json!({"state": state.indexer.status(name.as_str()).state})),

@@ -115,8 +115,10 @@ async fn answer(
     limit: usize,
 ) -> AppResult<Response> {
     let s = served.clone();
-    // Clips deleted since the build are dropped below: ask for a few more.
-    let unchanged = rec.revision == served.revision;
+    // Clips deleted since the full build are dropped below: ask for a few
+    // more. Segment search reads the full generation only (clips added
+    // incrementally are not in its rows yet).
+    let unchanged = rec.revision == served.base_revision;
     let asked = if unchanged { limit } else { limit * 2 };
     let result = state
         .queries
@@ -230,7 +232,10 @@ pub async fn similar_segments(
     }
     let served = served(&state, &path.collection)?;
     let exclude_self = q.exclude_self.unwrap_or(false);
-    let query = match served.clip_ids.iter().position(|&c| c == path.id.0) {
+    let in_base = served.clip_ids[..served.index.clips()]
+        .iter()
+        .position(|&c| c == path.id.0);
+    let query = match in_base {
         Some(clip) => QueryOf::Indexed {
             clip,
             range: (start, end),

@@ -105,6 +105,25 @@ pub struct IndexPointer {
     pub sha256: String,
     pub built_at: String,
     pub build_seconds: f64,
+    /// The incremental generation served on top of this one (the clips
+    /// added and removed since it was built), if any. Absent in records
+    /// written before incremental generations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub delta: Option<DeltaPointer>,
+}
+
+/// Where an incremental generation's delta lives: chunks like a full
+/// generation's, numbered from the same counter.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct DeltaPointer {
+    pub generation: u64,
+    /// The collection's clip revision the delta brings the index to.
+    pub revision: u64,
+    pub bytes: u64,
+    pub chunks: u32,
+    pub sha256: String,
+    pub built_at: String,
+    pub build_seconds: f64,
 }
 
 /// Size of one stored chunk of an index generation, and of a clip's
@@ -796,6 +815,7 @@ impl Store {
             sha256,
             built_at: now_rfc3339(),
             build_seconds,
+            delta: None,
         };
         let switched = self
             .collections
@@ -857,23 +877,100 @@ impl Store {
     /// SHA-256; `None` when the collection has no index.
     pub fn read_generation(&self, rec: &CollectionRecord) -> Result<Option<Vec<u8>>, StoreError> {
         let Some(p) = &rec.index else { return Ok(None) };
-        let mut data = Vec::with_capacity(usize::try_from(p.bytes).unwrap_or(0).min(1 << 30));
-        for n in 0..p.chunks {
+        self.read_chunks_of(rec.id, p.generation, p.chunks, p.bytes, &p.sha256)
+            .map(Some)
+    }
+
+    /// Stores `data` as the incremental generation served on top of full
+    /// generation `base` at clip `revision`, and makes it current: chunks
+    /// written and flushed, then one transaction moves the pointer's delta,
+    /// so a crash leaves the previous delta (or none) current. Answers
+    /// `None` (and removes the chunks) when the collection is gone or its
+    /// current full generation is no longer `base` (a full build swapped
+    /// in meanwhile).
+    pub async fn write_delta(
+        &self,
+        collection: &str,
+        base: u64,
+        revision: u64,
+        build_seconds: f64,
+        data: Vec<u8>,
+    ) -> Result<Option<DeltaPointer>, StoreError> {
+        let this = self.clone();
+        let name = collection.to_owned();
+        let written = tokio::task::spawn_blocking(move || this.write_chunks(&name, data))
+            .await
+            .map_err(|e| StoreError::Task(e.to_string()))??;
+        let Some(w) = written else {
+            return Ok(None);
+        };
+        self.flush().await?;
+        let pointer = DeltaPointer {
+            generation: w.generation,
+            revision,
+            bytes: w.bytes,
+            chunks: w.chunks,
+            sha256: w.sha256,
+            built_at: now_rfc3339(),
+            build_seconds,
+        };
+        let switched = self
+            .collections
+            .transaction(|colls| {
+                let Some(mut rec) = read_collection(colls, collection)? else {
+                    return Ok(false);
+                };
+                match rec.index.as_mut() {
+                    Some(p) if p.generation == base => p.delta = Some(pointer.clone()),
+                    _ => return Ok(false),
+                }
+                write_collection(colls, &rec)?;
+                Ok(true)
+            })
+            .map_err(from_tx)?;
+        self.flush().await?;
+        let rec = self
+            .collection(collection)?
+            .filter(|r| r.id == w.collection_id);
+        self.remove_unused_generations_of(w.collection_id, rec.as_ref())?;
+        self.flush().await?;
+        Ok(switched.then_some(pointer))
+    }
+
+    /// The current incremental generation's bytes, checked like a full
+    /// generation's; `None` when the current generation is a full one.
+    pub fn read_delta(&self, rec: &CollectionRecord) -> Result<Option<Vec<u8>>, StoreError> {
+        let Some(d) = rec.index.as_ref().and_then(|p| p.delta.as_ref()) else {
+            return Ok(None);
+        };
+        self.read_chunks_of(rec.id, d.generation, d.chunks, d.bytes, &d.sha256)
+            .map(Some)
+    }
+
+    fn read_chunks_of(
+        &self,
+        id: u64,
+        generation: u64,
+        chunks: u32,
+        bytes: u64,
+        sha256: &str,
+    ) -> Result<Vec<u8>, StoreError> {
+        let mut data = Vec::with_capacity(usize::try_from(bytes).unwrap_or(0).min(1 << 30));
+        for n in 0..chunks {
             let chunk = self
                 .index
-                .get(index_chunk_key(rec.id, p.generation, n))?
+                .get(index_chunk_key(id, generation, n))?
                 .ok_or_else(|| {
-                    StoreError::Corrupt(format!("generation {} lacks chunk {n}", p.generation))
+                    StoreError::Corrupt(format!("generation {generation} lacks chunk {n}"))
                 })?;
             data.extend_from_slice(&chunk);
         }
-        if data.len() as u64 != p.bytes || hex::encode(sha2::Sha256::digest(&data)) != p.sha256 {
+        if data.len() as u64 != bytes || hex::encode(sha2::Sha256::digest(&data)) != sha256 {
             return Err(StoreError::Corrupt(format!(
-                "generation {} does not match its checksum",
-                p.generation
+                "generation {generation} does not match its checksum"
             )));
         }
-        Ok(Some(data))
+        Ok(data)
     }
 
     /// Removes index chunks that no collection's pointer names: left by a
@@ -886,9 +983,9 @@ impl Store {
             let k = item?;
             let coll = decode_u64(k.get(..8).unwrap_or(&[])).unwrap_or(u64::MAX);
             let generation = generation_of_chunk_key(&k);
-            let keep = records
-                .iter()
-                .any(|r| r.id == coll && r.index.as_ref().map(|p| p.generation) == generation);
+            let keep = records.iter().any(|r| {
+                r.id == coll && generation.is_some_and(|g| current_generations(r).contains(&g))
+            });
             if !keep {
                 batch.remove(k);
                 removed += 1;
@@ -906,17 +1003,26 @@ impl Store {
         id: u64,
         rec: Option<&CollectionRecord>,
     ) -> Result<(), StoreError> {
-        let current = rec.and_then(|r| r.index.as_ref()).map(|p| p.generation);
+        let current = rec.map(current_generations).unwrap_or_default();
         let mut batch = sled::Batch::default();
         for item in self.index.scan_prefix(collection_prefix(id)).keys() {
             let k = item?;
-            if generation_of_chunk_key(&k) != current {
+            if generation_of_chunk_key(&k).is_none_or(|g| !current.contains(&g)) {
                 batch.remove(k);
             }
         }
         self.index.apply_batch(batch)?;
         Ok(())
     }
+}
+
+/// The generations whose chunks a collection's pointer names: the full
+/// one and the incremental one on top of it.
+fn current_generations(rec: &CollectionRecord) -> Vec<u64> {
+    rec.index
+        .iter()
+        .flat_map(|p| std::iter::once(p.generation).chain(p.delta.as_ref().map(|d| d.generation)))
+        .collect()
 }
 
 fn read_collection(colls: &TransactionalTree, name: &str) -> TxResult<Option<CollectionRecord>> {

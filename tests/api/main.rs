@@ -18,6 +18,7 @@ mod clips;
 mod collections;
 mod errors;
 mod hostile;
+mod incremental;
 mod metrics;
 mod openapi;
 mod playback;

@@ -284,6 +284,20 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
         .map(|(n, b)| (n.as_str(), b.clone()))
         .collect();
     app.upload_multipart("gen", &parts).await;
+    // Half again as many clips: applied at once as an incremental
+    // generation, then (past the rule, a tenth of the clips) a full build.
+    let applied = app.indexer.try_execute_task().await.expect("a step");
+    assert!(
+        matches!(
+            applied,
+            motiondb::service::indexer::Outcome::Applied {
+                generation: 2,
+                added: 50,
+                ..
+            }
+        ),
+        "{applied:?}"
+    );
     let indexer = app.indexer.clone();
     let build = tokio::spawn(async move { indexer.try_execute_task().await });
     // Wait for the build to be under way, then search while it runs.
@@ -291,7 +305,8 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
     loop {
         let (_, s) = app.get_json("/collections/gen/index").await;
         if s["state"] == "building" {
-            assert_eq!(s["generation"], 1);
+            assert_eq!(s["generation"], 2);
+            assert_eq!(s["kind"], "incremental");
             break;
         }
         assert!(
@@ -309,7 +324,7 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
         .unwrap();
     let a: serde_json::Value = r.json().await.unwrap();
     assert_eq!(
-        a["generation"], 1,
+        a["generation"], 2,
         "a search during the rebuild answers from the complete generation"
     );
     // Uploads are answered while the build runs (it is on the blocking pool),
@@ -330,7 +345,7 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
     assert!(
         matches!(
             second,
-            motiondb::service::indexer::Outcome::Built { generation: 2, .. }
+            motiondb::service::indexer::Outcome::Built { generation: 3, .. }
         ),
         "{second:?}"
     );
@@ -342,7 +357,7 @@ async fn a_search_during_a_rebuild_answers_from_the_previous_generation() {
         .await
         .unwrap();
     let a: serde_json::Value = r.json().await.unwrap();
-    assert_eq!(a["generation"], 2);
+    assert_eq!(a["generation"], 3);
     let (_, s) = app.get_json("/collections/gen/index").await;
     assert_eq!(
         (s["clips"].as_u64(), s["stale"].as_bool()),

@@ -1,0 +1,148 @@
+//! Incremental generations over HTTP (issue 16): an upload into an indexed
+//! collection is searchable without a full build, a delete disappears, and
+//! the index status tells which kind of generation is served.
+
+use crate::helpers::*;
+use crate::search::wait_ready;
+
+async fn search_first(app: &TestApp, collection: &str, bytes: Vec<u8>) -> (u64, Vec<String>) {
+    let r = app
+        .client
+        .post(app.url(&format!("/collections/{collection}/search?limit=20")))
+        .body(bytes)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let a: serde_json::Value = r.json().await.unwrap();
+    let ids = a["clips"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["id"].as_str().unwrap().to_owned())
+        .collect();
+    (a["generation"].as_u64().unwrap(), ids)
+}
+
+#[tokio::test]
+async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build_and_a_delete_disappears()
+ {
+    let app = spawn_app().await;
+    let files = bandai(46);
+    let parts: Vec<(&str, Vec<u8>)> = files[..40]
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.clone()))
+        .collect();
+    assert_eq!(
+        app.upload_multipart("inc", &parts).await.status().as_u16(),
+        201
+    );
+    let full = wait_ready(&app, "inc").await;
+    assert_eq!(full["kind"], "full", "{full}");
+    assert_eq!(full["builds"], 1);
+    assert_eq!(full["since_full_build"]["added"], 0);
+    assert_eq!(full["next_full_build"]["after_changes"], 4, "{full}");
+
+    // One clip: an incremental generation on top of the full one.
+    let (name, bytes) = &files[40];
+    let r = app.upload_raw("inc", name, bytes.clone()).await;
+    assert_eq!(r.status().as_u16(), 201);
+    let id = r.json::<serde_json::Value>().await.unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let status = wait_ready(&app, "inc").await;
+    assert_eq!(status["kind"], "incremental", "{status}");
+    assert_eq!(status["builds"], 1, "no full build: {status}");
+    assert_eq!(status["incremental_steps"], 1);
+    assert_eq!(status["clips"], 41);
+    assert_eq!(status["since_full_build"]["generation"], full["generation"]);
+    assert_eq!(status["since_full_build"]["added"], 1);
+    assert_eq!(status["since_full_build"]["removed"], 0);
+    assert_eq!(status["next_full_build"]["after_changes"], 3);
+    assert_eq!(status["next_full_build"]["due"], false);
+    assert!(status["generation"].as_u64() > full["generation"].as_u64());
+    let (generation, ids) = search_first(&app, "inc", bytes.clone()).await;
+    assert_eq!(generation, status["generation"].as_u64().unwrap());
+    assert_eq!(ids[0], id, "the new clip finds itself first");
+    let (s, similar) = app
+        .get_json(&format!("/collections/inc/clips/{id}/similar"))
+        .await;
+    assert_eq!(s, 200, "{similar}");
+    assert!(
+        similar["clips"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|c| c["id"] != id.as_str())
+    );
+
+    // A delete of a clip of the full generation: gone from every answer.
+    let (_, list) = app.get_json("/collections/inc/clips?limit=3").await;
+    let gone = list["clips"][1]["id"].as_str().unwrap().to_owned();
+    let r = app
+        .client
+        .delete(app.url(&format!("/collections/inc/clips/{gone}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    let status = wait_ready(&app, "inc").await;
+    assert_eq!(status["since_full_build"]["removed"], 1, "{status}");
+    assert_eq!(status["clips"], 40);
+    assert_eq!(status["builds"], 1);
+    let (_, ids) = search_first(&app, "inc", files[1].1.clone()).await;
+    assert!(!ids.contains(&gone), "a deleted clip never appears");
+
+    // The served generation survives a restart, delta and all.
+    let (dir, tmp) = app.stop().await;
+    let app = spawn_app_with(motiondb::config::Config::for_data_dir(dir)).await;
+    let (_, after) = app.get_json("/collections/inc/index").await;
+    assert_eq!(after["state"], "ready", "{after}");
+    assert_eq!(after["kind"], "incremental");
+    assert_eq!(after["generation"], status["generation"]);
+    assert_eq!(after["clips"], 40);
+    assert_eq!(after["builds"], 0);
+    let (_, ids) = search_first(&app, "inc", bytes.clone()).await;
+    assert_eq!(ids[0], id);
+
+    // Past the rule (more than a tenth of the 40 clips): a full build
+    // follows in the background.
+    let parts: Vec<(&str, Vec<u8>)> = files[41..46]
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.clone()))
+        .collect();
+    app.upload_multipart("inc", &parts).await;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    let rebuilt = loop {
+        let s = wait_ready(&app, "inc").await;
+        if s["kind"] == "full" && s["clips"] == 45 {
+            break s;
+        }
+        assert!(std::time::Instant::now() < deadline, "no full build: {s}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    };
+    assert_eq!(rebuilt["builds"], 1, "{rebuilt}");
+    assert_eq!(rebuilt["since_full_build"]["added"], 0);
+
+    // A forced rebuild is a full one.
+    let r = app
+        .client
+        .post(app.url("/collections/inc/index/rebuild"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    loop {
+        let s = wait_ready(&app, "inc").await;
+        if s["builds"] == 2 {
+            assert_eq!(s["kind"], "full");
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "no forced build: {s}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    app.stop().await;
+    drop(tmp);
+}

@@ -44,6 +44,9 @@ pub const REBUILD_SHARE: f64 = 0.10;
 /// rewrites the whole delta record.
 pub const REBUILD_STEPS: u64 = 500;
 
+/// The debounce of an incremental step (the configured one when shorter).
+pub const INCREMENTAL_DEBOUNCE: Duration = Duration::from_millis(100);
+
 /// The most clips one incremental step takes past the rule: a larger
 /// batch waits for a full build.
 pub const INCREMENTAL_BATCH: usize = 64;
@@ -519,17 +522,24 @@ impl Indexer {
             {
                 self.wake.notified().await;
             }
-            // Debounce: wait until no change arrived for `debounce`.
+            // Debounce: wait until no change arrived for `debounce`, or for
+            // `INCREMENTAL_DEBOUNCE` when the next step is incremental (it
+            // costs little, and a new clip should be searchable in seconds).
+            let debounce = if self.next_is_incremental() {
+                self.debounce.min(INCREMENTAL_DEBOUNCE)
+            } else {
+                self.debounce
+            };
             loop {
                 let since = self
                     .last_change
                     .lock()
                     .unwrap_or_else(|e| e.into_inner())
                     .elapsed();
-                if since >= self.debounce {
+                if since >= debounce {
                     break;
                 }
-                tokio::time::sleep(self.debounce - since).await;
+                tokio::time::sleep(debounce - since).await;
             }
             let Some(name) = self.pop() else { continue };
             // A full build runs as its own task, so that incremental steps
@@ -559,6 +569,25 @@ impl Indexer {
             };
             tracing::info!(?outcome, "index task");
         }
+    }
+
+    /// Whether the front of the queue has a served index and no full
+    /// build asked for (its step will most likely be incremental).
+    fn next_is_incremental(&self) -> bool {
+        let front = self
+            .queue
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .front()
+            .cloned();
+        front.is_some_and(|n| {
+            self.current(&n).is_some()
+                && !self
+                    .full_wanted
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .contains(&n)
+        })
     }
 
     fn pop(&self) -> Option<String> {

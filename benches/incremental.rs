@@ -1,0 +1,364 @@
+//! Incremental generations (issue 16; not a test). Two measurements:
+//!
+//! 1. `--quality` (in process, no server): the evaluation of
+//!    `motiondb eval` on the Bandai sample (5 folds, content labels), once
+//!    with every fold's index built on its whole database and once built on
+//!    95 % of it with the other 5 % added through `Delta::apply`, one clip
+//!    a step as uploads come: P@10 and mAP of both.
+//! 2. the default: the release server in this process on the load bench's
+//!    collection (`--scale N --data-dir DIR`, as `benches/load.rs` stores
+//!    it; a folder without it gets it uploaded first), then `--uploads`
+//!    new clips (sample clips with noise of their own, so their bytes and
+//!    frames are new) uploaded one after another while `--clients`
+//!    clients search without pause. For each: the time from its upload's
+//!    answer until a search with its bytes answers it first. Then
+//!    `--deletes` of them deleted, each timed until a search with its
+//!    bytes no longer answers it; the rest are deleted too, so a kept
+//!    folder holds the same collection for the next run.
+//!
+//! ```text
+//! cargo bench --bench incremental -- --quality
+//! cargo bench --bench incremental -- --scale 16 --data-dir /tmp/inc-16x
+//! ```
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use bytes::Bytes;
+use motiondb::config::Config;
+use motiondb::core::bvh::Clip;
+use motiondb::core::eval::{
+    Dataset, EvalParams, MethodError, Plan, Ranking, RetrievalIndex, Retriever, evaluate_retrieval,
+};
+use motiondb::core::index::methods::PipelineRetriever;
+use motiondb::core::index::{Delta, Index, IndexSettings, build};
+use motiondb::service::Application;
+
+#[derive(clap::Parser)]
+struct Args {
+    /// Only the in-process P@10 comparison.
+    #[arg(long)]
+    quality: bool,
+    /// Copies of the sample in the collection (as the load bench's).
+    #[arg(long, default_value_t = 1)]
+    scale: usize,
+    #[arg(long)]
+    data_dir: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 50)]
+    uploads: usize,
+    #[arg(long, default_value_t = 10)]
+    deletes: usize,
+    #[arg(long, default_value_t = 8)]
+    clients: usize,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
+}
+
+/// Builds on 95 % of a database (every 20th clip held out) and adds the
+/// rest one clip a step.
+struct Incremental;
+
+struct Live {
+    index: Index,
+    delta: Delta,
+    /// Database position of each clip number (base first, then added).
+    order: Vec<usize>,
+}
+
+impl Retriever for Incremental {
+    fn name(&self) -> &str {
+        "incremental"
+    }
+
+    fn build(&self, database: &[&Clip], seed: u64) -> Result<Box<dyn RetrievalIndex>, MethodError> {
+        let settings = IndexSettings {
+            seed,
+            ..IndexSettings::default()
+        }
+        .check()?;
+        let (mut base, mut later) = (Vec::new(), Vec::new());
+        for i in 0..database.len() {
+            if i % 20 == 19 {
+                later.push(i);
+            } else {
+                base.push(i);
+            }
+        }
+        let clips: Vec<&Clip> = base.iter().map(|&i| database[i]).collect();
+        let index = build(&clips, &settings, &|_, _| {})?;
+        let mut delta = Delta::empty(&index);
+        let frame_time = |c: usize| database[base[c]].frame_time;
+        for &i in &later {
+            delta = delta.apply(&index, &[database[i]], &[], &frame_time)?;
+        }
+        let order = base.into_iter().chain(later).collect();
+        Ok(Box::new(Live {
+            index,
+            delta,
+            order,
+        }))
+    }
+}
+
+impl RetrievalIndex for Live {
+    fn query(&self, query: &Clip) -> Result<Ranking, MethodError> {
+        let a = self.delta.query(&self.index, query, None)?;
+        Ok(Ranking::Order(
+            a.clips.iter().map(|h| self.order[h.clip]).collect(),
+        ))
+    }
+}
+
+fn quality() {
+    let opts = motiondb::evaluate::EvalOptions {
+        dir: Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample"),
+        label_field: Some(2),
+        fine_label_field: Some(3),
+        ..Default::default()
+    };
+    let (clips, labels) = motiondb::evaluate::load(&opts).expect("the sample loads");
+    let data = Dataset::new(&clips, &labels).unwrap();
+    let plan = Plan::new(&data, &EvalParams::default().check().unwrap()).unwrap();
+    let full = PipelineRetriever::new("full", IndexSettings::default());
+    for method in [&full as &dyn Retriever, &Incremental] {
+        let started = Instant::now();
+        let out = evaluate_retrieval(&data, &plan, method).unwrap();
+        println!(
+            "{:>11}: P@10 {:.4}, mAP {:.4}, P@1 {:.4} ({} queries, {:.0} s)",
+            out.method,
+            out.metrics.p10,
+            out.metrics.map,
+            out.metrics.p1,
+            out.per_query.len(),
+            started.elapsed().as_secs_f64()
+        );
+    }
+}
+
+async fn status(http: &reqwest::Client, base: &str) -> serde_json::Value {
+    http.get(format!("{base}/collections/load/index"))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap()
+}
+
+async fn wait_ready(http: &reqwest::Client, base: &str) -> serde_json::Value {
+    loop {
+        let s = status(http, base).await;
+        if s["state"] == "ready" && s["stale"] == false {
+            return s;
+        }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// The ids of a search's clips, best first.
+async fn search(http: &reqwest::Client, base: &str, body: Bytes) -> Vec<String> {
+    let r = http
+        .post(format!("{base}/collections/load/search?limit=10"))
+        .body(body)
+        .send()
+        .await
+        .unwrap();
+    let a: serde_json::Value = r.json().await.unwrap_or_default();
+    a["clips"]
+        .as_array()
+        .map(|c| {
+            c.iter()
+                .filter_map(|h| h["id"].as_str().map(str::to_owned))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+fn quantiles(mut v: Vec<f64>) -> String {
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() as f64 - 1.0) * p).round() as usize];
+    format!(
+        "p50 {:.2} s, p99 {:.2} s, max {:.2} s over {}",
+        q(0.5),
+        q(0.99),
+        q(1.0),
+        v.len()
+    )
+}
+
+async fn delete(http: &reqwest::Client, base: &str, id: &str) {
+    let r = http
+        .delete(format!("{base}/collections/load/clips/{id}"))
+        .send()
+        .await
+        .unwrap();
+    assert!(r.status().is_success(), "delete {id}: {}", r.status());
+}
+
+#[tokio::main]
+async fn main() {
+    let args: Args = clap::Parser::parse();
+    if args.quality {
+        quality();
+        return;
+    }
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
+    let mut files: Vec<_> = std::fs::read_dir(&dir)
+        .expect("bandai-sample")
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let bodies: Vec<Bytes> = files
+        .iter()
+        .map(|f| Bytes::from(std::fs::read(f).unwrap()))
+        .collect();
+    let tmp = tempfile::tempdir().unwrap();
+    let data = args
+        .data_dir
+        .clone()
+        .unwrap_or_else(|| tmp.path().join("data"));
+    let config = Config::for_data_dir(data);
+    let app = Application::build(config).await.unwrap();
+    let base = format!("http://{}", app.local_addr());
+    tokio::spawn(app.run_until(std::future::pending()));
+    let http = reqwest::Client::new();
+    let have = match http.get(format!("{base}/collections/load")).send().await {
+        Ok(r) if r.status().is_success() => r.json::<serde_json::Value>().await.unwrap()["clips"]
+            .as_u64()
+            .unwrap_or(0) as usize,
+        _ => 0,
+    };
+    let want = bodies.len() * args.scale.max(1);
+    assert_eq!(
+        have, want,
+        "the data folder holds {have} clips of the load bench's collection, not {want}: \
+         store it with `cargo bench --bench load -- --scale {} --data-dir DIR --searches-only`",
+        args.scale
+    );
+    let started = Instant::now();
+    let s = wait_ready(&http, &base).await;
+    println!(
+        "{} clips ready ({} kind, {} frames, {} sets) after {:.0} s; {} clients searching",
+        s["clips"],
+        s["kind"],
+        s["frames"],
+        s["sets"],
+        started.elapsed().as_secs_f64(),
+        args.clients
+    );
+
+    // New clips: sample clips with noise of their own seed.
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(16);
+    let news: Vec<Bytes> = (0..args.uploads)
+        .map(|k| {
+            let src = &bodies[(k * 7) % bodies.len()];
+            let clip = motiondb::core::bvh::parse(src, &Default::default()).unwrap();
+            Bytes::from(motiondb::core::bvh::write(&clip.jittered(&mut rng, 0.5)).into_bytes())
+        })
+        .collect();
+
+    // Searches from `clients` clients for the whole run.
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut load = Vec::new();
+    for c in 0..args.clients {
+        let (http, base, bodies, stop) = (
+            http.clone(),
+            base.clone(),
+            bodies.clone(),
+            Arc::clone(&stop),
+        );
+        load.push(tokio::spawn(async move {
+            let mut lat = Vec::new();
+            let mut i = c;
+            while !stop.load(Ordering::SeqCst) {
+                let t = Instant::now();
+                let ok = http
+                    .post(format!("{base}/collections/load/search"))
+                    .body(bodies[i % bodies.len()].clone())
+                    .send()
+                    .await
+                    .is_ok_and(|r| r.status().is_success());
+                if ok {
+                    lat.push(t.elapsed().as_secs_f64() * 1e3);
+                }
+                i += 8;
+            }
+            lat
+        }));
+    }
+    let load_started = Instant::now();
+
+    let mut visible = Vec::new();
+    let mut ids = Vec::new();
+    for (k, body) in news.iter().enumerate() {
+        let r = http
+            .post(format!("{base}/collections/load/clips?name=inc-{k}"))
+            .body(body.clone())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 201, "upload {k}");
+        let answered = Instant::now();
+        let id = r.json::<serde_json::Value>().await.unwrap()["id"]
+            .as_str()
+            .unwrap()
+            .to_owned();
+        loop {
+            if search(&http, &base, body.clone()).await.first() == Some(&id) {
+                break;
+            }
+            assert!(
+                answered.elapsed() < Duration::from_secs(600),
+                "upload {k} never found first"
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        visible.push(answered.elapsed().as_secs_f64());
+        ids.push(id);
+    }
+    let mut gone = Vec::new();
+    for (k, id) in ids.iter().enumerate().take(args.deletes) {
+        delete(&http, &base, id).await;
+        let answered = Instant::now();
+        while search(&http, &base, news[k].clone()).await.contains(id) {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        gone.push(answered.elapsed().as_secs_f64());
+    }
+    stop.store(true, Ordering::SeqCst);
+    let load_seconds = load_started.elapsed().as_secs_f64();
+    let mut lat = Vec::new();
+    for t in load {
+        lat.extend(t.await.unwrap());
+    }
+    lat.sort_by(f64::total_cmp);
+    let q = |p: f64| lat[((lat.len() as f64 - 1.0) * p) as usize];
+    let s = status(&http, &base).await;
+    println!(
+        "uploads: each new clip first in a search with its bytes after its upload's answer: {}",
+        quantiles(visible)
+    );
+    println!(
+        "deletes: gone from a search with its bytes after the delete's answer: {}",
+        quantiles(gone)
+    );
+    println!(
+        "searches meanwhile: {} in {load_seconds:.0} s, {:.1} per second; p50 {:.0} ms, p99 {:.0} ms",
+        lat.len(),
+        lat.len() as f64 / load_seconds,
+        q(0.5),
+        q(0.99)
+    );
+    println!(
+        "served: {} generation {}, since the full build {}",
+        s["kind"], s["generation"], s["since_full_build"]
+    );
+    for id in ids.iter().skip(args.deletes) {
+        delete(&http, &base, id).await;
+    }
+    wait_ready(&http, &base).await;
+}

@@ -8,8 +8,8 @@
 //! 2. the default: the release server in this process on the load bench's
 //!    collection (`--scale N --data-dir DIR`, as `benches/load.rs` stores
 //!    it; a folder without it gets it uploaded first), then `--uploads`
-//!    new clips (sample clips with noise of their own, so their bytes and
-//!    frames are new) uploaded one after another while `--clients`
+//!    new clips (two sample clips of different motions back to back: takes
+//!    the library does not hold) uploaded one after another while `--clients`
 //!    clients search without pause. For each: the time from its upload's
 //!    answer until a search with its bytes answers it first. Then
 //!    `--deletes` of them deleted, each timed until a search with its
@@ -35,6 +35,10 @@ use motiondb::core::eval::{
 use motiondb::core::index::methods::PipelineRetriever;
 use motiondb::core::index::{Delta, Index, IndexSettings, build};
 use motiondb::service::Application;
+
+/// How long a new clip may take to be its own first hit before it is
+/// counted as missed (the target is 2 s).
+const FIRST_BOUND: Duration = Duration::from_secs(10);
 
 #[derive(clap::Parser)]
 struct Args {
@@ -231,6 +235,9 @@ async fn main() {
             .unwrap_or(0) as usize,
         _ => 0,
     };
+    // A run cut short leaves its new clips: delete them first.
+    let leftovers = delete_named(&http, &base, "inc-").await;
+    let have = have - leftovers;
     let want = bodies.len() * args.scale.max(1);
     assert_eq!(
         have, want,
@@ -250,14 +257,21 @@ async fn main() {
         args.clients
     );
 
-    // New clips: sample clips with noise of their own seed.
-    use rand::SeedableRng;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(16);
+    // New clips: two sample clips of different motions played back to
+    // back, so each is a take the library does not hold. (A sample clip
+    // with a little noise is not new: the collection holds 64 copies of it
+    // that differ by +-0.5 degrees, the copies' sets are full, and its own
+    // set can rank below theirs, with a full build as with a delta.)
     let news: Vec<Bytes> = (0..args.uploads)
         .map(|k| {
-            let src = &bodies[(k * 7) % bodies.len()];
-            let clip = motiondb::core::bvh::parse(src, &Default::default()).unwrap();
-            Bytes::from(motiondb::core::bvh::write(&clip.jittered(&mut rng, 0.5)).into_bytes())
+            let parse = |i: usize| {
+                motiondb::core::bvh::parse(&bodies[i % bodies.len()], &Default::default()).unwrap()
+            };
+            let (a, b) = (parse(k * 7), parse(k * 7 + 101));
+            let mut take = a.clone();
+            take.motion.extend_from_slice(&b.motion);
+            take.frames = a.frames + b.frames;
+            Bytes::from(motiondb::core::bvh::write(&take).into_bytes())
         })
         .collect();
 
@@ -293,6 +307,7 @@ async fn main() {
     let load_started = Instant::now();
 
     let mut visible = Vec::new();
+    let mut missed = Vec::new();
     let mut ids = Vec::new();
     for (k, body) in news.iter().enumerate() {
         let r = http
@@ -307,17 +322,32 @@ async fn main() {
             .as_str()
             .unwrap()
             .to_owned();
+        // First within `FIRST_BOUND`, or counted apart with the rank it
+        // has in its own answer then (in the index, not first).
+        let mut rank = None;
         loop {
-            if search(&http, &base, body.clone()).await.first() == Some(&id) {
+            let hits = search(&http, &base, body.clone()).await;
+            rank = hits.iter().position(|h| *h == id).or(rank);
+            if rank == Some(0) {
+                visible.push(answered.elapsed().as_secs_f64());
                 break;
             }
-            assert!(
-                answered.elapsed() < Duration::from_secs(600),
-                "upload {k} never found first"
-            );
+            if answered.elapsed() > FIRST_BOUND {
+                let seen = loop {
+                    let s = status(&http, &base).await;
+                    if s["stale"] == false {
+                        break s["clips"].clone();
+                    }
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                };
+                eprintln!(
+                    "upload {k} ({id}): not first after {FIRST_BOUND:?} (rank {rank:?} of the top 10; the index holds {seen} clips)"
+                );
+                missed.push(k);
+                break;
+            }
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        visible.push(answered.elapsed().as_secs_f64());
         ids.push(id);
     }
     let mut gone = Vec::new();
@@ -339,8 +369,9 @@ async fn main() {
     let q = |p: f64| lat[((lat.len() as f64 - 1.0) * p) as usize];
     let s = status(&http, &base).await;
     println!(
-        "uploads: each new clip first in a search with its bytes after its upload's answer: {}",
-        quantiles(visible)
+        "uploads: each new clip first in a search with its bytes after its upload's answer: {}; {} not first within {FIRST_BOUND:?}: {missed:?}",
+        quantiles(visible),
+        missed.len()
     );
     println!(
         "deletes: gone from a search with its bytes after the delete's answer: {}",
@@ -361,4 +392,28 @@ async fn main() {
         delete(&http, &base, id).await;
     }
     wait_ready(&http, &base).await;
+}
+
+/// Deletes the clips whose names start with `prefix`; answers how many.
+async fn delete_named(http: &reqwest::Client, base: &str, prefix: &str) -> usize {
+    let mut deleted = 0;
+    loop {
+        let page: serde_json::Value = http
+            .get(format!(
+                "{base}/collections/load/clips?name={prefix}&limit=1000"
+            ))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap_or_default();
+        let Some(clips) = page["clips"].as_array().filter(|c| !c.is_empty()) else {
+            return deleted;
+        };
+        for c in clips {
+            delete(http, base, c["id"].as_str().expect("a clip id")).await;
+            deleted += 1;
+        }
+    }
 }

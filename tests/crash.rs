@@ -12,7 +12,12 @@
 //!   bytes (matching the metadata's length and SHA-256), and the listing,
 //!   the collection's counts and the index's clip count agree;
 //! - the index generation served before the kill is still served, and the
-//!   collection becomes ready again and answers a search.
+//!   collection becomes ready again and answers a search;
+//! - the clips whose uploads were acknowledged last are each found first by
+//!   a search with their own bytes: most of them reach the index through
+//!   incremental generations (a full generation with a delta on top, issue
+//!   16), and a kill between an upload's 2xx and its generation's swap must
+//!   lose nothing.
 //!
 //! `cargo test --test crash -- --nocapture` prints the figures.
 
@@ -38,6 +43,8 @@ const CLIENTS: usize = 4;
 const SEED: u64 = 6;
 const DEBOUNCE_MS: u64 = 30;
 const COLLECTION: &str = "crash";
+/// How many of the last acknowledged uploads each restart searches for.
+const LAST_ACKED: usize = 3;
 /// Bounds on waiting for the server, so a hang fails the test instead of
 /// stalling it; they are not claims about speed.
 const READY_BOUND: Duration = Duration::from_secs(300);
@@ -80,6 +87,8 @@ struct Ledger {
     acked_clips: u64,
     acked_deletes: u64,
     acked_duplicates: u64,
+    /// The items whose uploads were acknowledged last, newest last.
+    last_acked: Vec<usize>,
 }
 
 impl Ledger {
@@ -246,6 +255,9 @@ async fn client(round: Arc<Round>, seed: u64) -> Result<(), String> {
                     }
                     ledger.stored.insert(i, clip_id(clip)?);
                     ledger.acked_clips += 1;
+                    ledger.last_acked.push(i);
+                    let excess = ledger.last_acked.len().saturating_sub(LAST_ACKED);
+                    ledger.last_acked.drain(..excess);
                 }
             }
             Op::Duplicate(i, id) => {
@@ -297,6 +309,8 @@ async fn get_json(http: &reqwest::Client, url: &str) -> Result<(u16, Value), Str
 struct Checked {
     found_inflight: u64,
     verified_clips: u64,
+    /// Recent uploads found first by a search with their bytes.
+    found_first: u64,
 }
 
 /// The checks of the module doc, after a restart. Settles the in-flight
@@ -461,6 +475,30 @@ async fn verify(
         return Err(problems.join("\n"));
     }
     let served = wait_ready(http, base, &coll, &pool.bytes[0], served_before).await?;
+    // The last acknowledged uploads still stored: each its own first hit.
+    let recent: Vec<(usize, u64)> = ledger
+        .last_acked
+        .iter()
+        .filter_map(|i| ledger.stored.get(i).map(|&id| (*i, id)))
+        .collect();
+    if coll["clips"].as_u64().unwrap_or(0) >= 2 {
+        for (item, id) in recent {
+            let r = http
+                .post(format!("{base}/collections/{COLLECTION}/search?limit=3"))
+                .body(pool.bytes[item].clone())
+                .send()
+                .await
+                .map_err(|e| e.to_string())?;
+            let answer: Value = r.json().await.map_err(|e| e.to_string())?;
+            let first = answer["clips"][0]["id"].as_str().map(str::to_owned);
+            if first != Some(format!("{id:016x}")) {
+                return Err(format!(
+                    "LOSS: acknowledged clip {id:016x} (item {item}) is not the first hit of a search with its bytes after the restart: {answer}"
+                ));
+            }
+            checked.found_first += 1;
+        }
+    }
     Ok((checked, served))
 }
 
@@ -556,6 +594,7 @@ async fn acknowledged_clips_survive_sigkill_at_random_moments() {
     let mut cut_off = 0u64;
     let (mut kills, mut kills_building, mut found_inflight, mut verified) =
         (0u64, 0u64, 0u64, 0u64);
+    let (mut kills_incremental, mut found_first) = (0u64, 0u64);
     let mut served: Option<u64> = None;
     let max_served = AtomicU64::new(0);
     let mut server = ServerProcess::start(&data, &log, DEBOUNCE_MS)
@@ -624,6 +663,7 @@ async fn acknowledged_clips_survive_sigkill_at_random_moments() {
         if let Ok((200, s)) = get_json(&round.http, &status_url).await {
             watch(&s);
             kills_building += u64::from(s["state"] == "building");
+            kills_incremental += u64::from(s["kind"] == "incremental");
         }
         server.kill();
         kills += 1;
@@ -648,6 +688,7 @@ async fn acknowledged_clips_survive_sigkill_at_random_moments() {
             Ok((c, now_served)) => {
                 found_inflight += c.found_inflight;
                 verified += c.verified_clips;
+                found_first += c.found_first;
                 served = served.max(now_served);
             }
             Err(e) => panic!(
@@ -658,7 +699,7 @@ async fn acknowledged_clips_survive_sigkill_at_random_moments() {
     }
     let l = lock(&ledger);
     println!(
-        "crash test (seed {seed}): {kills} SIGKILLs ({kills_building} during a rebuild), {} uploads acknowledged, {} deletes acknowledged, {} re-uploads answered existing, \
+        "crash test (seed {seed}): {kills} SIGKILLs ({kills_building} during a rebuild, {kills_incremental} with an incremental generation served), {found_first} recent uploads found first after a restart, {} uploads acknowledged, {} deletes acknowledged, {} re-uploads answered existing, \
          {cut_off} requests cut off by a kill (storing {found_inflight} clips), {verified} clip checks byte for byte, last generation {}, losses 0, {:.0} s",
         l.acked_clips,
         l.acked_deletes,
@@ -667,4 +708,8 @@ async fn acknowledged_clips_survive_sigkill_at_random_moments() {
         started.elapsed().as_secs_f64()
     );
     assert!(l.acked_clips > 0 && kills as usize == KILLS);
+    assert!(
+        kills_incremental > 0,
+        "no kill came with an incremental generation served"
+    );
 }

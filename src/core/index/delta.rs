@@ -11,15 +11,18 @@
 //! that share most motion words with it (the candidate structure) seed its
 //! own set (those within the base's threshold, at least `min_size`, at
 //! most `max_size`), and it joins the sets of its neighbours within the
-//! threshold whose medoid is within it too and which have room. Every set
+//! threshold whose medoid is within it too (at most `JOIN_LIMIT`, nearest
+//! medoid first): a set with room takes it, a full one in place of its
+//! member farthest from the medoid if it is nearer than that one (as the
+//! build's seed sets keep their nearest clips). Every set
 //! it joins, and its own, gets its HMM retrained on its members. A removed
 //! clip leaves every set at once (an emptied set is dropped, the others
 //! retrained).
 //!
 //! What this does not do, and why full rebuilds stay: landmarks, clusters,
-//! the threshold and the word statistics stay the base's, a set at its
-//! size limit does not swap a farther member for a nearer new one, and
-//! sets are not merged by overlap. The service rebuilds in the background
+//! the threshold and the word statistics stay the base's, medoids stand
+//! in for the seeds of the build's sets, and sets are not merged by
+//! overlap. The service rebuilds in the background
 //! when enough has changed (`service::indexer`).
 //!
 //! Clip numbers: the base's `0..base_clips`, then added clips in the order
@@ -702,24 +705,46 @@ impl Step<'_> {
             .collect();
         open.sort_unstable();
         open.dedup();
-        let mut joins: Vec<(f64, usize)> = Vec::new();
+        // A full set takes it in place of its member farthest from the
+        // medoid when it is nearer than that one: the build's seed set
+        // keeps its nearest clips.
+        let mut joins: Vec<(f64, usize, Option<usize>)> = Vec::new();
         for s in open {
             let members = live.members(s);
-            if members.len() >= max || members == own.as_slice() {
+            if members == own.as_slice() {
                 continue;
             }
             let medoid = live.medoid_of(s);
             let x = live.pair(me, medoid);
-            if x <= t {
-                joins.push((x, s));
+            if x > t {
+                continue;
+            }
+            if members.len() < max {
+                joins.push((x, s, None));
+                continue;
+            }
+            let far = members
+                .iter()
+                .filter(|&&m| m != medoid)
+                .map(|&m| (live.pair(m, medoid), m))
+                .max_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            if let Some((y, f)) = far
+                && x < y
+            {
+                joins.push((x, s, Some(f)));
             }
         }
         joins.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         joins.truncate(JOIN_LIMIT);
         let mut changed: Vec<(usize, Vec<usize>)> = joins
             .into_iter()
-            .map(|(_, s)| {
-                let mut m = live.members(s).to_vec();
+            .map(|(_, s, out)| {
+                let mut m: Vec<usize> = live
+                    .members(s)
+                    .iter()
+                    .copied()
+                    .filter(|&c| Some(c) != out)
+                    .collect();
                 m.push(me);
                 m.sort_unstable();
                 (s, m)

@@ -322,7 +322,7 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
       label.textContent = 'queued';
     } else if (s.state === 'ready') {
       bar.value = 1;
-      label.textContent = `ready · generation ${s.generation} · ${s.sets} sets${s.stale ? ' · update pending' : ''}`;
+      label.textContent = `ready · generation ${s.generation}${s.kind === 'incremental' ? ` (+${s.since_full_build.added} −${s.since_full_build.removed} since the full build)` : ''} · ${s.sets} sets${s.stale ? ' · update pending' : ''}`;
     } else if (s.state === 'failed') {
       bar.value = 0;
       label.textContent = `failed: ${s.last_error || 'see the server log'}`;

@@ -779,23 +779,25 @@ impl Indexer {
             .collect();
         let bytes = encode_delta(&all_ids, &all_names, &delta);
         let seconds = started.elapsed().as_secs_f64();
-        let pointer = {
-            let _one = self.writing.lock().await;
-            match self
-                .store
-                .write_delta(name, served.base_generation, rec.revision, seconds, bytes)
-                .await
-            {
-                Ok(Some(p)) => p,
-                // A full build swapped in meanwhile: redo on its base.
-                Ok(None) => {
-                    self.mark_stale(name);
-                    return Outcome::Requeued {
-                        collection: name.to_owned(),
-                    };
-                }
-                Err(e) => return self.fail(name, e.to_string()),
+        // Held until the generation is served: a full build's write and
+        // swap cannot fall between this step's, so the served map never
+        // goes back to the base the store no longer points at.
+        let one = self.writing.lock().await;
+        let pointer = match self
+            .store
+            .write_delta(name, served.base_generation, rec.revision, seconds, bytes)
+            .await
+        {
+            Ok(Some(p)) => p,
+            // A full build swapped in meanwhile: redo on its base.
+            Ok(None) => {
+                drop(one);
+                self.mark_stale(name);
+                return Outcome::Requeued {
+                    collection: name.to_owned(),
+                };
             }
+            Err(e) => return self.fail(name, e.to_string()),
         };
         let mut clip_ids = served.clip_ids.clone();
         clip_ids.extend(ids);
@@ -823,6 +825,7 @@ impl Indexer {
                 delta: Arc::new(delta),
             },
         );
+        drop(one);
         let queued_again = self
             .queue
             .lock()
@@ -921,17 +924,16 @@ impl Indexer {
         };
         let seconds = started.elapsed().as_secs_f64();
         let bytes = encode_generation(&ids, &names, &index);
-        let pointer = {
-            let _one = self.writing.lock().await;
-            match self
-                .store
-                .write_generation(name, rec.revision, seconds, bytes)
-                .await
-            {
-                Ok(Some(p)) => p,
-                Ok(None) => return skipped,
-                Err(e) => return self.fail(name, e.to_string()),
-            }
+        // Held until the generation is served (see `incremental`).
+        let one = self.writing.lock().await;
+        let pointer = match self
+            .store
+            .write_generation(name, rec.revision, seconds, bytes)
+            .await
+        {
+            Ok(Some(p)) => p,
+            Ok(None) => return skipped,
+            Err(e) => return self.fail(name, e.to_string()),
         };
         let served = Served::full(
             &pointer,
@@ -941,6 +943,7 @@ impl Indexer {
             watch.peak_bytes().map(|b| b as u64),
         );
         self.serve(name, served);
+        drop(one);
         // The build's matrices (and, unless a query still holds it, the
         // replaced generation) are free now: hand their pages back.
         super::allocator::release_freed_memory();

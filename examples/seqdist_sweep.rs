@@ -467,6 +467,7 @@ fn evaluate(
     m.p10 = mean(&|m| m.p10);
     m.map = mean(&|m| m.map);
     m.p10_fine = Some(mean(&|m| m.p10_fine.unwrap_or(0.0)));
+    m.map_fine = Some(mean(&|m| m.map_fine.unwrap_or(0.0)));
     if let Some(c) = m.cross.as_mut() {
         c.p1 = mean(&|m| cross(m).p1);
         c.p10 = mean(&|m| cross(m).p10);

@@ -19,8 +19,9 @@ use crate::core::eval::segments::{
     DEPTH, RangeHit, SegmentOutcome, SubsequenceDtw, SyntheticTakes,
 };
 use crate::core::eval::{
-    Classifier, Dataset, Descriptor, DescriptorParams, Dtw, DtwParams, EvalError, EvalParams,
-    LabelError, LabelRule, Labelled, Plan, RecognitionOutcome, Report, RetrievalOutcome, Retriever,
+    Classifier, Dataset, Descriptor, DescriptorParams, Dtw, DtwAngles, DtwParams, EvalError,
+    EvalParams, LabelError, LabelRule, Labelled, Plan, RecognitionOutcome, Report,
+    RetrievalOutcome, Retriever,
 };
 use crate::core::index::IndexSettings;
 
@@ -139,7 +140,8 @@ impl MethodRegistry {
     /// angle as in the file (heading kept, the better choice measured on
     /// the Bandai sample), `dtw-noheading` and `descriptor-noheading` with
     /// the heading dropped, and `dtw-positions` with the heading dropped and
-    /// heading-free joint positions added.
+    /// heading-free joint positions added; `dtw-angles`, the independent
+    /// DTW on the file's rotation channels in degrees (`eval::DtwAngles`).
     pub fn baselines() -> Self {
         let mut r = Self::empty();
         let dtw = DtwParams::default();
@@ -161,6 +163,7 @@ impl MethodRegistry {
                 r.add_retriever(Box::new(m));
             }
         }
+        r.add_retriever(Box::new(DtwAngles));
         for (name, params) in [
             ("descriptor", desc),
             ("descriptor-noheading", desc_noheading),
@@ -578,6 +581,7 @@ pub fn retrieval_table(rows: &[(RetrievalOutcome, f64)]) -> String {
         "p10",
         "map",
         "p10_fine",
+        "map_fine",
         "cross_p1",
         "cross_p10",
         "cross_map",
@@ -600,6 +604,7 @@ pub fn retrieval_table(rows: &[(RetrievalOutcome, f64)]) -> String {
             format!("{:.3}", m.p10),
             format!("{:.3}", m.map),
             opt(m.p10_fine),
+            opt(m.map_fine),
             opt(cross.map(|c| c.p1)),
             opt(cross.map(|c| c.p10)),
             opt(cross.map(|c| c.map)),
@@ -659,7 +664,7 @@ mod tests {
         let err = select(&opts, &registry).map(|_| ()).unwrap_err();
         assert!(
             err.to_string()
-                .contains("dtw, dtw-noheading, dtw-positions, descriptor"),
+                .contains("dtw, dtw-noheading, dtw-positions, dtw-angles, descriptor"),
             "{err}"
         );
     }

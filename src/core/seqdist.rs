@@ -151,7 +151,34 @@ fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 
     if n == 0 || a.cols() != b.cols() {
         return f64::INFINITY;
     }
-    let window = band_windows(n, m, band);
+    let total = banded_symmetric2(&band_windows(n, m, band), m, penalty, |i, j| {
+        sq_dist(a.row(i), b.row(j))
+    });
+    // Every path has at least m - n non-diagonal steps; their penalty is
+    // paid back unless the length difference is to count. Clamped at 0
+    // against rounding.
+    let forced = if charge_length {
+        0.0
+    } else {
+        penalty * (m - n) as f64
+    };
+    (total - forced).max(0.0) / (n + m) as f64
+}
+
+/// The accumulated symmetric2 cost of the best path from `(0, 0)` to
+/// `(n - 1, m - 1)` through `window` (row `i`'s columns `lo..=hi`, the
+/// windows of consecutive rows touching), `cost(i, j)` the local cost;
+/// a diagonal step pays it twice, a horizontal or vertical one once plus
+/// `penalty`. Not normalised.
+pub(crate) fn banded_symmetric2(
+    window: &[(usize, usize)],
+    m: usize,
+    penalty: f64,
+    cost: impl Fn(usize, usize) -> f64,
+) -> f64 {
+    if window.is_empty() || m == 0 {
+        return f64::INFINITY;
+    }
     // Two rows of the accumulated cost `(m,)`, `+inf` outside the band.
     let mut prev = vec![f64::INFINITY; m];
     let mut cur = vec![f64::INFINITY; m];
@@ -161,9 +188,8 @@ fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 
             let (lo2, hi2) = window[i - 2];
             cur[lo2..=hi2].fill(f64::INFINITY);
         }
-        let ai = a.row(i);
         for j in lo..=hi {
-            let c = sq_dist(ai, b.row(j));
+            let c = cost(i, j);
             cur[j] = if i == 0 && j == 0 {
                 2.0 * c
             } else {
@@ -187,15 +213,7 @@ fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 
         }
         std::mem::swap(&mut prev, &mut cur);
     }
-    // Every path has at least m - n non-diagonal steps; their penalty is
-    // paid back unless the length difference is to count. Clamped at 0
-    // against rounding.
-    let forced = if charge_length {
-        0.0
-    } else {
-        penalty * (m - n) as f64
-    };
-    (prev[m - 1] - forced).max(0.0) / (n + m) as f64
+    prev[m - 1]
 }
 
 /// The band of each row `i < n` over columns `0..m` (`1 <= n <= m`): the

@@ -309,8 +309,8 @@ fn score_query(
     let ranked: Vec<usize> = order.iter().map(|&d| db[d]).collect();
     let rel: Vec<bool> = ranked.iter().map(|&g| same(g)).collect();
     let n_rel = db.iter().filter(|&&g| same(g)).count();
-    let (p10_fine, cross) = match &ql.fine {
-        None => (None, None),
+    let (p10_fine, ap_fine, cross) = match &ql.fine {
+        None => (None, None, None),
         Some(fine) => {
             let same_fine = |g: usize| labels[g].fine.as_ref() == Some(fine);
             let fine_rel: Vec<bool> = ranked.iter().map(|&g| same(g) && same_fine(g)).collect();
@@ -329,7 +329,12 @@ fn score_query(
                 p10: precision_at(&cross_rel, 10),
                 ap: average_precision(&cross_rel, AP_DEPTH, cross_n),
             };
-            (Some(precision_at(&fine_rel, 10)), Some(c))
+            let fine_n = db.iter().filter(|&&g| same(g) && same_fine(g)).count();
+            (
+                Some(precision_at(&fine_rel, 10)),
+                average_precision(&fine_rel, AP_DEPTH, fine_n),
+                Some(c),
+            )
         }
     };
     QueryResult {
@@ -340,6 +345,7 @@ fn score_query(
         p10: precision_at(&rel, 10),
         ap: average_precision(&rel, AP_DEPTH, n_rel),
         p10_fine,
+        ap_fine,
         cross,
         ms,
     }
@@ -579,6 +585,8 @@ mod tests {
         // The cell's 4 other takes lead, then the 8 same-style clips of the
         // other labels: 4 hits in the top 10.
         assert!((m.p10_fine.unwrap() - 0.4).abs() < 1e-12);
+        // Those 4 are the whole cell, at ranks 1-4: fine AP 1.
+        assert_eq!(m.map_fine, Some(1.0));
         assert!(m.p10 < 0.5);
         let c = m.cross.as_ref().unwrap();
         // 3 other styles x 4 takes = 12 relevant, all ranked first.

@@ -53,6 +53,9 @@ pub struct QueryResult {
     pub ap: Option<f64>,
     /// P@10 with relevance "same label and same fine label".
     pub p10_fine: Option<f64>,
+    /// AP@100 with relevance "same label and same fine label"; `None`
+    /// without fine labels or when no database clip shares the query's cell.
+    pub ap_fine: Option<f64>,
     /// With the query's fine-label clips removed from the list.
     pub cross: Option<CrossResult>,
     /// Wall time of the method's `query`, milliseconds.
@@ -88,6 +91,7 @@ pub fn summarise(results: &[QueryResult]) -> RetrievalMetrics {
         p10: mean(&mut results.iter().map(|r| r.p10)),
         map: mean(&mut results.iter().filter_map(|r| r.ap)),
         p10_fine: any(&mut results.iter().filter_map(|r| r.p10_fine)),
+        map_fine: any(&mut results.iter().filter_map(|r| r.ap_fine)),
         cross: (!cross.is_empty()).then(|| CrossMetrics {
             p1: mean(&mut cross.iter().map(|c| c.p1)),
             p10: mean(&mut cross.iter().map(|c| c.p10)),

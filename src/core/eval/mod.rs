@@ -13,7 +13,9 @@
 //! Protocol (see `harness`): k-fold cross-validation stratified by
 //! `(label, fine)`; each held-out clip queries a database made of the other
 //! folds; relevance is "same label"; `p10_fine` is P@10 with relevance
-//! "same label and same fine label"; `cross` repeats the queries with every
+//! "same label and same fine label" and `map_fine` the AP@100 with that
+//! relevance (a cell of 5 clips caps P@10 fine at 0.4, AP is not capped);
+//! `cross` repeats the queries with every
 //! database clip that shares the query's fine label removed (Bandai: no
 //! clip of the query's style remains, so only other styles of the same
 //! content can be hits).
@@ -33,6 +35,7 @@
 
 mod descriptor;
 mod dtw;
+mod dtw_angles;
 mod folds;
 mod harness;
 mod labels;
@@ -43,6 +46,7 @@ pub mod segments;
 
 pub use descriptor::{Descriptor, DescriptorError, DescriptorParams, clip_descriptor};
 pub use dtw::{Dtw, DtwError, DtwParams, dtw_distance};
+pub use dtw_angles::DtwAngles;
 pub use folds::{stratified_folds, stratified_subset, tie_priorities};
 pub use harness::{
     CheckedEvalParams, CrossStyle, Dataset, EvalParams, Plan, RecognitionOutcome, RetrievalOutcome,

@@ -2,11 +2,12 @@
 //!
 //! ```json
 //! {"retrieval": {"dtw": {"p1": 0.9, "p5": 0.9, "p10": 0.9, "map": 0.7,
-//!                        "p10_fine": 0.5, "cross": {"p1": 0.9, "p10": 0.9, "map": 0.7}}},
+//!                        "p10_fine": 0.5, "map_fine": 0.4,
+//!                        "cross": {"p1": 0.9, "p10": 0.9, "map": 0.7}}},
 //!  "recognition": {"le": {"1": 0.9, "2": 0.95}},
 //!  "build_seconds": 1.2, "query_ms_median": 3.4}
 //! ```
-//! Methods appear only when run; `p10_fine` and `cross` only when the
+//! Methods appear only when run; `p10_fine`, `map_fine` and `cross` only when the
 //! clips have fine labels; `build_seconds` (mean index build time per fold)
 //! and `query_ms_median` only when the `default` method ran.
 
@@ -23,6 +24,10 @@ pub struct RetrievalMetrics {
     pub map: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub p10_fine: Option<f64>,
+    /// Mean AP@100 with relevance "same label and same fine label": the
+    /// same-cell figure where P@10 fine is capped by small cells.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub map_fine: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cross: Option<CrossMetrics>,
 }
@@ -59,6 +64,7 @@ mod tests {
             p10: 0.25,
             map: 0.125,
             p10_fine: Some(0.5),
+            map_fine: Some(0.375),
             cross: Some(CrossMetrics {
                 p1: 1.0,
                 p10: 0.5,
@@ -79,7 +85,7 @@ mod tests {
         let expected = serde_json::json!({
             "retrieval": {"default": {
                 "p1": 1.0, "p5": 0.5, "p10": 0.25, "map": 0.125, "p10_fine": 0.5,
-                "cross": {"p1": 1.0, "p10": 0.5, "map": 0.25}
+                "map_fine": 0.375, "cross": {"p1": 1.0, "p10": 0.5, "map": 0.25}
             }},
             "recognition": {"le": {"1": 0.75, "3": 1.0}},
             "build_seconds": 2.0,

@@ -591,7 +591,7 @@ components:
         block that is off is not read); `embedding.landmarks` at least
         `embedding.dims + 2`;
         `pca` needs `features.encoding` `sin_cos`; `clusters.sample_size` at
-        least `40 + 2 * clusters.k`; `features` need angles or positions;
+        least `40 + 2 * clusters.k`; `features` need angles, positions or (canonical) bones;
         `rerank.dims` and `embedding.dims` at most the feature dimensions of
         the clips (at build time).
       properties:
@@ -627,6 +627,7 @@ components:
             k: {type: integer, minimum: 1, maximum: 18446744073709551615}
             samples: {type: integer, minimum: 1, maximum: 18446744073709551615}
             sample_size: {type: integer, nullable: true, minimum: 42, maximum: 18446744073709551615}
+            dims: {type: integer, nullable: true, minimum: 1, maximum: 18446744073709551615, description: "Cluster poses on the leading `dims` coordinates of the embedding (at most all); null: on all"}
         strings:
           type: object
           additionalProperties: false
@@ -709,6 +710,8 @@ components:
         root_motion: {type: boolean}
         root_motion_weight: {type: number, exclusiveMinimum: true, minimum: 0}
         origin: {type: boolean, description: "With `body: canonical`: the world origin as one more point in the body's heading-free frame"}
+        bones: {type: boolean, description: "With `body: canonical`: the direction of each of the canonical body's 20 bones (a unit vector in the body's heading-free frame)"}
+        bone_weight: {type: number, exclusiveMinimum: true, minimum: 0}
     SegmentAnswer:
       type: object
       required: [generation, query, segments]

@@ -62,7 +62,8 @@ fn retargeted_copies_give_the_source_s_canonical_features() {
         let source = bandai(file);
         let mapping = map_clip(&source, None).unwrap();
         let expected = canonical(&source);
-        assert_eq!(expected.cols(), 2 * 3 * (JOINT_COUNT + 1));
+        // 22 points and 20 bones, and their velocities.
+        assert_eq!(expected.cols(), 2 * 3 * (JOINT_COUNT + 1 + 20));
         let size = max_abs(&expected);
         for style in NameStyle::ALL {
             let r = retarget(
@@ -218,6 +219,33 @@ fn canonical_positions_keep_the_skeleton_positions_magnitudes_on_the_bandai_rig(
     );
 }
 
+/// The bone block: one unit vector per canonical bone, times the weight in
+/// "degrees", after the 22 points.
+#[test]
+fn bone_directions_are_unit_vectors_that_do_not_depend_on_bone_lengths() {
+    let clip = bandai(FILES[2]);
+    let bones_only = FeatureParams {
+        positions: false,
+        velocities: false,
+        ..FeatureParams::canonical()
+    }
+    .check()
+    .unwrap();
+    let rows = bones_only.extract(&clip).unwrap();
+    assert_eq!(rows.cols(), 60);
+    let unit = 0.5 * 180.0 / std::f64::consts::PI;
+    for f in [0, clip.frames / 2, clip.frames - 1] {
+        for b in rows.row(f).chunks_exact(3) {
+            let norm = (b[0] * b[0] + b[1] * b[1] + b[2] * b[2]).sqrt();
+            assert!((norm - unit).abs() < 1e-9, "frame {f}: |bone| {norm}");
+        }
+    }
+    // The default features hold them after the 22 points (retargeted
+    // copies, whose bones differ in length, are checked above).
+    let all = canonical(&clip);
+    assert_eq!(&all.row(7)[66..126], rows.row(7));
+}
+
 #[test]
 fn the_canonical_layout_does_not_depend_on_the_skeleton_and_refuses_angles() {
     let checked = FeatureParams::canonical().check().unwrap();
@@ -228,9 +256,9 @@ fn the_canonical_layout_does_not_depend_on_the_skeleton_and_refuses_angles() {
     assert!(!la.skeleton_bound());
     assert_eq!(
         (la.angle_dims(), la.position_dims(), la.velocity_dims()),
-        (0, 66, 66)
+        (0, 66 + 60, 66 + 60)
     );
-    assert_eq!(checked.extract(&b).unwrap().cols(), 132);
+    assert_eq!(checked.extract(&b).unwrap().cols(), 252);
     let with_angles = FeatureParams {
         angles: true,
         ..FeatureParams::canonical()

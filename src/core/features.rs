@@ -151,6 +151,15 @@ pub struct FeatureParams {
     /// the hips (the Bandai `joint_Root`): it tells where the actor stands
     /// and faces in the capture room.
     pub origin: bool,
+    /// With `Body::Canonical` only: the direction of each of the 20 bones
+    /// of the canonical body (parent joint to joint, a unit vector in the
+    /// pelvis' heading-free frame, in "degrees", times `bone_weight`): a
+    /// bone turned by `d` moves by `d` whatever its length or its place in
+    /// the chain, so the spine, neck and shoulders weigh as much as the
+    /// hands; joint positions weigh each bone by its length and by how far
+    /// from the pelvis it sits.
+    pub bones: bool,
+    pub bone_weight: f64,
 }
 
 impl Default for FeatureParams {
@@ -174,6 +183,8 @@ impl Default for FeatureParams {
             root_motion: false,
             root_motion_weight: 0.1,
             origin: false,
+            bones: false,
+            bone_weight: 1.0,
         }
     }
 }
@@ -223,10 +234,20 @@ impl FeatureParams {
     /// at about the same place and facing in the room. For a library whose
     /// files come from several studios (each with its own origin), `origin:
     /// false` with `root_motion` is the rig- and room-free choice.
+    ///
+    /// The bone directions (`bones`, weight 0.5) were added for issue 13:
+    /// positions weigh a bone by its length and its distance from the
+    /// pelvis, so the posture of the spine, neck and shoulders that tells
+    /// styles apart counted little. With them (as pose and re-ranking
+    /// features) P@10 0.885 -> 0.895, mAP 0.796 -> 0.805, fine mAP 0.912
+    /// -> 0.926, cross-style P@10 0.816 -> 0.839, mAP 0.773 -> 0.785
+    /// (8-D embedding; docs/EVALUATION.md has the weights tried).
     pub fn canonical() -> Self {
         Self {
             body: Body::Canonical,
             origin: true,
+            bones: true,
+            bone_weight: 0.5,
             ..Self::reranking()
         }
     }
@@ -238,6 +259,7 @@ impl FeatureParams {
         let weights = [
             ("angle_weight", self.angle_weight, self.angles),
             ("position_weight", self.position_weight, self.positions),
+            ("bone_weight", self.bone_weight, self.bones),
             ("velocity_weight", self.velocity_weight, self.velocities),
             (
                 "root_motion_weight",
@@ -401,7 +423,7 @@ impl CheckedFeatureParams {
     pub fn layout(&self, skeleton: &Skeleton) -> Result<FeatureLayout, FeatureError> {
         let p = &self.params;
         if p.body == Body::Canonical {
-            if !p.positions {
+            if !p.positions && !p.bones {
                 return Err(FeatureError::NoDimensions);
             }
             return Ok(self.canonical_layout());
@@ -471,8 +493,9 @@ impl CheckedFeatureParams {
     /// body without them); no angles (`check` refuses them).
     fn canonical_layout(&self) -> FeatureLayout {
         let p = &self.params;
-        let points = rig::JOINT_COUNT + usize::from(p.origin);
-        let position_dims = if p.positions { 3 * points } else { 0 };
+        let points = (rig::JOINT_COUNT + usize::from(p.origin)) * usize::from(p.positions)
+            + BONES.len() * usize::from(p.bones);
+        let position_dims = 3 * points;
         FeatureLayout {
             body: Body::Canonical,
             sources: Vec::new(),
@@ -621,18 +644,66 @@ impl CheckedFeatureParams {
             let h = body_heading(pose);
             let (s, c) = h.sin_cos();
             let room = self.params.origin.then_some([0.0; 3]);
-            for q in pose.iter().chain(room.iter()) {
+            let joints = if self.params.positions {
+                &pose[..]
+            } else {
+                &[]
+            };
+            for q in joints
+                .iter()
+                .chain(room.iter().filter(|_| self.params.positions))
+            {
                 let d = [q[0] - origin[0], q[1] - origin[1], q[2] - origin[2]];
                 // Ry(-heading) * d, as in fk::positions_in_root_frame.
                 pos.extend([c * d[0] - s * d[2], d[1], s * d[0] + c * d[2]].map(|v| v * scale));
             }
+            if self.params.bones {
+                let w = self.params.bone_weight * SINCOS_SCALE;
+                for (child, parent) in BONES {
+                    let (a, b) = (pose[parent.index()], pose[child.index()]);
+                    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+                    let len = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+                    // A stand-in toe at its ankle has no direction.
+                    let k = if len > 1e-9 { w / len } else { 0.0 };
+                    pos.extend([c * d[0] - s * d[2], d[1], s * d[0] + c * d[2]].map(|v| v * k));
+                }
+            }
             track.position.push(origin.map(|v| v * unit));
             track.heading.push(h);
         }
-        let points = rig::JOINT_COUNT + usize::from(self.params.origin);
+        let points = (rig::JOINT_COUNT + usize::from(self.params.origin))
+            * usize::from(self.params.positions)
+            + BONES.len() * usize::from(self.params.bones);
         Ok((Rows::new(pos, 3 * points)?, track))
     }
 }
+
+/// The canonical body's bones as `(joint, parent)`.
+const BONES: [(CanonicalJoint, CanonicalJoint); 20] = {
+    use CanonicalJoint as C;
+    [
+        (C::Spine, C::Pelvis),
+        (C::Chest, C::Spine),
+        (C::Neck, C::Chest),
+        (C::Head, C::Neck),
+        (C::LeftClavicle, C::Chest),
+        (C::LeftUpperArm, C::LeftClavicle),
+        (C::LeftForearm, C::LeftUpperArm),
+        (C::LeftHand, C::LeftForearm),
+        (C::RightClavicle, C::Chest),
+        (C::RightUpperArm, C::RightClavicle),
+        (C::RightForearm, C::RightUpperArm),
+        (C::RightHand, C::RightForearm),
+        (C::LeftHip, C::Pelvis),
+        (C::LeftKnee, C::LeftHip),
+        (C::LeftAnkle, C::LeftKnee),
+        (C::LeftToe, C::LeftAnkle),
+        (C::RightHip, C::Pelvis),
+        (C::RightKnee, C::RightHip),
+        (C::RightAnkle, C::RightKnee),
+        (C::RightToe, C::RightAnkle),
+    ]
+};
 
 /// The reach (`reach`: the longest bone chain from the body root) of the
 /// Bandai Namco rig in its leg lengths (hip to ankle): 98.65 cm over

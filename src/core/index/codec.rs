@@ -266,7 +266,8 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         && strings
             .iter()
             .all(|s| s.symbols().iter().all(|&c| (c as usize) < centres.rows()))
-        && centres.cols() == coords.cols()
+        && centres.cols() >= 1
+        && centres.cols() <= coords.cols()
         && embedding.dims() == coords.cols()
         && hmms.iter().all(|h| h.dims() == coords.cols());
     if !consistent {

@@ -494,7 +494,18 @@ pub fn build(
     clock.lap("embedding");
 
     progress(Stage::Clustering, Stage::Clustering.start());
-    let clustering = cluster::clara(&coords, &settings.clara)?;
+    // Clusters on the leading coordinates only (`clusters.dims`); the
+    // centres then have that width, and every frame is labelled by them.
+    let cluster_dims = settings
+        .settings
+        .clusters
+        .dims
+        .map_or(coords.cols(), |d| d.min(coords.cols()));
+    let clustering = if cluster_dims < coords.cols() {
+        cluster::clara(&leading_cols(&coords, cluster_dims), &settings.clara)?
+    } else {
+        cluster::clara(&coords, &settings.clara)?
+    };
     clock.lap("clustering");
 
     progress(Stage::Strings, Stage::Strings.start());
@@ -712,6 +723,15 @@ fn every_nth(x: &Rows, n: usize) -> Cow<'_, Rows> {
 }
 
 /// `every_nth` of rows the caller no longer needs.
+/// The first `cols` columns of `x`.
+fn leading_cols(x: &Rows, cols: usize) -> Rows {
+    let mut out = Vec::with_capacity(x.rows() * cols);
+    for r in x.iter() {
+        out.extend_from_slice(&r[..cols]);
+    }
+    Rows::new(out, cols).expect("a whole number of rows of a positive width")
+}
+
 fn every_nth_owned(x: Rows, n: usize) -> Rows {
     if n <= 1 {
         x
@@ -769,9 +789,15 @@ impl Index {
     pub fn frame_coords(&self, row: usize) -> &[f64] {
         self.coords.row(row)
     }
+    /// The pose cluster of an embedded frame: the nearest centre over the
+    /// leading coordinates the centres have (`clusters.dims`).
+    pub(crate) fn pose_cluster(&self, coords: &[f64]) -> usize {
+        cluster::nearest_centre(&self.centres, &coords[..self.centres.cols()])
+    }
+
     /// The pose cluster of every embedded frame, clip after clip.
     pub fn frame_cluster(&self, row: usize) -> usize {
-        cluster::nearest_centre(&self.centres, self.coords.row(row))
+        self.pose_cluster(self.coords.row(row))
     }
     /// Which clip frame row `row` of the embedding belongs to.
     pub fn clip_of_row(&self, row: usize) -> usize {
@@ -974,10 +1000,7 @@ impl Index {
         clock.lap("features");
         let coords = self.embedding.embed(&features)?;
         clock.lap("embedding");
-        let labels: Vec<usize> = coords
-            .iter()
-            .map(|r| cluster::nearest_centre(&self.centres, r))
-            .collect();
+        let labels: Vec<usize> = coords.iter().map(|r| self.pose_cluster(r)).collect();
         let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
         clock.lap("string");
         // The query's ranking sequence: the re-ranking features, or none

@@ -28,7 +28,6 @@ use rayon::prelude::*;
 
 use super::{Index, IndexError, StageClock, every_nth, frame_stride, hmm_stride, pose_stride};
 use crate::core::bvh::Clip;
-use crate::core::cluster;
 use crate::core::matrix::Rows;
 use crate::core::segments::{self, SegmentMatch, overlap_too_much};
 use crate::core::strings::MotionString;
@@ -185,10 +184,7 @@ impl Index {
         let ps = pose_stride(&self.settings, frame_time);
         let (pa, pb) = rows_of(&self.clip_start, ps);
         let coords = self.coords.slice_rows(pa, pb);
-        let labels: Vec<usize> = coords
-            .iter()
-            .map(|r| cluster::nearest_centre(&self.centres, r))
-            .collect();
+        let labels: Vec<usize> = coords.iter().map(|r| self.pose_cluster(r)).collect();
         let string = MotionString::from_labels(&labels, &self.checked_strings()?)?;
         let base = self.sequence_starts()[clip];
         let exclude = exclude_self.then_some(Exclude {

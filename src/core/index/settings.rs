@@ -63,6 +63,14 @@ pub struct ClusterSettings {
     pub k: usize,
     pub samples: usize,
     pub sample_size: Option<usize>,
+    /// Cluster the poses on the leading `dims` coordinates of the embedding
+    /// (at most all of them); `None`: on all. Laplacian coordinates come in
+    /// order of smoothness over the pose graph, so the leading ones carry
+    /// the coarse shape of a motion: pose clusters, strings and sets are
+    /// drawn from them, while the HMMs model every coordinate. Missing in
+    /// settings stored before it existed, which clustered on all.
+    #[serde(default)]
+    pub dims: Option<usize>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -227,13 +235,16 @@ impl IndexSettings {
             // query's CPU from 7.5 to 3 ms at the same P@10 (README, "What
             // each change bought"). The positions are the canonical body's
             // (`features.body = canonical`), so a collection takes clips of
-            // every rig that maps onto it.
+            // every rig that maps onto it. The embedding went back to 16-D
+            // for recognition (0.914 -> 0.977 at 3 states, with the bone
+            // directions), its leading 8 coordinates still making the pose
+            // clusters and strings (`clusters.dims`; all 16 cost mAP 0.015).
             Preset::Default => IndexSettings {
                 preset,
                 features: FeatureParams::canonical(),
                 embedding: EmbeddingSettings {
                     method: EmbeddingMethod::Laplacian,
-                    dims: 8,
+                    dims: 16,
                     landmarks: 2000,
                     knn: 200,
                     kernel: Kernel::MedianKnn(20.0),
@@ -244,6 +255,7 @@ impl IndexSettings {
                     k: 40,
                     samples: 50,
                     sample_size: None,
+                    dims: Some(8),
                 },
                 strings: StringSettings { min_run: 2 },
                 sets: SetSettings {
@@ -281,6 +293,7 @@ impl IndexSettings {
                     k: 10,
                     samples: 50,
                     sample_size: None,
+                    dims: None,
                 },
                 strings: StringSettings { min_run: 1 },
                 sets: SetSettings {
@@ -368,6 +381,12 @@ impl IndexSettings {
         }
         .check()
         .map_err(|err| SettingsError::new("embedding", err.to_string()))?;
+        if self.clusters.dims == Some(0) {
+            return Err(SettingsError::new(
+                "clusters.dims",
+                "must be at least 1 (or null for every coordinate)",
+            ));
+        }
         let clara = ClaraParams {
             k: self.clusters.k,
             samples: self.clusters.samples,

@@ -62,8 +62,7 @@ fn retargeted_copies_give_the_source_s_canonical_features() {
         let source = bandai(file);
         let mapping = map_clip(&source, None).unwrap();
         let expected = canonical(&source);
-        // 22 points and 20 bones, and their velocities.
-        assert_eq!(expected.cols(), 2 * 3 * (JOINT_COUNT + 1 + 20));
+        assert_eq!(expected.cols(), 2 * 3 * (JOINT_COUNT + 1));
         let size = max_abs(&expected);
         for style in NameStyle::ALL {
             let r = retarget(
@@ -227,6 +226,8 @@ fn bone_directions_are_unit_vectors_that_do_not_depend_on_bone_lengths() {
     let bones_only = FeatureParams {
         positions: false,
         velocities: false,
+        bones: true,
+        bone_weight: 0.5,
         ..FeatureParams::canonical()
     }
     .check()
@@ -240,10 +241,25 @@ fn bone_directions_are_unit_vectors_that_do_not_depend_on_bone_lengths() {
             assert!((norm - unit).abs() < 1e-9, "frame {f}: |bone| {norm}");
         }
     }
-    // The default features hold them after the 22 points (retargeted
-    // copies, whose bones differ in length, are checked above).
-    let all = canonical(&clip);
+    // With positions, they follow the 22 points; a retargeted copy (bones
+    // scaled, joints renamed and added, rest offsets) has the same ones.
+    let with = FeatureParams {
+        bones: true,
+        bone_weight: 0.5,
+        ..FeatureParams::canonical()
+    }
+    .check()
+    .unwrap();
+    let all = with.extract(&clip).unwrap();
+    assert_eq!(all.cols(), 2 * (66 + 60));
     assert_eq!(&all.row(7)[66..126], rows.row(7));
+    let mapping = map_clip(&clip, None).unwrap();
+    let copy = retarget(&clip, &mapping, &RetargetOptions::new(NameStyle::Mixamo, 7)).unwrap();
+    let d = max_abs_diff(&rows, &bones_only.extract(&copy.clip).unwrap());
+    assert!(
+        d < 1e-3,
+        "bone directions of a retargeted copy differ by {d}"
+    );
 }
 
 #[test]
@@ -256,9 +272,9 @@ fn the_canonical_layout_does_not_depend_on_the_skeleton_and_refuses_angles() {
     assert!(!la.skeleton_bound());
     assert_eq!(
         (la.angle_dims(), la.position_dims(), la.velocity_dims()),
-        (0, 66 + 60, 66 + 60)
+        (0, 66, 66)
     );
-    assert_eq!(checked.extract(&b).unwrap().cols(), 252);
+    assert_eq!(checked.extract(&b).unwrap().cols(), 132);
     let with_angles = FeatureParams {
         angles: true,
         ..FeatureParams::canonical()

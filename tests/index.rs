@@ -349,3 +349,27 @@ fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
     let walks = top.iter().filter(|c| **c == "walk").count();
     assert!(walks >= 8, "top 10 of the CMU walk: {top:?}");
 }
+
+/// `clusters.dims`: pose clusters drawn from the leading coordinates of a
+/// wider embedding. The index builds, labels every frame, survives its byte
+/// format and answers a clip with itself first; 0 is refused.
+#[test]
+fn pose_clusters_on_the_leading_coordinates_of_a_wider_embedding() {
+    let (clips, _) = sample();
+    let refs: Vec<&Clip> = clips.iter().collect();
+    let json = serde_json::json!({"embedding": {"dims": 16}, "clusters": {"dims": 8}});
+    let settings = IndexSettings::from_json(&json).unwrap();
+    let index = build(&refs, &settings.check().unwrap(), &|_, _| {}).expect("index builds");
+    assert_eq!(index.frame_coords(0).len(), 16);
+    let k = index.stats().clusters;
+    assert!((0..100).all(|row| index.frame_cluster(row) < k));
+    let back = Index::from_bytes(&index.to_bytes()).expect("round trip");
+    for q in [0, 33, 77] {
+        let a = index.query(&clips[q], None).unwrap();
+        assert_eq!(a.clips[0].clip, q, "clip {q} first for itself");
+        assert!(a == back.query(&clips[q], None).unwrap());
+    }
+    let zero = serde_json::json!({"clusters": {"dims": 0}});
+    let err = IndexSettings::from_json(&zero).unwrap_err();
+    assert_eq!(err.field, "clusters.dims");
+}

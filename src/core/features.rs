@@ -235,19 +235,16 @@ impl FeatureParams {
     /// files come from several studios (each with its own origin), `origin:
     /// false` with `root_motion` is the rig- and room-free choice.
     ///
-    /// The bone directions (`bones`, weight 0.5) were added for issue 13:
-    /// positions weigh a bone by its length and its distance from the
-    /// pelvis, so the posture of the spine, neck and shoulders that tells
-    /// styles apart counted little. With them (as pose and re-ranking
-    /// features) P@10 0.885 -> 0.895, mAP 0.796 -> 0.805, fine mAP 0.912
-    /// -> 0.926, cross-style P@10 0.816 -> 0.839, mAP 0.773 -> 0.785
-    /// (8-D embedding; docs/EVALUATION.md has the weights tried).
+    /// Bone directions (`bones`) are not on by default: with weight 0.5 as
+    /// pose and re-ranking features (and a 16-D embedding) they raise P@10
+    /// 0.885 -> 0.894, cross-style P@10 0.816 -> 0.837 and recognition at
+    /// 3 states 0.914 -> 0.977, but cost a third more query CPU, and a CMU
+    /// walk in a mixed collection then ranks Bandai walk-turns among the
+    /// walks (docs/EVALUATION.md).
     pub fn canonical() -> Self {
         Self {
             body: Body::Canonical,
             origin: true,
-            bones: true,
-            bone_weight: 0.5,
             ..Self::reranking()
         }
     }
@@ -644,11 +641,7 @@ impl CheckedFeatureParams {
             let h = body_heading(pose);
             let (s, c) = h.sin_cos();
             let room = self.params.origin.then_some([0.0; 3]);
-            let joints = if self.params.positions {
-                &pose[..]
-            } else {
-                &[]
-            };
+            let joints: &[[f64; 3]] = if self.params.positions { pose } else { &[] };
             for q in joints
                 .iter()
                 .chain(room.iter().filter(|_| self.params.positions))

@@ -235,16 +235,13 @@ impl IndexSettings {
             // query's CPU from 7.5 to 3 ms at the same P@10 (README, "What
             // each change bought"). The positions are the canonical body's
             // (`features.body = canonical`), so a collection takes clips of
-            // every rig that maps onto it. The embedding went back to 16-D
-            // for recognition (0.914 -> 0.977 at 3 states, with the bone
-            // directions), its leading 8 coordinates still making the pose
-            // clusters and strings (`clusters.dims`; all 16 cost mAP 0.015).
+            // every rig that maps onto it.
             Preset::Default => IndexSettings {
                 preset,
                 features: FeatureParams::canonical(),
                 embedding: EmbeddingSettings {
                     method: EmbeddingMethod::Laplacian,
-                    dims: 16,
+                    dims: 8,
                     landmarks: 2000,
                     knn: 200,
                     kernel: Kernel::MedianKnn(20.0),
@@ -255,7 +252,7 @@ impl IndexSettings {
                     k: 40,
                     samples: 50,
                     sample_size: None,
-                    dims: Some(8),
+                    dims: None,
                 },
                 strings: StringSettings { min_run: 2 },
                 sets: SetSettings {

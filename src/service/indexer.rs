@@ -700,28 +700,32 @@ impl Indexer {
         let Ok(Some(rec)) = self.store.collection(name) else {
             return skipped;
         };
-        let metas = match self.store.list_clips(&rec, usize::MAX, 0) {
-            Ok(m) => m,
-            Err(e) => return self.fail(name, e.to_string()),
-        };
-        let stored: HashMap<u64, f64> = metas.iter().map(|m| (m.id, m.frame_time)).collect();
-        let position: HashMap<u64, usize> = served
-            .clip_ids
-            .iter()
-            .enumerate()
-            .map(|(i, &id)| (id, i))
-            .collect();
-        let removes: Vec<usize> = (0..served.clip_ids.len())
-            .filter(|&i| !served.delta.is_removed(i) && !stored.contains_key(&served.clip_ids[i]))
-            .collect();
-        let mut adds = Vec::new();
-        for m in metas.iter().filter(|m| !position.contains_key(&m.id)) {
-            match self.store.clip(&rec, m.id) {
-                Ok(Some(c)) => adds.push(c),
-                Ok(None) => {}
-                Err(e) => return self.fail(name, e.to_string()),
+        // Listing and reading clips are sled calls that take tens of
+        // milliseconds at 20,000 clips: off the runtime's threads, which
+        // serve searches meanwhile.
+        let store = self.store.clone();
+        let on = Arc::clone(&served);
+        let listed = tokio::task::spawn_blocking(move || {
+            let metas = store.list_clips(&rec, usize::MAX, 0)?;
+            let stored: HashMap<u64, f64> = metas.iter().map(|m| (m.id, m.frame_time)).collect();
+            let position: std::collections::HashSet<u64> = on.clip_ids.iter().copied().collect();
+            let removes: Vec<usize> = (0..on.clip_ids.len())
+                .filter(|&i| !on.delta.is_removed(i) && !stored.contains_key(&on.clip_ids[i]))
+                .collect();
+            let mut adds = Vec::new();
+            for m in metas.iter().filter(|m| !position.contains(&m.id)) {
+                if let Some(c) = store.clip(&rec, m.id)? {
+                    adds.push(c);
+                }
             }
-        }
+            Ok::<_, crate::store::StoreError>((rec, stored, removes, adds))
+        })
+        .await;
+        let (rec, stored, removes, adds) = match listed {
+            Ok(Ok(found)) => found,
+            Ok(Err(e)) => return self.fail(name, e.to_string()),
+            Err(e) => return self.fail(name, format!("reading the new clips failed: {e}")),
+        };
         match self.store.collection(name) {
             Ok(Some(after)) if after.revision == rec.revision => {}
             Ok(Some(_)) => {

@@ -193,6 +193,7 @@ impl Delta {
         let mut clock = StageClock::new();
         let front = base.query_front(query, &mut clock)?;
         let c = &base.settings.candidates;
+        let mut promoted = Vec::new();
         let scored: Vec<usize> = match (scan, &base.lookup.summaries) {
             (Scan::Candidates, Some(summaries)) => {
                 let mut clips = live.word_candidates(front.string.symbols(), c.clips, exclude)?;
@@ -206,14 +207,20 @@ impl Delta {
                 )?;
                 let q = q.row(0);
                 let base_exclude = exclude.filter(|&e| e < self.base_clips);
-                clips.extend(
-                    summaries
-                        .clips
-                        .nearest(q, c.nearest, base_exclude)
-                        .into_iter()
-                        .map(|(c, _)| c),
-                );
-                clips.extend(self.nearest_added(q, c.nearest, exclude));
+                let near_base: Vec<(usize, f64)> = summaries
+                    .clips
+                    .nearest(q, c.nearest, base_exclude)
+                    .into_iter()
+                    .filter(|(c, _)| !self.removed.contains(c))
+                    .collect();
+                let near_added = self.nearest_added(q, c.nearest, exclude);
+                // The few nearest of both, as `Index::query` promotes them.
+                let mut near: Vec<(usize, f64)> =
+                    near_base.iter().chain(&near_added).copied().collect();
+                near.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
+                promoted = near.iter().take(super::PROMOTED).map(|&(c, _)| c).collect();
+                clips.extend(near_base.into_iter().map(|(c, _)| c));
+                clips.extend(near_added.into_iter().map(|(c, _)| c));
                 let near_sets = summaries.sets.nearest(q, c.sets, None);
                 let reach = if near_sets.len() < c.sets {
                     f64::INFINITY
@@ -244,7 +251,7 @@ impl Delta {
                 .filter(|&s| !live.members(s).is_empty())
                 .collect(),
         };
-        rank(base, &live, query, front, scored, exclude, clock)
+        rank(base, &live, query, front, scored, &promoted, exclude, clock)
     }
 
     fn check_base(&self, base: &Index) -> Result<(), IndexError> {
@@ -263,7 +270,7 @@ impl Delta {
     /// The `k` added clips whose summaries are nearest to `q` (a scan: a
     /// delta holds a small share of the clips), nearest first, ties by
     /// priority.
-    fn nearest_added(&self, q: &[f64], k: usize, exclude: Option<usize>) -> Vec<usize> {
+    fn nearest_added(&self, q: &[f64], k: usize, exclude: Option<usize>) -> Vec<(usize, f64)> {
         let mut d: Vec<(f64, u64, usize)> = self
             .derived
             .summaries
@@ -274,7 +281,7 @@ impl Delta {
             .collect();
         d.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         d.truncate(k);
-        d.into_iter().map(|(_, _, c)| c).collect()
+        d.into_iter().map(|(d, _, c)| (c, d)).collect()
     }
 
     /// The delta with `adds` added (in order, numbered after every clip so

@@ -853,6 +853,7 @@ impl Index {
         // can change a string); summaries are not, but near-duplicates
         // crowd a list of clips, which is why they rank sets.
         let c = &self.settings.candidates;
+        let mut promoted = Vec::new();
         let scored: Vec<usize> = match (scan, &self.lookup.summaries) {
             (Scan::Candidates, Some(summaries)) => {
                 let mut clips = self.word_candidates(string.symbols(), c.clips, exclude)?;
@@ -863,6 +864,7 @@ impl Index {
                     c.sets,
                     exclude,
                 )?;
+                promoted = near_clips.iter().take(PROMOTED).copied().collect();
                 clips.extend(near_clips);
                 let mut s: Vec<usize> = clips
                     .into_iter()
@@ -886,6 +888,7 @@ impl Index {
                 ranking,
             },
             scored,
+            &promoted,
             exclude,
             clock,
         )
@@ -1009,10 +1012,18 @@ impl View for Index {
     }
 }
 
+/// How many of the clips nearest to the query by sequence summary join
+/// the re-ranked head wherever their sets ranked (`rank`'s `promoted`).
+pub(crate) const PROMOTED: usize = 5;
+
 /// The ranking half of a query: the `scored` sets' HMMs score the query,
 /// sets by score, members by Levenshtein, the flat list without repeats,
 /// its head re-ranked by DTW. `base` gives the settings and re-ranking
-/// options; `view` the clips and sets.
+/// options; `view` the clips and sets. The `promoted` clips (the few
+/// nearest by sequence summary) join the head even when their sets ranked
+/// below it: in a large library the near-copies of another motion can
+/// fill the head with sets whose HMMs score a little higher than the set
+/// of the query's own duplicate, and DTW then puts the duplicate first.
 #[allow(clippy::too_many_arguments)]
 fn rank(
     base: &Index,
@@ -1020,6 +1031,7 @@ fn rank(
     query: &Clip,
     front: QueryFront,
     scored: Vec<usize>,
+    promoted: &[usize],
     exclude: Option<usize>,
     mut clock: StageClock,
 ) -> Result<Answer, IndexError> {
@@ -1113,7 +1125,14 @@ fn rank(
     }
     clock.lap("levenshtein");
     if let (Some(r), Some(q)) = (&base.rerank, &ranking) {
-        let n = r.candidates.min(clips.len());
+        let mut n = r.candidates.min(clips.len());
+        for &p in promoted {
+            if let Some(at) = clips.iter().skip(n).position(|h| h.clip == p) {
+                let hit = clips.remove(n + at);
+                clips.insert(n, hit);
+                n += 1;
+            }
+        }
         let head = &mut clips[..n];
         let ids: Vec<usize> = head.iter().map(|h| h.clip).collect();
         for (h, d) in head.iter_mut().zip(view.rerank(q, &ids)) {

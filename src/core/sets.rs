@@ -383,7 +383,7 @@ impl Source for Distances<'_> {
 
 /// The q-quantile of `values` with linear interpolation between order statistics; 0 when
 /// there are none.
-fn quantile(values: &[f64], q: f64) -> f64 {
+pub(crate) fn quantile(values: &[f64], q: f64) -> f64 {
     let mut sorted = values.to_vec();
     sorted.sort_unstable_by(f64::total_cmp);
     let Some(last) = sorted.len().checked_sub(1) else {

@@ -691,6 +691,25 @@ impl Indexer {
         outcome
     }
 
+    /// sled has no snapshots: what was read under `revision` is consistent
+    /// when the collection's revision did not move meanwhile. `None` when
+    /// it did not; else what the caller answers (requeued, or skipped for a
+    /// collection that is gone).
+    fn moved_since(&self, name: &str, revision: u64) -> Option<Outcome> {
+        match self.store.collection(name) {
+            Ok(Some(after)) if after.revision == revision => None,
+            Ok(Some(_)) => {
+                self.mark_stale(name);
+                Some(Outcome::Requeued {
+                    collection: name.to_owned(),
+                })
+            }
+            _ => Some(Outcome::Skipped {
+                collection: name.to_owned(),
+            }),
+        }
+    }
+
     /// One incremental step: the clips stored and deleted since the served
     /// generation, applied to its delta, written, then served.
     async fn incremental(self: &Arc<Self>, name: &str, served: Arc<Served>) -> Outcome {
@@ -726,15 +745,8 @@ impl Indexer {
             Ok(Err(e)) => return self.fail(name, e.to_string()),
             Err(e) => return self.fail(name, format!("reading the new clips failed: {e}")),
         };
-        match self.store.collection(name) {
-            Ok(Some(after)) if after.revision == rec.revision => {}
-            Ok(Some(_)) => {
-                self.mark_stale(name);
-                return Outcome::Requeued {
-                    collection: name.to_owned(),
-                };
-            }
-            _ => return skipped,
+        if let Some(outcome) = self.moved_since(name, rec.revision) {
+            return outcome;
         }
         let alive = served.clips() + adds.len() - removes.len();
         if alive < index::MIN_CLIPS {
@@ -873,15 +885,8 @@ impl Indexer {
         };
         // sled has no snapshots: a read is consistent when the revision did
         // not move while it ran.
-        match self.store.collection(name) {
-            Ok(Some(after)) if after.revision == rec.revision => {}
-            Ok(Some(_)) => {
-                self.mark_stale(name);
-                return Outcome::Requeued {
-                    collection: name.to_owned(),
-                };
-            }
-            _ => return skipped,
+        if let Some(outcome) = self.moved_since(name, rec.revision) {
+            return outcome;
         }
         if clips.len() < index::MIN_CLIPS {
             self.set_status(name, |s| {

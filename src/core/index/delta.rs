@@ -598,28 +598,13 @@ fn base_model(base: &Index, checked: &super::CheckedSettings) -> Result<Model, I
                 })
                 .collect::<Result<_, _>>()?;
             let finite: Vec<f64> = nearest.into_iter().filter(|d| d.is_finite()).collect();
-            quantile(&finite, q)
+            crate::core::sets::quantile(&finite, q)
         }
     };
     Ok(Model {
         threshold,
         variance,
     })
-}
-
-/// The q-quantile with linear interpolation, as `core::sets` takes it.
-fn quantile(values: &[f64], q: f64) -> f64 {
-    let mut sorted = values.to_vec();
-    sorted.sort_unstable_by(f64::total_cmp);
-    let Some(last) = sorted.len().checked_sub(1) else {
-        return 0.0;
-    };
-    let pos = q * last as f64;
-    let lo = pos.floor();
-    let frac = pos - lo;
-    let lo = (lo as usize).min(last);
-    let hi = (lo + 1).min(last);
-    sorted[lo] + frac * (sorted[hi] - sorted[lo])
 }
 
 /// What one incremental step reads besides the delta it changes.

@@ -7,7 +7,7 @@
 mod support;
 
 use motiondb::core::bvh::Clip;
-use motiondb::core::index::{Delta, Index, IndexSettings, Scan, build};
+use motiondb::core::index::{Answer, Delta, Depth, Index, IndexSettings, Scan, build};
 
 fn settings(pruning: bool) -> IndexSettings {
     let mut s = IndexSettings::default();
@@ -111,6 +111,55 @@ fn added_clips_find_themselves_first_and_removed_clips_never_appear() {
         }
         let again = again.apply(&index, &[], &gone, &frame_time).unwrap();
         assert_eq!(again.to_bytes(), after.to_bytes());
+    }
+}
+
+/// `short` is what a served query asks for: a prefix of the whole answer,
+/// at least as long as asked.
+fn assert_prefix(short: &Answer, whole: &Answer, sets: usize, clips: usize, head: usize) {
+    assert!(short.sets.len() >= sets.min(whole.sets.len()));
+    assert_eq!(short.sets[..], whole.sets[..short.sets.len()]);
+    assert!(short.clips.len() >= (head + clips).min(whole.clips.len()));
+    assert_eq!(short.clips[..], whole.clips[..short.clips.len()]);
+}
+
+#[test]
+fn an_answer_to_a_depth_is_a_prefix_of_the_whole_answer() {
+    let all = support::data::bandai_clips();
+    for pruning in [false, true] {
+        let mut s = settings(pruning);
+        // A head shorter than the candidates, so the prefix ends early.
+        let head = 12;
+        s.rerank.as_mut().unwrap().candidates = head;
+        let (base, added) = split(&all);
+        let index = build_on(&base, &s);
+        let frame_time = |c: usize| base[c].frame_time;
+        let delta = Delta::empty(&index)
+            .apply(&index, &added, &[0, 9], &frame_time)
+            .unwrap();
+        let mut shorter = 0;
+        for (q, exclude) in base
+            .iter()
+            .step_by(13)
+            .map(|q| (*q, None))
+            .chain([(base[4], Some(4)), (base[40], Some(40))])
+        {
+            for (sets, clips) in [(1, 1), (3, 30), (10, 10), (0, 0)] {
+                let depth = Depth::Top { sets, clips };
+                let whole = index.query(q, exclude).unwrap();
+                let short = index
+                    .query_ranked(q, exclude, Scan::Candidates, depth)
+                    .unwrap();
+                assert_prefix(&short, &whole, sets, clips, head);
+                shorter += usize::from(short.sets.len() < whole.sets.len());
+                let whole = delta.query(&index, q, exclude).unwrap();
+                let short = delta
+                    .query_ranked(&index, q, exclude, Scan::Candidates, depth)
+                    .unwrap();
+                assert_prefix(&short, &whole, sets, clips, head);
+            }
+        }
+        assert!(shorter > 0, "no answer was cut short (pruning {pruning})");
     }
 }
 

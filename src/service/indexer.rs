@@ -32,7 +32,9 @@ use tokio::sync::Notify;
 
 use super::metrics::Histogram;
 use crate::core::bvh::Clip;
-use crate::core::index::{self, Answer, Delta, Index, IndexError, IndexSettings, Stage};
+use crate::core::index::{
+    self, Answer, Delta, Depth, Index, IndexError, IndexSettings, Scan, Stage,
+};
 use crate::store::Store;
 
 /// A full rebuild is due when the clips added and removed since the last
@@ -167,12 +169,20 @@ pub struct Served {
 }
 
 impl Served {
-    /// The query of the served generation (base and delta).
-    pub fn query(&self, clip: &Clip, exclude: Option<usize>) -> Result<Answer, IndexError> {
+    /// The query of the served generation (base and delta), spelled out
+    /// to `depth`.
+    pub fn query(
+        &self,
+        clip: &Clip,
+        exclude: Option<usize>,
+        depth: Depth,
+    ) -> Result<Answer, IndexError> {
         if self.delta.steps() == 0 {
-            self.index.query(clip, exclude)
+            self.index
+                .query_ranked(clip, exclude, Scan::Candidates, depth)
         } else {
-            self.delta.query(&self.index, clip, exclude)
+            self.delta
+                .query_ranked(&self.index, clip, exclude, Scan::Candidates, depth)
         }
     }
 

@@ -12,6 +12,7 @@ use super::extract::{ClipId, ClipPath, CollectionName, Query};
 use super::indexer::{self, Served, State as IndexState};
 use super::upload;
 use crate::core::bvh::Clip;
+use crate::core::index::Depth;
 use crate::store::CollectionRecord;
 
 #[derive(Deserialize)]
@@ -214,12 +215,20 @@ async fn answer(
     exclude: Option<u64>,
     p: Checked,
 ) -> AppResult<Response> {
+    // The answer shows `offset + limit` sets and `limit * members` clips,
+    // less those deleted since the build: at most one per change since.
+    let changed =
+        usize::try_from(rec.revision.saturating_sub(served.revision)).unwrap_or(usize::MAX);
+    let depth = Depth::Top {
+        sets: p.offset.saturating_add(p.limit).saturating_add(changed),
+        clips: p.limit.saturating_mul(p.members).saturating_add(changed),
+    };
     let s = served.clone();
     let result = state
         .queries
         .run(move || {
             let skip = exclude.and_then(|id| s.clip_ids.iter().position(|&c| c == id));
-            s.query(&clip, skip)
+            s.query(&clip, skip, depth)
         })
         .await?
         .map_err(|e| {

@@ -36,8 +36,8 @@ use rayon::prelude::*;
 
 use super::codec::{Reader, Writer, corrupt};
 use super::{
-    Answer, Index, IndexError, QueryFront, Scan, StageClock, View, every_nth_owned, hmm_stride,
-    mix, pose_stride, rank, summary,
+    Answer, Depth, Index, IndexError, QueryFront, Scan, StageClock, View, every_nth_owned,
+    hmm_stride, mix, pose_stride, rank, summary,
 };
 use crate::core::bvh::Clip;
 use crate::core::hmm::{self, GaussianHmm, HmmParams};
@@ -188,6 +188,18 @@ impl Delta {
         exclude: Option<usize>,
         scan: Scan,
     ) -> Result<Answer, IndexError> {
+        self.query_ranked(base, query, exclude, scan, Depth::All)
+    }
+
+    /// [`Delta::query_with`], spelling out as much as `depth` asks for.
+    pub fn query_ranked(
+        &self,
+        base: &Index,
+        query: &Clip,
+        exclude: Option<usize>,
+        scan: Scan,
+        depth: Depth,
+    ) -> Result<Answer, IndexError> {
         self.check_base(base)?;
         let live = Live { base, delta: self };
         let mut clock = StageClock::new();
@@ -251,7 +263,9 @@ impl Delta {
                 .filter(|&s| !live.members(s).is_empty())
                 .collect(),
         };
-        rank(base, &live, query, front, scored, &promoted, exclude, clock)
+        rank(
+            base, &live, query, front, scored, &promoted, exclude, depth, clock,
+        )
     }
 
     fn check_base(&self, base: &Index) -> Result<(), IndexError> {

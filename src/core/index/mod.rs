@@ -355,6 +355,20 @@ pub enum Scan {
     Full,
 }
 
+/// How much of the ranking an answer spells out. Every scored set's
+/// members need a Levenshtein distance to be ordered, and a served answer
+/// shows a few sets and a few dozen clips of the hundreds of sets scored,
+/// so it asks for a prefix; evaluation ranks every clip.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Depth {
+    /// Every scored set and every clip of them.
+    All,
+    /// At least the first `sets` sets and the first `clips` clips after the
+    /// re-ranked head, each exactly as [`Depth::All`] gives it; the answer
+    /// ends there (its sets and clips are prefixes of `All`'s).
+    Top { sets: usize, clips: usize },
+}
+
 /// One ranked motion set of an answer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SetHit {
@@ -839,6 +853,18 @@ impl Index {
         exclude: Option<usize>,
         scan: Scan,
     ) -> Result<Answer, IndexError> {
+        self.query_ranked(query, exclude, scan, Depth::All)
+    }
+
+    /// [`Index::query_with`], spelling out as much of the ranking as
+    /// `depth` asks for.
+    pub fn query_ranked(
+        &self,
+        query: &Clip,
+        exclude: Option<usize>,
+        scan: Scan,
+        depth: Depth,
+    ) -> Result<Answer, IndexError> {
         let mut clock = StageClock::new();
         let QueryFront {
             stride,
@@ -890,6 +916,7 @@ impl Index {
             scored,
             &promoted,
             exclude,
+            depth,
             clock,
         )
     }
@@ -1033,6 +1060,7 @@ fn rank(
     scored: Vec<usize>,
     promoted: &[usize],
     exclude: Option<usize>,
+    depth: Depth,
     mut clock: StageClock,
 ) -> Result<Answer, IndexError> {
     let QueryFront {
@@ -1071,11 +1099,72 @@ fn rank(
     });
     clock.lap("hmms");
 
-    // Levenshtein distance of the query to every clip of a scored set,
+    // The sets to spell out: all, or those in score order until `depth`'s
+    // sets and the head, the promoted clips and `depth`'s clips are
+    // reached. Which clips a prefix of sets holds does not depend on the
+    // distances (they only order each set), so the prefix is known first.
+    let head = base.rerank.as_ref().map_or(0, |r| r.candidates);
+    let mut seen = vec![false; n];
+    if let Some(e) = exclude
+        && let Some(s) = seen.get_mut(e)
+    {
+        *s = true;
+    }
+    let end = match depth {
+        Depth::All => order.len(),
+        Depth::Top {
+            sets: k_sets,
+            clips: k_clips,
+        } => {
+            let want = head.saturating_add(promoted.len()).saturating_add(k_clips);
+            let mut marked = seen.clone();
+            let (mut n_sets, mut n_clips, mut end) = (0, 0, 0);
+            while end < order.len() && (n_sets < k_sets || n_clips < want) {
+                let mut any = false;
+                for &c in view.members(scored[order[end]]) {
+                    any |= Some(c) != exclude;
+                    if !marked[c] {
+                        marked[c] = true;
+                        n_clips += 1;
+                    }
+                }
+                n_sets += usize::from(any);
+                end += 1;
+            }
+            end
+        }
+    };
+    let (order, rest) = order.split_at(end);
+    // A promoted clip held by no set of the prefix: `All` would list it
+    // with the first set in score order that holds it, then move it into
+    // the head, so it is listed the same way after the prefix.
+    let late: Vec<(usize, usize)> = if rest.is_empty() {
+        Vec::new()
+    } else {
+        let mut inside = seen.clone();
+        for &o in order {
+            for &c in view.members(scored[o]) {
+                inside[c] = true;
+            }
+        }
+        promoted
+            .iter()
+            .filter(|&&p| !inside.get(p).copied().unwrap_or(true))
+            .filter_map(|&p| {
+                rest.iter()
+                    .map(|&o| scored[o])
+                    .find(|&s| view.members(s).binary_search(&p).is_ok())
+                    .map(|s| (p, s))
+            })
+            .collect()
+    };
+
+    // Levenshtein distance of the query to every clip spelled out,
     // computed once (the same bits as to every clip).
-    let mut members: Vec<usize> = scored
+    let mut members: Vec<usize> = order
         .iter()
-        .flat_map(|&s| view.members(s).iter().copied())
+        .flat_map(|&o| view.members(scored[o]).iter().copied())
+        .chain(late.iter().map(|&(p, _)| p))
         .collect();
     members.sort_unstable();
     members.dedup();
@@ -1086,13 +1175,7 @@ fn rank(
     }
     let mut sets = Vec::with_capacity(order.len());
     let mut clips = Vec::new();
-    let mut seen = vec![false; n];
-    if let Some(e) = exclude
-        && let Some(s) = seen.get_mut(e)
-    {
-        *s = true;
-    }
-    for &o in &order {
+    for &o in order {
         let s = scored[o];
         let mut members: Vec<(usize, f64)> = view
             .members(s)
@@ -1122,6 +1205,15 @@ fn rank(
                 members,
             });
         }
+    }
+    for &(p, s) in &late {
+        seen[p] = true;
+        clips.push(ClipHit {
+            clip: p,
+            set: s,
+            distance: dist[p],
+            dtw: None,
+        });
     }
     clock.lap("levenshtein");
     if let (Some(r), Some(q)) = (&base.rerank, &ranking) {

@@ -1,66 +1,84 @@
-//! The pool that answers queries: as many rayon threads as cores, apart
-//! from the global pool that index builds use.
+//! The pool that answers queries: one single-thread rayon pool per core,
+//! apart from the global pool that index builds use, and a FIFO queue in
+//! front of them.
 //!
 //! A query is CPU-bound for a few milliseconds and uses rayon inside (the
 //! nearest-landmark blocks, the set scores). Run on tokio's blocking pool,
 //! each of 8 concurrent queries is its own thread that hands every parallel
 //! section to rayon's pool and sleeps on a latch until it returns: 8 query
 //! threads and 2 workers contend for 2 cores, and a query's sections queue
-//! behind a running build's. On its own pool a query runs on a worker
-//! thread, its parallel sections go to that worker's deque (stolen only by
-//! an idle worker), and builds never hold it up; the operating system
-//! shares the cores between this pool and a build's.
+//! behind a running build's. Sharing one pool of as many threads as cores
+//! is no better under load: a worker that waits for its half of a join
+//! takes any job it can find, a queued query too, so a short query can sit
+//! behind a whole long one picked up in the middle of it.
 //!
-//! At most one query per thread, and one more, is in the pool at a time;
-//! the others wait in a FIFO semaphore. A rayon worker that waits for its
-//! half of a join takes any job it can find, a queued query too, so with
-//! every waiting query in the pool a short query could sit behind a whole
-//! long one that its own worker picked up in the middle of it. The one
-//! extra is that spare job: a waiting worker finds something to do, and no
-//! more than one query can be caught behind it. At 64x the sample, 8
-//! closed-loop clients (alternating 15 s runs): one extra 429 and 459
-//! searches/s, p99 42 and 40 ms, max 69 and 65 ms; no limit 483 and 362/s
-//! (456-473 earlier), p99 53-63 ms, max 129-204 ms; one per thread 325-396
-//! searches/s, p99 39-51 ms; two per thread 457 and 453/s, p99 46 and 48 ms.
+//! Here a query runs alone on its pool's one thread, its parallel sections
+//! serially, and waits for a free pool in arrival order: under load its
+//! latency is its own cost and the queue ahead of it, never a share of
+//! another query's. A lone query uses one core (on an idle server it
+//! answers a little later than with both). At 64x the sample, 8
+//! closed-loop clients, alternating 15 s runs on one machine: 283 and 346
+//! searches/s, p99 51 and 43 ms, against 275 and 270/s, p99 66 and 66 ms
+//! for one shared pool with a spare query inside (docs/PERFORMANCE.md).
 
 use std::panic::AssertUnwindSafe;
+use std::sync::{Arc, Mutex};
 
 use super::error::AppError;
 
 pub struct QueryPool {
-    pool: rayon::ThreadPool,
-    /// One permit per thread and one more: the queries inside the pool.
-    running: std::sync::Arc<tokio::sync::Semaphore>,
+    pools: Vec<rayon::ThreadPool>,
+    /// The pools no query holds; a permit of `running` is one of them.
+    free: Arc<Mutex<Vec<usize>>>,
+    /// One permit per pool, handed out first come, first served.
+    running: Arc<tokio::sync::Semaphore>,
 }
 
 impl QueryPool {
     pub fn new() -> QueryPool {
         let threads = std::thread::available_parallelism().map_or(2, |n| n.get());
-        let pool = rayon::ThreadPoolBuilder::new()
-            .num_threads(threads)
-            .thread_name(|i| format!("query-{i}"))
-            .build()
-            .expect("a rayon pool of a few threads starts");
+        let pools = (0..threads)
+            .map(|i| {
+                rayon::ThreadPoolBuilder::new()
+                    .num_threads(1)
+                    .thread_name(move |_| format!("query-{i}"))
+                    .build()
+                    .expect("a rayon pool of one thread starts")
+            })
+            .collect();
         QueryPool {
-            pool,
-            running: std::sync::Arc::new(tokio::sync::Semaphore::new(threads + 1)),
+            pools,
+            free: Arc::new(Mutex::new((0..threads).rev().collect())),
+            running: Arc::new(tokio::sync::Semaphore::new(threads)),
         }
     }
 
-    /// Runs `work` on the pool and answers its result; a panic in `work`
-    /// answers 500 (logged) instead of taking the process down.
+    /// Runs `work` on a free pool and answers its result; a panic in
+    /// `work` answers 500 (logged) instead of taking the process down.
     pub async fn run<T, F>(&self, work: F) -> Result<T, AppError>
     where
         T: Send + 'static,
         F: FnOnce() -> T + Send + 'static,
     {
-        let permit = std::sync::Arc::clone(&self.running)
+        let permit = Arc::clone(&self.running)
             .acquire_owned()
             .await
             .map_err(|e| AppError::internal("query pool", e))?;
+        let at = self
+            .free
+            .lock()
+            .map_err(|e| AppError::internal("query pool", e))?
+            .pop()
+            .ok_or_else(|| AppError::internal("query pool", "a permit without a pool"))?;
+        let free = Arc::clone(&self.free);
         let (tx, rx) = tokio::sync::oneshot::channel();
-        self.pool.spawn(move || {
+        self.pools[at].spawn(move || {
             let result = std::panic::catch_unwind(AssertUnwindSafe(work));
+            // The pool goes back before its permit, so a permit always
+            // finds one.
+            if let Ok(mut f) = free.lock() {
+                f.push(at);
+            }
             drop(permit);
             // The request may have gone (client closed): nothing to tell.
             let _ = tx.send(result);

@@ -205,6 +205,16 @@ async fn delete(http: &reqwest::Client, base: &str, id: &str) {
 #[tokio::main]
 async fn main() {
     let args: Args = clap::Parser::parse();
+    // With RUST_LOG set, the server's log lines (each step's costs among
+    // them) go to stderr.
+    if std::env::var_os("RUST_LOG").is_some() {
+        let logs = motiondb::service::telemetry::log_subscriber(
+            motiondb::config::LogFormat::Text,
+            motiondb::service::telemetry::env_filter(),
+            std::io::stderr,
+        );
+        tracing::subscriber::set_global_default(logs).expect("the only subscriber");
+    }
     if args.quality {
         quality();
         return;

@@ -84,6 +84,71 @@ async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
     );
 }
 
+#[tokio::test]
+async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_size_of_one() {
+    const GENERATION: usize = 4 << 20;
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let dir = tmp.path().join("data");
+    let store = Store::open(&dir).expect("store opens");
+    store
+        .put_collection("space", None)
+        .await
+        .expect("collection");
+    let base = store
+        .write_generation("space", 0, 0.0, vec![255u8; GENERATION])
+        .await
+        .expect("write")
+        .expect("switched in");
+    for g in 0..40u8 {
+        let pointer = store
+            .write_delta("space", base.generation, 0, 0.0, vec![g; GENERATION])
+            .await
+            .expect("write delta");
+        assert!(pointer.is_some(), "delta {g} switched in");
+    }
+    // A delta on a base that is no longer current is not switched in, and
+    // its chunks do not stay.
+    let stale = store
+        .write_delta(
+            "space",
+            base.generation + 1000,
+            0,
+            0.0,
+            vec![7u8; GENERATION],
+        )
+        .await
+        .expect("write delta");
+    assert!(stale.is_none());
+    let rec = store
+        .collection("space")
+        .expect("read")
+        .expect("collection");
+    assert_eq!(
+        store
+            .read_delta(&rec)
+            .expect("read delta")
+            .expect("current"),
+        vec![39u8; GENERATION]
+    );
+    assert_eq!(
+        store
+            .read_generation(&rec)
+            .expect("read generation")
+            .expect("current"),
+        vec![255u8; GENERATION]
+    );
+    let bytes = folder_bytes(&dir);
+    println!(
+        "a base and 41 incremental generations of 4 MiB: data folder {} KiB",
+        bytes >> 10
+    );
+    assert!(
+        bytes < 80 << 20,
+        "the data folder holds {} MiB after 41 incremental generations of 4 MiB",
+        bytes >> 20
+    );
+}
+
 /// The `count` largest clips of the Bandai sample (each well above sled's
 /// blob threshold), parsed and hashed the way an upload is.
 fn largest_sample_clips(count: usize) -> Vec<NewClip> {

@@ -163,6 +163,8 @@ pub struct Served {
     /// generation's, then those the delta added (removed ones included).
     pub clip_ids: Vec<u64>,
     pub names: Vec<String>,
+    /// The frame times of the full generation's clips, in index order.
+    pub frame_times: Arc<Vec<f64>>,
     /// The full generation's index, shared by the incremental ones on it.
     pub index: Arc<Index>,
     pub delta: Arc<Delta>,
@@ -212,8 +214,7 @@ impl Served {
 
     fn full(
         pointer: &crate::store::IndexPointer,
-        clip_ids: Vec<u64>,
-        names: Vec<String>,
+        Header(clip_ids, names, frame_times): Header,
         index: Index,
         peak_bytes: Option<u64>,
     ) -> Served {
@@ -229,6 +230,7 @@ impl Served {
             peak_bytes,
             clip_ids,
             names,
+            frame_times: Arc::new(frame_times),
             index: Arc::new(index),
             delta,
         }
@@ -236,18 +238,13 @@ impl Served {
 }
 
 /// The stored form of an incremental generation: the added clips' ids and
-/// names, then the delta bytes.
+/// names, then the delta bytes (which keep the added clips' frame times).
 fn encode_delta(ids: &[u64], names: &[String], delta: &Delta) -> Vec<u8> {
-    let header = serde_json::to_vec(&(ids, names)).unwrap_or_default();
-    let mut out = Vec::with_capacity(8 + header.len());
-    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
-    out.extend_from_slice(&header);
-    out.extend_from_slice(&delta.to_bytes());
-    out
+    with_header(&(ids, names), &delta.to_bytes())
 }
 
 fn decode_delta(base: &Index, bytes: &[u8]) -> Result<(Vec<u64>, Vec<String>, Delta), String> {
-    let (ids, names, rest) = split_header(bytes)?;
+    let (Header(ids, names, _), rest) = split_header(bytes)?;
     let delta = Delta::from_bytes(base, rest).map_err(|e| e.to_string())?;
     if ids.len() != delta.added() || names.len() != ids.len() {
         return Err("delta header does not match its delta".into());
@@ -255,39 +252,69 @@ fn decode_delta(base: &Index, bytes: &[u8]) -> Result<(Vec<u64>, Vec<String>, De
     Ok((ids, names, delta))
 }
 
-/// A stored generation's clip ids and names, and the bytes after them.
-type Header<'a> = (Vec<u64>, Vec<String>, &'a [u8]);
+/// The JSON header of a stored generation: its clips' ids and names in
+/// index order and, for a full generation, their frame times (which an
+/// incremental step needs for the sets it retrains; generations stored
+/// before they were kept have none, and the store's clips give them).
+#[derive(serde::Serialize, serde::Deserialize)]
+struct Header(Vec<u64>, Vec<String>, #[serde(default)] Vec<f64>);
 
-/// The `(ids, names)` header of a stored generation, and what follows it.
-fn split_header(bytes: &[u8]) -> Result<Header<'_>, String> {
+fn with_header(header: &impl serde::Serialize, body: &[u8]) -> Vec<u8> {
+    let header = serde_json::to_vec(header).unwrap_or_default();
+    let mut out = Vec::with_capacity(8 + header.len() + body.len());
+    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
+    out.extend_from_slice(&header);
+    out.extend_from_slice(body);
+    out
+}
+
+/// The header of a stored generation, and what follows it.
+fn split_header(bytes: &[u8]) -> Result<(Header, &[u8]), String> {
     let n = bytes.get(..8).ok_or("truncated generation")?;
     let n = usize::try_from(u64::from_le_bytes(n.try_into().map_err(|_| "header")?))
         .map_err(|_| "header")?;
     let header = bytes
         .get(8..8usize.saturating_add(n))
         .ok_or("truncated generation header")?;
-    let (ids, names): (Vec<u64>, Vec<String>) =
-        serde_json::from_slice(header).map_err(|e| e.to_string())?;
-    Ok((ids, names, &bytes[8 + n..]))
+    let header: Header = serde_json::from_slice(header).map_err(|e| e.to_string())?;
+    Ok((header, &bytes[8 + n..]))
 }
 
-/// The stored form of a generation: ids and names, then the index bytes.
-fn encode_generation(ids: &[u64], names: &[String], index: &Index) -> Vec<u8> {
-    let header = serde_json::to_vec(&(ids, names)).unwrap_or_default();
-    let mut out = Vec::with_capacity(8 + header.len());
-    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
-    out.extend_from_slice(&header);
-    out.extend_from_slice(&index.to_bytes());
-    out
+/// The stored form of a generation: ids, names and frame times, then the
+/// index bytes.
+fn encode_generation(header: &Header, index: &Index) -> Vec<u8> {
+    with_header(header, &index.to_bytes())
 }
 
-fn decode_generation(bytes: &[u8]) -> Result<(Vec<u64>, Vec<String>, Index), String> {
-    let (ids, names, rest) = split_header(bytes)?;
+fn decode_generation(bytes: &[u8]) -> Result<(Header, Index), String> {
+    let (header, rest) = split_header(bytes)?;
     let index = Index::from_bytes(rest).map_err(|e| e.to_string())?;
-    if ids.len() != index.clips() || names.len() != ids.len() {
+    let Header(ids, names, frame_times) = &header;
+    if ids.len() != index.clips()
+        || names.len() != ids.len()
+        || !(frame_times.is_empty() || frame_times.len() == ids.len())
+    {
         return Err("generation header does not match its index".into());
     }
-    Ok((ids, names, index))
+    Ok((header, index))
+}
+
+/// The frame times of clips `ids` as the store holds them (1/30 s for one
+/// it no longer does): for a generation stored without them.
+fn stored_frame_times(
+    store: &Store,
+    rec: &crate::store::CollectionRecord,
+    ids: &[u64],
+) -> Vec<f64> {
+    let stored: HashMap<u64, f64> = store
+        .list_clips(rec, usize::MAX, 0)
+        .unwrap_or_default()
+        .into_iter()
+        .map(|m| (m.id, m.frame_time))
+        .collect();
+    ids.iter()
+        .map(|id| stored.get(id).copied().unwrap_or(1.0 / 30.0))
+        .collect()
 }
 
 pub struct Indexer {
@@ -321,6 +348,9 @@ pub enum Outcome {
         generation: u64,
         added: usize,
         removed: usize,
+        /// Seconds spent reading the changes, applying them and storing
+        /// and serving the generation (logged: what a step costs).
+        seconds: [f64; 3],
     },
     /// A full build was started as its own task (the worker loop only).
     Started {
@@ -372,14 +402,17 @@ impl Indexer {
                     .and_then(|b| b.ok_or_else(|| "missing".to_owned()))
                     .and_then(|b| decode_generation(&b))
                 {
-                    Ok((clip_ids, names, index)) => {
+                    Ok((mut header, index)) => {
+                        if header.2.is_empty() {
+                            header.2 = stored_frame_times(&ix.store, &rec, &header.0);
+                        }
                         // Stale too when it was built with other settings
                         // than the collection's now read as: after an
                         // upgrade that changed a preset (the default
                         // preset's move to the canonical body), the old
                         // generation serves until its rebuild is done.
                         let current = IndexSettings::from_json(&rec.settings).ok();
-                        let mut served = Served::full(p, clip_ids, names, index, None);
+                        let mut served = Served::full(p, header, index, None);
                         // The incremental generation on top, if any: one
                         // that does not load leaves the full one serving,
                         // and the next step redoes its changes.
@@ -726,6 +759,7 @@ impl Indexer {
         let skipped = Outcome::Skipped {
             collection: name.to_owned(),
         };
+        let began = Instant::now();
         let Ok(Some(rec)) = self.store.collection(name) else {
             return skipped;
         };
@@ -735,22 +769,24 @@ impl Indexer {
         let store = self.store.clone();
         let on = Arc::clone(&served);
         let listed = tokio::task::spawn_blocking(move || {
-            let metas = store.list_clips(&rec, usize::MAX, 0)?;
-            let stored: HashMap<u64, f64> = metas.iter().map(|m| (m.id, m.frame_time)).collect();
+            let stored: std::collections::HashSet<u64> =
+                store.clip_ids(&rec)?.into_iter().collect();
             let position: std::collections::HashSet<u64> = on.clip_ids.iter().copied().collect();
             let removes: Vec<usize> = (0..on.clip_ids.len())
-                .filter(|&i| !on.delta.is_removed(i) && !stored.contains_key(&on.clip_ids[i]))
+                .filter(|&i| !on.delta.is_removed(i) && !stored.contains(&on.clip_ids[i]))
                 .collect();
+            let mut new: Vec<u64> = stored.difference(&position).copied().collect();
+            new.sort_unstable();
             let mut adds = Vec::new();
-            for m in metas.iter().filter(|m| !position.contains(&m.id)) {
-                if let Some(c) = store.clip(&rec, m.id)? {
+            for id in new {
+                if let Some(c) = store.clip(&rec, id)? {
                     adds.push(c);
                 }
             }
-            Ok::<_, crate::store::StoreError>((rec, stored, removes, adds))
+            Ok::<_, crate::store::StoreError>((rec, removes, adds))
         })
         .await;
-        let (rec, stored, removes, adds) = match listed {
+        let (rec, removes, adds) = match listed {
             Ok(Ok(found)) => found,
             Ok(Err(e)) => return self.fail(name, e.to_string()),
             Err(e) => return self.fail(name, format!("reading the new clips failed: {e}")),
@@ -775,13 +811,14 @@ impl Indexer {
             return skipped;
         }
         let started = Instant::now();
+        let read = (started - began).as_secs_f64();
         let (n_add, n_remove) = (adds.len(), removes.len());
         let ids: Vec<u64> = adds.iter().map(|c| c.meta.id).collect();
         let added_names: Vec<String> = adds.iter().map(|c| c.meta.name.clone()).collect();
         let on = Arc::clone(&served);
         let applied = tokio::task::spawn_blocking(move || {
             let clips: Vec<&Clip> = adds.iter().map(|c| &c.clip).collect();
-            let frame_time = |c: usize| stored.get(&on.clip_ids[c]).copied().unwrap_or(1.0 / 30.0);
+            let frame_time = |c: usize| on.frame_times.get(c).copied().unwrap_or(1.0 / 30.0);
             std::panic::catch_unwind(AssertUnwindSafe(|| {
                 on.delta.apply(&on.index, &clips, &removes, &frame_time)
             }))
@@ -805,6 +842,7 @@ impl Indexer {
             .collect();
         let bytes = encode_delta(&all_ids, &all_names, &delta);
         let seconds = started.elapsed().as_secs_f64();
+        let written = Instant::now();
         // Held until the generation is served: a full build's write and
         // swap cannot fall between this step's, so the served map never
         // goes back to the base the store no longer points at.
@@ -847,6 +885,7 @@ impl Indexer {
                 peak_bytes: None,
                 clip_ids,
                 names,
+                frame_times: Arc::clone(&served.frame_times),
                 index: Arc::clone(&served.index),
                 delta: Arc::new(delta),
             },
@@ -877,6 +916,7 @@ impl Indexer {
             generation: pointer.generation,
             added: n_add,
             removed: n_remove,
+            seconds: [read, seconds, written.elapsed().as_secs_f64()],
         }
     }
 
@@ -917,8 +957,11 @@ impl Indexer {
             s.stage = Some(Stage::Features.name());
             s.progress = 0.0;
         });
-        let ids: Vec<u64> = clips.iter().map(|c| c.meta.id).collect();
-        let names: Vec<String> = clips.iter().map(|c| c.meta.name.clone()).collect();
+        let header = Header(
+            clips.iter().map(|c| c.meta.id).collect(),
+            clips.iter().map(|c| c.meta.name.clone()).collect(),
+            clips.iter().map(|c| c.clip.frame_time).collect(),
+        );
         let this = Arc::clone(self);
         let coll = name.to_owned();
         let started = Instant::now();
@@ -942,7 +985,7 @@ impl Indexer {
             Err(e) => return self.fail(name, format!("the index build task failed: {e}")),
         };
         let seconds = started.elapsed().as_secs_f64();
-        let bytes = encode_generation(&ids, &names, &index);
+        let bytes = encode_generation(&header, &index);
         // Held until the generation is served (see `incremental`).
         let one = self.writing.lock().await;
         let pointer = match self
@@ -956,8 +999,7 @@ impl Indexer {
         };
         let served = Served::full(
             &pointer,
-            ids,
-            names,
+            header,
             index,
             watch.peak_bytes().map(|b| b as u64),
         );
@@ -1016,4 +1058,28 @@ enum Plan {
     /// A full build is running and the changes are too many for a step:
     /// its end queues the collection again.
     Wait,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_generation_header_stored_without_frame_times_still_reads() {
+        let old = serde_json::to_vec(&(vec![1u64, 2], vec!["a", "b"])).unwrap();
+        let mut bytes = (old.len() as u64).to_le_bytes().to_vec();
+        bytes.extend_from_slice(&old);
+        bytes.extend_from_slice(b"rest");
+        let (Header(ids, names, frame_times), rest) = split_header(&bytes).unwrap();
+        assert_eq!(
+            (ids, names),
+            (vec![1, 2], vec!["a".to_owned(), "b".to_owned()])
+        );
+        assert!(frame_times.is_empty());
+        assert_eq!(rest, b"rest");
+
+        let now = with_header(&Header(vec![7], vec!["c".into()], vec![0.25]), b"x");
+        let (Header(ids, _, frame_times), rest) = split_header(&now).unwrap();
+        assert_eq!((ids, frame_times, rest), (vec![7], vec![0.25], &b"x"[..]));
+    }
 }

@@ -74,6 +74,12 @@ pub fn generation_of_chunk_key(key: &[u8]) -> Option<u64> {
     decode_u64(key.get(8..16)?)
 }
 
+/// `collection (8) ++ generation (8)`: the prefix of one generation's
+/// chunk keys.
+pub fn generation_prefix(collection: u64, generation: u64) -> [u8; 16] {
+    clip_key(collection, generation)
+}
+
 pub fn collection_prefix(collection: u64) -> [u8; 8] {
     collection.to_be_bytes()
 }

@@ -656,6 +656,22 @@ impl Store {
         }
     }
 
+    /// The ids of the collection's clips, ascending (upload order), read
+    /// from the keys alone: an incremental step asks which clips came and
+    /// went, and decoding every clip's metadata for that costs tens of
+    /// milliseconds at 20,000 clips.
+    pub fn clip_ids(&self, rec: &CollectionRecord) -> Result<Vec<u64>, StoreError> {
+        self.clips
+            .scan_prefix(collection_prefix(rec.id))
+            .keys()
+            .map(|k| {
+                let k = k?;
+                decode_u64(k.get(8..16).unwrap_or(&[]))
+                    .ok_or_else(|| StoreError::Corrupt("clip key length".into()))
+            })
+            .collect()
+    }
+
     /// Whether the clip is stored (no decoding: a query asks this for every
     /// clip it shows when the collection changed since its index was built).
     pub fn clip_exists(&self, rec: &CollectionRecord, id: u64) -> Result<bool, StoreError> {
@@ -914,27 +930,55 @@ impl Store {
             built_at: now_rfc3339(),
             build_seconds,
         };
+        // `Ok(replaced)`: switched, from the incremental generation
+        // `replaced` (if any); `Err(())`: not switched.
         let switched = self
             .collections
             .transaction(|colls| {
                 let Some(mut rec) = read_collection(colls, collection)? else {
-                    return Ok(false);
+                    return Ok(Err(()));
                 };
-                match rec.index.as_mut() {
-                    Some(p) if p.generation == base => p.delta = Some(pointer.clone()),
-                    _ => return Ok(false),
-                }
+                let replaced = match rec.index.as_mut() {
+                    Some(p) if p.generation == base => {
+                        p.delta.replace(pointer.clone()).map(|d| d.generation)
+                    }
+                    _ => return Ok(Err(())),
+                };
                 write_collection(colls, &rec)?;
-                Ok(true)
+                Ok(Ok(replaced))
             })
             .map_err(from_tx)?;
         self.flush().await?;
-        let rec = self
-            .collection(collection)?
-            .filter(|r| r.id == w.collection_id);
-        self.remove_unused_generations_of(w.collection_id, rec.as_ref())?;
-        self.flush().await?;
-        Ok(switched.then_some(pointer))
+        // Only the one generation this write made unused goes: a scan of
+        // every chunk key of the collection (a full generation of a large
+        // library is tens of thousands) would cost each step more than the
+        // step itself. What a crash leaves behind goes at the next start
+        // (`remove_orphan_generations`) or the next full build.
+        let unused = match switched {
+            Ok(replaced) => replaced,
+            Err(()) => Some(w.generation),
+        };
+        if let Some(g) = unused {
+            let this = self.clone();
+            tokio::task::spawn_blocking(move || this.remove_generation(w.collection_id, g))
+                .await
+                .map_err(|e| StoreError::Task(e.to_string()))??;
+        }
+        Ok(switched.is_ok().then_some(pointer))
+    }
+
+    /// Removes the chunks of generation `generation` of collection `id`.
+    fn remove_generation(&self, id: u64, generation: u64) -> Result<(), StoreError> {
+        let mut batch = sled::Batch::default();
+        for item in self
+            .index
+            .scan_prefix(generation_prefix(id, generation))
+            .keys()
+        {
+            batch.remove(item?);
+        }
+        self.index.apply_batch(batch)?;
+        Ok(())
     }
 
     /// The current incremental generation's bytes, checked like a full

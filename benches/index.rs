@@ -11,7 +11,9 @@
 //! size's peak memory (VmHWM) is its own. For each size it prints the build
 //! time per stage, the peak memory after the build, the stored index's
 //! size, the median and p99 of 200 queries (sample clips drawn with a
-//! seed, each leaving its own stored copy out, as `similar` does), and the
+//! seed, each leaving its own stored copy out, as `similar` does; spelled
+//! out as far as a default search shows, `SERVED_DEPTH`), the same on one
+//! thread (the server runs each query on one: `service::compute`), and the
 //! candidate stage's recall of the full scan's top 10: the share of the
 //! clips that `Scan::Full` ranks in the top 10 that the served query also
 //! ranks in its top 10.
@@ -23,8 +25,14 @@ mod data;
 use std::time::Instant;
 
 use motiondb::core::bvh::Clip;
-use motiondb::core::index::{IndexSettings, Preset, Scan, build};
+use motiondb::core::index::{Depth, IndexSettings, Preset, Scan, build};
 use rand::{Rng, SeedableRng};
+
+/// What a default search (`limit` 10, `members` 10) asks of a query.
+const SERVED_DEPTH: Depth = Depth::Top {
+    sets: 10,
+    clips: 100,
+};
 
 /// The server's allocator, so that build and query figures are those of
 /// `motiondb serve`.
@@ -189,7 +197,7 @@ fn main() {
             );
         println!("scaling (child process per size)");
         println!(
-            "size\tclips\tframes\tbuild_s\tstages\tpeak_MiB\tindex_MiB\tquery_p50_ms\tquery_p99_ms\tfull_p50_ms\trecall@10\tsets\tscored_sets"
+            "size\tclips\tframes\tbuild_s\tstages\tpeak_MiB\tindex_MiB\tquery_p50_ms\tquery_p99_ms\tone_thread_p50_ms\tone_thread_p99_ms\tfull_p50_ms\trecall@10\tsets\tscored_sets"
         );
         let exe = std::env::current_exe().unwrap();
         for times in sizes {
@@ -239,9 +247,11 @@ fn child_scale(times: usize) {
     let mut stage_ms: Vec<(&str, f64)> = Vec::new();
     for &q in &queries {
         let t = Instant::now();
-        let a = index.query(&clips[q], Some(q)).unwrap();
+        let a = index
+            .query_ranked(&clips[q], Some(q), Scan::Candidates, SERVED_DEPTH)
+            .unwrap();
         served.push(t.elapsed().as_secs_f64() * 1e3);
-        scored += a.sets.len();
+        scored += a.candidates.unwrap_or(index.sets().len());
         for (i, (name, s)) in a.seconds.iter().enumerate() {
             match stage_ms.get_mut(i) {
                 Some(st) => st.1 += s * 1e3 / queries.len() as f64,
@@ -257,12 +267,31 @@ fn child_scale(times: usize) {
             kept += usize::from(top.contains(&h.clip));
         }
     }
+    // The same queries as the server runs them: each alone on one thread.
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a pool of one thread");
+    let mut single: Vec<f64> = one.install(|| {
+        queries
+            .iter()
+            .map(|&q| {
+                let t = Instant::now();
+                index
+                    .query_ranked(&clips[q], Some(q), Scan::Candidates, SERVED_DEPTH)
+                    .unwrap();
+                t.elapsed().as_secs_f64() * 1e3
+            })
+            .collect()
+    });
+    let single_p99 = percentile(&mut single.clone(), 99);
     let p99 = percentile(&mut served.clone(), 99);
     println!(
-        "{times}x\t{}\t{frames}\t{secs:.1}\t{}\t{peak:.0}\t{bytes:.0}\t{:.2}\t{p99:.2}\t{:.2}\t{:.4}\t{}\t{:.0}",
+        "{times}x\t{}\t{frames}\t{secs:.1}\t{}\t{peak:.0}\t{bytes:.0}\t{:.2}\t{p99:.2}\t{:.2}\t{single_p99:.2}\t{:.2}\t{:.4}\t{}\t{:.0}",
         n_clips,
         stages.join(","),
         median(&mut served),
+        median(&mut single),
         median(&mut full),
         kept as f64 / total.max(1) as f64,
         index.sets().len(),

@@ -19,7 +19,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use motiondb::core::bvh::Clip;
-use motiondb::core::index::{Index, IndexSettings, Scan, build};
+use motiondb::core::index::{Depth, Index, IndexSettings, Scan, build};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
@@ -81,6 +81,7 @@ fn main() {
     let mut stages: Vec<(&'static str, f64)> = Vec::new();
     let mut per_query: Vec<(f64, Vec<f64>)> = Vec::new();
     let (mut kept, mut total, mut scored) = (0usize, 0usize, 0usize);
+    let mut differ = 0usize;
     for round in 0..rounds {
         for (q, c) in sample.iter().enumerate() {
             let t = Instant::now();
@@ -97,6 +98,18 @@ fn main() {
                 }
             }
             if round == 0 {
+                // A served search's depth answers the same first clips.
+                let depth = Depth::Top {
+                    sets: 10,
+                    clips: 100,
+                };
+                let b = index
+                    .query_ranked(c, Some(q), Scan::Candidates, depth)
+                    .unwrap();
+                let ids = |x: &motiondb::core::index::Answer| -> Vec<usize> {
+                    x.clips.iter().take(100).map(|h| h.clip).collect()
+                };
+                differ += usize::from(ids(&a) != ids(&b));
                 scored += a.sets.len();
                 let top: Vec<usize> = a.clips.iter().take(10).map(|h| h.clip).collect();
                 for h in &full[q] {
@@ -136,4 +149,5 @@ fn main() {
         })
         .collect();
     println!("  slowest 5 % (mean ms): {}", slow.join(", "));
+    println!("  answers whose first 100 clips differ at a served depth: {differ}");
 }

@@ -206,10 +206,11 @@ impl Delta {
         let front = base.query_front(query, &mut clock)?;
         let c = &base.settings.candidates;
         let mut promoted = Vec::new();
-        let scored: Vec<usize> = match (scan, &base.lookup.summaries) {
-            (Scan::Candidates, Some(summaries)) => {
-                let mut clips = live.word_candidates(front.string.symbols(), c.clips, exclude)?;
-                clock.lap("words");
+        // The query's summary and the clips nearest to it, base and added:
+        // the few nearest are promoted (as `Index::query` does, the full
+        // scan too), the rest are candidates.
+        let near = match &base.lookup.summaries {
+            Some(summaries) => {
                 let q = summaries.pca.embed(
                     &Rows::new(
                         summary(front.ranking.as_ref().unwrap_or(&front.coords)),
@@ -217,20 +218,27 @@ impl Delta {
                     )
                     .map_err(|e| IndexError::Query(e.to_string()))?,
                 )?;
-                let q = q.row(0);
                 let base_exclude = exclude.filter(|&e| e < self.base_clips);
                 let near_base: Vec<(usize, f64)> = summaries
                     .clips
-                    .nearest(q, c.nearest, base_exclude)
+                    .nearest(q.row(0), c.nearest, base_exclude)
                     .into_iter()
                     .filter(|(c, _)| !self.removed.contains(c))
                     .collect();
-                let near_added = self.nearest_added(q, c.nearest, exclude);
-                // The few nearest of both, as `Index::query` promotes them.
+                let near_added = self.nearest_added(q.row(0), c.nearest, exclude);
                 let mut near: Vec<(usize, f64)> =
                     near_base.iter().chain(&near_added).copied().collect();
                 near.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
                 promoted = near.iter().take(super::PROMOTED).map(|&(c, _)| c).collect();
+                Some((q, near_base, near_added))
+            }
+            None => None,
+        };
+        let scored: Vec<usize> = match (scan, &base.lookup.summaries, near) {
+            (Scan::Candidates, Some(summaries), Some((q, near_base, near_added))) => {
+                let mut clips = live.word_candidates(front.string.symbols(), c.clips, exclude)?;
+                clock.lap("words");
+                let q = q.row(0);
                 clips.extend(near_base.into_iter().map(|(c, _)| c));
                 clips.extend(near_added.into_iter().map(|(c, _)| c));
                 let near_sets = summaries.sets.nearest(q, c.sets, None);

@@ -901,6 +901,18 @@ impl Index {
                 s.dedup();
                 s
             }
+            // Every set; the same clips promoted, so that the full scan
+            // differs from the served query by the candidate stage alone.
+            (Scan::Full, Some(summaries)) => {
+                let (near_clips, _) = summaries.nearest(
+                    ranking.as_ref().unwrap_or(&coords),
+                    c.nearest,
+                    0,
+                    exclude,
+                )?;
+                promoted = near_clips.into_iter().take(PROMOTED).collect();
+                (0..self.sets.len()).collect()
+            }
             _ => (0..self.sets.len()).collect(),
         };
         rank(

@@ -33,16 +33,20 @@ fn blob_bytes(dir: &std::path::Path) -> u64 {
     }
 }
 
+/// A store in a fresh temporary data folder (`data` inside the returned
+/// directory) with one empty collection.
+async fn store_with_collection(name: &str) -> (tempfile::TempDir, Store) {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let store = Store::open(&tmp.path().join("data")).expect("store opens");
+    store.put_collection(name, None).await.expect("collection");
+    (tmp, store)
+}
+
 #[tokio::test]
 async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
     const GENERATION: usize = 4 << 20;
-    let tmp = tempfile::tempdir().expect("temp dir");
+    let (tmp, store) = store_with_collection("space").await;
     let dir = tmp.path().join("data");
-    let store = Store::open(&dir).expect("store opens");
-    store
-        .put_collection("space", None)
-        .await
-        .expect("collection");
     for g in 0..40u8 {
         let data = vec![g; GENERATION];
         let pointer = store
@@ -87,13 +91,8 @@ async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
 #[tokio::test]
 async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_size_of_one() {
     const GENERATION: usize = 4 << 20;
-    let tmp = tempfile::tempdir().expect("temp dir");
+    let (tmp, store) = store_with_collection("space").await;
     let dir = tmp.path().join("data");
-    let store = Store::open(&dir).expect("store opens");
-    store
-        .put_collection("space", None)
-        .await
-        .expect("collection");
     let base = store
         .write_generation("space", 0, 0.0, vec![255u8; GENERATION])
         .await

@@ -21,12 +21,16 @@
 //! cargo bench --bench incremental -- --scale 16 --data-dir /tmp/inc-16x
 //! ```
 
+#[path = "common/load_collection.rs"]
+mod load_collection;
+
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use bytes::Bytes;
+use load_collection::{delete, delete_named, status};
 use motiondb::config::Config;
 use motiondb::core::bvh::Clip;
 use motiondb::core::eval::{
@@ -142,16 +146,6 @@ fn quality() {
     }
 }
 
-async fn status(http: &reqwest::Client, base: &str) -> serde_json::Value {
-    http.get(format!("{base}/collections/load/index"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
-}
-
 async fn wait_ready(http: &reqwest::Client, base: &str) -> serde_json::Value {
     loop {
         let s = status(http, base).await;
@@ -193,15 +187,6 @@ fn quantiles(mut v: Vec<f64>) -> String {
     )
 }
 
-async fn delete(http: &reqwest::Client, base: &str, id: &str) {
-    let r = http
-        .delete(format!("{base}/collections/load/clips/{id}"))
-        .send()
-        .await
-        .unwrap();
-    assert!(r.status().is_success(), "delete {id}: {}", r.status());
-}
-
 #[tokio::main]
 async fn main() {
     let args: Args = clap::Parser::parse();
@@ -219,12 +204,7 @@ async fn main() {
         quality();
         return;
     }
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .expect("bandai-sample")
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
+    let files = load_collection::sample_files();
     let bodies: Vec<Bytes> = files
         .iter()
         .map(|f| Bytes::from(std::fs::read(f).unwrap()))
@@ -402,28 +382,4 @@ async fn main() {
         delete(&http, &base, id).await;
     }
     wait_ready(&http, &base).await;
-}
-
-/// Deletes the clips whose names start with `prefix`; answers how many.
-async fn delete_named(http: &reqwest::Client, base: &str, prefix: &str) -> usize {
-    let mut deleted = 0;
-    loop {
-        let page: serde_json::Value = http
-            .get(format!(
-                "{base}/collections/load/clips?name={prefix}&limit=1000"
-            ))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap_or_default();
-        let Some(clips) = page["clips"].as_array().filter(|c| !c.is_empty()) else {
-            return deleted;
-        };
-        for c in clips {
-            delete(http, base, c["id"].as_str().expect("a clip id")).await;
-            deleted += 1;
-        }
-    }
 }

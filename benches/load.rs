@@ -28,10 +28,13 @@
 //! ```text
 //! ```
 
-use std::path::Path;
+#[path = "common/load_collection.rs"]
+mod load_collection;
+
 use std::time::{Duration, Instant};
 
 use bytes::Bytes;
+use load_collection::{delete_named, status};
 use motiondb::config::Config;
 use motiondb::service::Application;
 
@@ -160,16 +163,6 @@ async fn searches(
     run
 }
 
-async fn status(http: &reqwest::Client, base: &str) -> serde_json::Value {
-    http.get(format!("{base}/collections/load/index"))
-        .send()
-        .await
-        .unwrap()
-        .json()
-        .await
-        .unwrap()
-}
-
 /// The sample and `scale - 1` noisy copies of it, 50 files to a request.
 async fn upload_copies(
     http: &reqwest::Client,
@@ -237,12 +230,7 @@ async fn main() {
         data_dir,
         ..
     } = clap::Parser::parse();
-    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/bandai-sample");
-    let mut files: Vec<_> = std::fs::read_dir(&dir)
-        .expect("bandai-sample")
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
+    let files = load_collection::sample_files();
     // `Bytes`, so each request shares its body instead of copying 200 KB.
     let bodies: Vec<Bytes> = files
         .iter()
@@ -274,7 +262,7 @@ async fn main() {
     };
     let want = bodies.len() * scale.max(1);
     // A kept folder holds the last run's rebuild-phase uploads too.
-    let have = have - delete_extras(&http, &base).await;
+    let have = have - delete_named(&http, &base, "extra-").await;
     if have != want {
         assert_eq!(
             have, 0,
@@ -361,37 +349,5 @@ async fn main() {
     uploads.report(&format!(
         "uploads while rebuilding ({during} answered with the build running before and after)"
     ));
-    delete_extras(&http, &base).await;
-}
-
-/// Deletes the clips that the rebuild phase uploaded (named `extra-K`), so
-/// a kept data folder holds the same collection for the next run; answers
-/// how many it deleted.
-async fn delete_extras(http: &reqwest::Client, base: &str) -> usize {
-    let mut deleted = 0;
-    loop {
-        let page: serde_json::Value = http
-            .get(format!(
-                "{base}/collections/load/clips?name=extra-&limit=1000"
-            ))
-            .send()
-            .await
-            .unwrap()
-            .json()
-            .await
-            .unwrap_or_default();
-        let Some(clips) = page["clips"].as_array().filter(|c| !c.is_empty()) else {
-            return deleted;
-        };
-        for c in clips {
-            let id = c["id"].as_str().expect("a clip id");
-            let r = http
-                .delete(format!("{base}/collections/load/clips/{id}"))
-                .send()
-                .await
-                .unwrap();
-            assert!(r.status().is_success(), "delete {id}: {}", r.status());
-            deleted += 1;
-        }
-    }
+    delete_named(&http, &base, "extra-").await;
 }

@@ -4,9 +4,8 @@
 //! Order-free: it says which poses a clip holds and how much they vary,
 //! not in what order.
 
-use rayon::prelude::*;
-
-use super::{MethodError, Ranking, RetrievalIndex, Retriever};
+use super::per_clip::{self, PerClip};
+use super::{MethodError, RetrievalIndex, Retriever};
 use crate::core::bvh::Clip;
 use crate::core::features::{AngleEncoding, CheckedFeatureParams, FeatureError, FeatureParams};
 use crate::core::matrix::{Rows, sq_dist};
@@ -88,9 +87,18 @@ pub fn clip_descriptor(rows: &Rows) -> Option<Vec<f64>> {
     Some(mean)
 }
 
-struct DescriptorIndex {
-    descriptor: Descriptor,
-    database: Vec<Vec<f64>>,
+impl PerClip for Descriptor {
+    type Repr = Vec<f64>;
+    type Error = DescriptorError;
+    const COSTLY_DISTANCE: bool = false;
+
+    fn represent(&self, clip: &Clip) -> Result<Vec<f64>, DescriptorError> {
+        self.describe(clip)
+    }
+
+    fn distance(&self, query: &Vec<f64>, other: &Vec<f64>) -> f64 {
+        sq_dist(query, other).sqrt()
+    }
 }
 
 impl Retriever for Descriptor {
@@ -103,26 +111,7 @@ impl Retriever for Descriptor {
         database: &[&Clip],
         _seed: u64,
     ) -> Result<Box<dyn RetrievalIndex>, MethodError> {
-        let database = database
-            .par_iter()
-            .map(|c| self.describe(c))
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(Box::new(DescriptorIndex {
-            descriptor: self.clone(),
-            database,
-        }))
-    }
-}
-
-impl RetrievalIndex for DescriptorIndex {
-    fn query(&self, query: &Clip) -> Result<Ranking, MethodError> {
-        let q = self.descriptor.describe(query)?;
-        Ok(Ranking::Scores(
-            self.database
-                .iter()
-                .map(|d| sq_dist(&q, d).sqrt())
-                .collect(),
-        ))
+        per_clip::build(self, database)
     }
 }
 

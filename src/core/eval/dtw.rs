@@ -18,9 +18,8 @@
 //! The whole database is ranked (AP@100 needs more than the nearest
 //! neighbour), so lower-bound pruning would not help and is not done.
 
-use rayon::prelude::*;
-
-use super::{MethodError, Ranking, RetrievalIndex, Retriever};
+use super::per_clip::{self, PerClip};
+use super::{MethodError, RetrievalIndex, Retriever};
 use crate::core::bvh::Clip;
 use crate::core::features::{AngleEncoding, CheckedFeatureParams, FeatureError, FeatureParams};
 use crate::core::matrix::Rows;
@@ -130,9 +129,18 @@ fn resample_indices(frames: usize, frame_time: f64, hz: f64) -> Vec<usize> {
     out
 }
 
-struct DtwIndex {
-    dtw: Dtw,
-    database: Vec<Rows>,
+impl PerClip for Dtw {
+    type Repr = Rows;
+    type Error = DtwError;
+    const COSTLY_DISTANCE: bool = true;
+
+    fn represent(&self, clip: &Clip) -> Result<Rows, DtwError> {
+        self.sequence(clip)
+    }
+
+    fn distance(&self, query: &Rows, other: &Rows) -> f64 {
+        dtw_distance(query, other, self.band)
+    }
 }
 
 impl Retriever for Dtw {
@@ -145,27 +153,7 @@ impl Retriever for Dtw {
         database: &[&Clip],
         _seed: u64,
     ) -> Result<Box<dyn RetrievalIndex>, MethodError> {
-        let database = database
-            .par_iter()
-            .map(|c| self.sequence(c))
-            .collect::<Result<Vec<_>, _>>()?;
-        Ok(Box::new(DtwIndex {
-            dtw: self.clone(),
-            database,
-        }))
-    }
-}
-
-impl RetrievalIndex for DtwIndex {
-    fn query(&self, query: &Clip) -> Result<Ranking, MethodError> {
-        let q = self.dtw.sequence(query)?;
-        let band = self.dtw.band;
-        Ok(Ranking::Scores(
-            self.database
-                .par_iter()
-                .map(|d| dtw_distance(&q, d, band))
-                .collect(),
-        ))
+        per_clip::build(self, database)
     }
 }
 

@@ -40,6 +40,7 @@ mod folds;
 mod harness;
 mod labels;
 mod metrics;
+mod per_clip;
 mod ranking;
 mod report;
 pub mod segments;

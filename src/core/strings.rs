@@ -357,15 +357,8 @@ pub fn weighted_levenshtein(
     b: &MotionString,
     model: &CostModel,
 ) -> Result<f64, StringError> {
-    model.check(0, a)?;
-    model.check(1, b)?;
-    let mut buffers = (Vec::new(), Vec::new());
-    Ok(normalised_checked(
-        &a.symbols,
-        &b.symbols,
-        model,
-        &mut buffers,
-    ))
+    let edit = edit_cost(a, b, model)?;
+    Ok(normalise(edit, a.len(), b.len(), model.indel))
 }
 
 /// `(n, n)` row-major matrix of [`weighted_levenshtein`] between all pairs of `strings`,
@@ -446,16 +439,6 @@ fn normalised_row<S: std::borrow::Borrow<MotionString>>(
         }
     }
     row
-}
-
-fn normalised_checked(
-    a: &[u32],
-    b: &[u32],
-    model: &CostModel,
-    buffers: &mut (Vec<f64>, Vec<f64>),
-) -> f64 {
-    let edit = edit_cost_checked(a, b, model, buffers);
-    normalise(edit, a.len(), b.len(), model.indel)
 }
 
 fn normalise(edit: f64, len_a: usize, len_b: usize, indel: f64) -> f64 {

@@ -24,6 +24,8 @@
 use std::panic::AssertUnwindSafe;
 use std::sync::{Arc, Mutex};
 
+use axum::http::StatusCode;
+
 use super::error::AppError;
 
 pub struct QueryPool {
@@ -95,6 +97,23 @@ impl QueryPool {
             }
             Err(e) => Err(AppError::internal("query task", e)),
         }
+    }
+
+    /// [`run`](Self::run) for a search: `work` failing on its query (a
+    /// clip the index cannot compare) answers 422 `query_failed`.
+    pub async fn run_query<T, E, F>(&self, work: F) -> Result<T, AppError>
+    where
+        T: Send + 'static,
+        E: std::fmt::Display + Send + 'static,
+        F: FnOnce() -> Result<T, E> + Send + 'static,
+    {
+        self.run(work).await?.map_err(|e| {
+            AppError::new(
+                StatusCode::UNPROCESSABLE_ENTITY,
+                "query_failed",
+                e.to_string(),
+            )
+        })
     }
 }
 

@@ -226,18 +226,11 @@ async fn answer(
     let s = served.clone();
     let result = state
         .queries
-        .run(move || {
+        .run_query(move || {
             let skip = exclude.and_then(|id| s.clip_ids.iter().position(|&c| c == id));
             s.query(&clip, skip, depth)
         })
-        .await?
-        .map_err(|e| {
-            AppError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "query_failed",
-                e.to_string(),
-            )
-        })?;
+        .await?;
     // Clips deleted since the build are left out of the answer. Every
     // change bumps the revision, so an unchanged collection needs no lookups.
     let unchanged = rec.revision == served.revision;

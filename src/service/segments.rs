@@ -6,7 +6,6 @@
 
 use axum::Json;
 use axum::extract::{Request, State};
-use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::{Deserialize, Serialize};
 
@@ -122,7 +121,7 @@ async fn answer(
     let asked = if unchanged { limit } else { limit * 2 };
     let result = state
         .queries
-        .run(move || match query {
+        .run_query(move || match query {
             QueryOf::Clip(clip) => s.index.segments(&clip, None, asked),
             QueryOf::Indexed {
                 clip,
@@ -138,14 +137,7 @@ async fn answer(
                 s.index.segments(&clip.range(range.0, range.1), None, asked)
             }
         })
-        .await?
-        .map_err(|e| {
-            AppError::new(
-                StatusCode::UNPROCESSABLE_ENTITY,
-                "query_failed",
-                e.to_string(),
-            )
-        })?;
+        .await?;
     let mut segments = Vec::with_capacity(limit);
     for h in &result.hits {
         if segments.len() == limit {

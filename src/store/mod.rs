@@ -363,6 +363,19 @@ impl Store {
         Ok(())
     }
 
+    /// Runs `work` where blocking is allowed, for the store's long calls
+    /// (large transactions and batches) from async code.
+    async fn blocking<T, F>(&self, work: F) -> Result<T, StoreError>
+    where
+        T: Send + 'static,
+        F: FnOnce(&Store) -> Result<T, StoreError> + Send + 'static,
+    {
+        let this = self.clone();
+        tokio::task::spawn_blocking(move || work(&this))
+            .await
+            .map_err(|e| StoreError::Task(e.to_string()))?
+    }
+
     // ---- collections -------------------------------------------------
 
     pub fn collection(&self, name: &str) -> Result<Option<CollectionRecord>, StoreError> {
@@ -487,13 +500,12 @@ impl Store {
         collection: &str,
         new: Vec<NewClip>,
     ) -> Result<Vec<Inserted>, StoreError> {
-        let this = self.clone();
         let collection = collection.to_owned();
         // The transaction copies every clip's bytes (up to the body limit):
         // run it where blocking is allowed, then flush without blocking.
-        let out = tokio::task::spawn_blocking(move || this.insert_clips_tx(&collection, &new))
-            .await
-            .map_err(|e| StoreError::Task(e.to_string()))??;
+        let out = self
+            .blocking(move |s| s.insert_clips_tx(&collection, &new))
+            .await?;
         self.flush().await?;
         Ok(out)
     }
@@ -807,18 +819,15 @@ impl Store {
         build_seconds: f64,
         data: Vec<u8>,
     ) -> Result<Option<IndexPointer>, StoreError> {
-        let this = self.clone();
         let name = collection.to_owned();
-        let generation = tokio::task::spawn_blocking(move || this.write_chunks(&name, data))
-            .await
-            .map_err(|e| StoreError::Task(e.to_string()))??;
+        let written = self.blocking(move |s| s.write_chunks(&name, data)).await?;
         let Some(WrittenChunks {
             collection_id: id,
             generation,
             chunks,
             bytes,
             sha256,
-        }) = generation
+        }) = written
         else {
             return Ok(None);
         };
@@ -912,11 +921,8 @@ impl Store {
         build_seconds: f64,
         data: Vec<u8>,
     ) -> Result<Option<DeltaPointer>, StoreError> {
-        let this = self.clone();
         let name = collection.to_owned();
-        let written = tokio::task::spawn_blocking(move || this.write_chunks(&name, data))
-            .await
-            .map_err(|e| StoreError::Task(e.to_string()))??;
+        let written = self.blocking(move |s| s.write_chunks(&name, data)).await?;
         let Some(w) = written else {
             return Ok(None);
         };
@@ -959,10 +965,8 @@ impl Store {
             Err(()) => Some(w.generation),
         };
         if let Some(g) = unused {
-            let this = self.clone();
-            tokio::task::spawn_blocking(move || this.remove_generation(w.collection_id, g))
-                .await
-                .map_err(|e| StoreError::Task(e.to_string()))??;
+            self.blocking(move |s| s.remove_generation(w.collection_id, g))
+                .await?;
         }
         Ok(switched.is_ok().then_some(pointer))
     }

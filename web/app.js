@@ -582,17 +582,27 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
     await showAnswer(clip.name, positionsOf(clip.id, PLAY_FPS), answer);
   }
 
-  async function showAnswer(name, posed, pending) {
+  /**
+   * The query's positions and the search answer once both arrive; null when
+   * either failed (shown as the search's failure) or another collection was
+   * picked meanwhile (then neither is shown).
+   */
+  async function bothArrived(posed, pending) {
     const collection = state.collection;
-    let a;
-    let q;
+    let both;
     try {
-      [q, a] = await Promise.all([posed, pending]);
+      both = await Promise.all([posed, pending]);
     } catch (err) {
       if (collection === state.collection) searchFailed(err);
-      return;
+      return null;
     }
-    if (collection !== state.collection) return;
+    return collection === state.collection ? both : null;
+  }
+
+  async function showAnswer(name, posed, pending) {
+    const both = await bothArrived(posed, pending);
+    if (!both) return;
+    const [q, a] = both;
     $('moments').replaceChildren();
     $('moments').hidden = true;
     $('results').hidden = false;
@@ -654,16 +664,9 @@ window.addEventListener('unhandledrejection', (e) => window.motiondbErrors.push(
    * (then its first hit is that range itself, and the player keeps playing).
    */
   async function showMoments(query, posed, pending) {
-    const collection = state.collection;
-    let a;
-    let q;
-    try {
-      [q, a] = await Promise.all([posed, pending]);
-    } catch (err) {
-      if (collection === state.collection) searchFailed(err);
-      return;
-    }
-    if (collection !== state.collection) return;
+    const both = await bothArrived(posed, pending);
+    if (!both) return;
+    const [q, a] = both;
     state.answer = null;
     state.query = { name: query.name, sourceFrameTime: q.source_frame_time };
     plot.setPath(null);

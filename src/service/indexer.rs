@@ -633,6 +633,15 @@ impl Indexer {
         })
     }
 
+    /// Whether `name` waits in the queue for a step.
+    fn queued(&self, name: &str) -> bool {
+        self.queue
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .any(|n| n == name)
+    }
+
     fn pop(&self) -> Option<String> {
         self.queue
             .lock()
@@ -891,12 +900,7 @@ impl Indexer {
             },
         );
         drop(one);
-        let queued_again = self
-            .queue
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .iter()
-            .any(|n| n == name);
+        let queued_again = self.queued(name);
         self.set_status(name, |s| {
             if s.state != State::Building {
                 s.state = if queued_again {
@@ -1008,12 +1012,7 @@ impl Indexer {
         // The build's matrices (and, unless a query still holds it, the
         // replaced generation) are free now: hand their pages back.
         super::allocator::release_freed_memory();
-        let queued_again = self
-            .queue
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .iter()
-            .any(|n| n == name);
+        let queued_again = self.queued(name);
         self.set_status(name, |s| {
             s.state = if queued_again {
                 State::Queued

@@ -622,12 +622,16 @@ impl<F: Fn(usize) -> Option<C>> Builder<'_, F> {
             return IDENTITY;
         }
         let order = self.order();
-        let angles = [
+        rotation_from_euler(order, self.angles_within(d))
+    }
+
+    /// Three Euler angles drawn in `[-d, d]`.
+    fn angles_within(&mut self, d: f64) -> [f64; 3] {
+        [
             self.rng.gen_range(-d..=d),
             self.rng.gen_range(-d..=d),
             self.rng.gen_range(-d..=d),
-        ];
-        rotation_from_euler(order, angles)
+        ]
     }
 
     fn parent_rest(&self, parent: Option<usize>) -> Mat3 {
@@ -744,11 +748,7 @@ impl<F: Fn(usize) -> Option<C>> Builder<'_, F> {
         let order = self.order();
         let d = self.options.rest_degrees.min(30.0);
         let angles = if d > 0.0 {
-            [
-                self.rng.gen_range(-d..=d),
-                self.rng.gen_range(-d..=d),
-                self.rng.gen_range(-d..=d),
-            ]
+            self.angles_within(d)
         } else {
             [0.0; 3]
         };

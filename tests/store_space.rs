@@ -33,6 +33,15 @@ fn blob_bytes(dir: &std::path::Path) -> u64 {
     }
 }
 
+/// The bytes of collection `name`'s current full generation.
+fn current_generation(store: &Store, name: &str) -> Vec<u8> {
+    let rec = store.collection(name).expect("read").expect("collection");
+    store
+        .read_generation(&rec)
+        .expect("read generation")
+        .expect("current")
+}
+
 /// A store in a fresh temporary data folder (`data` inside the returned
 /// directory) with one empty collection.
 async fn store_with_collection(name: &str) -> (tempfile::TempDir, Store) {
@@ -55,17 +64,7 @@ async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
             .expect("write");
         assert!(pointer.is_some(), "generation {g} switched in");
     }
-    let rec = store
-        .collection("space")
-        .expect("read")
-        .expect("collection");
-    assert_eq!(
-        store
-            .read_generation(&rec)
-            .expect("read generation")
-            .expect("current"),
-        vec![39u8; GENERATION]
-    );
+    assert_eq!(current_generation(&store, "space"), vec![39u8; GENERATION]);
     let bytes = folder_bytes(&dir);
     let blob_bytes = blob_bytes(&dir);
     println!(
@@ -129,13 +128,7 @@ async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_siz
             .expect("current"),
         vec![39u8; GENERATION]
     );
-    assert_eq!(
-        store
-            .read_generation(&rec)
-            .expect("read generation")
-            .expect("current"),
-        vec![255u8; GENERATION]
-    );
+    assert_eq!(current_generation(&store, "space"), vec![255u8; GENERATION]);
     let bytes = folder_bytes(&dir);
     println!(
         "a base and 41 incremental generations of 4 MiB: data folder {} KiB",

@@ -306,12 +306,11 @@ fn stored_frame_times(
     rec: &crate::store::CollectionRecord,
     ids: &[u64],
 ) -> Vec<f64> {
-    let stored: HashMap<u64, f64> = store
-        .list_clips(rec, usize::MAX, 0)
-        .unwrap_or_default()
-        .into_iter()
-        .map(|m| (m.id, m.frame_time))
-        .collect();
+    let listed = store.list_clips(rec, usize::MAX, 0).unwrap_or_else(|e| {
+        tracing::warn!(collection = %rec.name, %e, "could not read the clips' frame times; taking 1/30 s");
+        Vec::new()
+    });
+    let stored: HashMap<u64, f64> = listed.into_iter().map(|m| (m.id, m.frame_time)).collect();
     ids.iter()
         .map(|id| stored.get(id).copied().unwrap_or(1.0 / 30.0))
         .collect()

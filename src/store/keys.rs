@@ -74,6 +74,11 @@ pub fn generation_of_chunk_key(key: &[u8]) -> Option<u64> {
     decode_u64(key.get(8..16)?)
 }
 
+/// The clip id inside a `clip_key`.
+pub fn clip_of_key(key: &[u8]) -> Option<u64> {
+    decode_u64(key.get(8..16)?)
+}
+
 /// `collection (8) ++ generation (8)`: the prefix of one generation's
 /// chunk keys.
 pub fn generation_prefix(collection: u64, generation: u64) -> [u8; 16] {

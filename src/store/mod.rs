@@ -678,8 +678,7 @@ impl Store {
             .keys()
             .map(|k| {
                 let k = k?;
-                decode_u64(k.get(8..16).unwrap_or(&[]))
-                    .ok_or_else(|| StoreError::Corrupt("clip key length".into()))
+                clip_of_key(&k).ok_or_else(|| StoreError::Corrupt("clip key length".into()))
             })
             .collect()
     }

@@ -230,12 +230,12 @@ impl Delta {
                     near_base.iter().chain(&near_added).copied().collect();
                 near.sort_by(|a, b| a.1.total_cmp(&b.1).then(a.0.cmp(&b.0)));
                 promoted = near.iter().take(super::PROMOTED).map(|&(c, _)| c).collect();
-                Some((q, near_base, near_added))
+                Some((summaries, q, near_base, near_added))
             }
             None => None,
         };
-        let scored: Vec<usize> = match (scan, &base.lookup.summaries, near) {
-            (Scan::Candidates, Some(summaries), Some((q, near_base, near_added))) => {
+        let scored: Vec<usize> = match (scan, near) {
+            (Scan::Candidates, Some((summaries, q, near_base, near_added))) => {
                 let mut clips = live.word_candidates(front.string.symbols(), c.clips, exclude)?;
                 clock.lap("words");
                 let q = q.row(0);

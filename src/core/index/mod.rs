@@ -1122,28 +1122,29 @@ fn rank(
     {
         *s = true;
     }
-    let end = match depth {
-        Depth::All => order.len(),
+    // `inside`: the clips the prefix holds (and the excluded one).
+    let (end, inside) = match depth {
+        Depth::All => (order.len(), Vec::new()),
         Depth::Top {
             sets: k_sets,
             clips: k_clips,
         } => {
             let want = head.saturating_add(promoted.len()).saturating_add(k_clips);
-            let mut marked = seen.clone();
+            let mut inside = seen.clone();
             let (mut n_sets, mut n_clips, mut end) = (0, 0, 0);
             while end < order.len() && (n_sets < k_sets || n_clips < want) {
                 let mut any = false;
                 for &c in view.members(scored[order[end]]) {
                     any |= Some(c) != exclude;
-                    if !marked[c] {
-                        marked[c] = true;
+                    if !inside[c] {
+                        inside[c] = true;
                         n_clips += 1;
                     }
                 }
                 n_sets += usize::from(any);
                 end += 1;
             }
-            end
+            (end, inside)
         }
     };
     let (order, rest) = order.split_at(end);
@@ -1153,12 +1154,6 @@ fn rank(
     let late: Vec<(usize, usize)> = if rest.is_empty() {
         Vec::new()
     } else {
-        let mut inside = seen.clone();
-        for &o in order {
-            for &c in view.members(scored[o]) {
-                inside[c] = true;
-            }
-        }
         promoted
             .iter()
             .filter(|&&p| !inside.get(p).copied().unwrap_or(true))

@@ -2,6 +2,8 @@
 FROM rust:1.95-slim-bookworm AS build
 WORKDIR /src
 COPY Cargo.toml Cargo.lock ./
+# The build's CPU level (x86-64-v3 on x86-64; the file says why).
+COPY .cargo ./.cargo
 # Cargo wants every [[bench]] file of the manifest to exist: one empty
 # main per bench named there, so a new bench needs no change here.
 RUN mkdir -p src benches && echo 'fn main() {}' > src/main.rs && touch src/lib.rs \

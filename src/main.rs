@@ -80,6 +80,13 @@ fn init_tracing(format: LogFormat) {
 }
 
 fn main() -> std::process::ExitCode {
+    if let Err(missing) = cpu_has_build_features() {
+        eprintln!(
+            "motiondb: this binary was built for CPUs with {missing}, which this CPU lacks; \
+             build it for this CPU with RUSTFLAGS=\"-C target-cpu=native\" cargo build --release"
+        );
+        return std::process::ExitCode::from(2);
+    }
     let cli = Cli::parse();
     match cli.command {
         Command::Import(args) => motiondb::client::run_import(args),
@@ -168,4 +175,38 @@ fn main() -> std::process::ExitCode {
             })
         }
     }
+}
+
+/// The CPU features the build assumes (`.cargo/config.toml` builds for
+/// x86-64-v3) that this CPU lacks: without the check the first such
+/// instruction would end the process with SIGILL and no word why.
+fn cpu_has_build_features() -> Result<(), String> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let missing: Vec<&str> = [
+            (
+                "avx2",
+                cfg!(target_feature = "avx2"),
+                std::arch::is_x86_feature_detected!("avx2"),
+            ),
+            (
+                "fma",
+                cfg!(target_feature = "fma"),
+                std::arch::is_x86_feature_detected!("fma"),
+            ),
+            (
+                "bmi2",
+                cfg!(target_feature = "bmi2"),
+                std::arch::is_x86_feature_detected!("bmi2"),
+            ),
+        ]
+        .into_iter()
+        .filter(|&(_, built, present)| built && !present)
+        .map(|(name, _, _)| name)
+        .collect();
+        if !missing.is_empty() {
+            return Err(missing.join(", "));
+        }
+    }
+    Ok(())
 }

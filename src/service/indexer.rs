@@ -601,11 +601,20 @@ impl Indexer {
                 Plan::Full => {
                     self.begin_full(&name);
                     let this = Arc::clone(&self);
+                    let building = name.clone();
                     tokio::spawn(async move {
-                        let outcome = this.full(&name).await;
+                        let outcome = this.full(&building).await;
                         tracing::info!(?outcome, "index task");
                     });
-                    continue;
+                    // The changes that led to the build are applied to the
+                    // old base meanwhile, so they are searchable in seconds
+                    // and not when the build ends.
+                    match self.plan(&name) {
+                        Plan::Incremental(served) if self.moved(&name, &served) => {
+                            self.incremental(&name, served).await
+                        }
+                        _ => continue,
+                    }
                 }
                 Plan::Incremental(served) => self.incremental(&name, served).await,
             };
@@ -613,8 +622,12 @@ impl Indexer {
         }
     }
 
-    /// Whether the front of the queue has a served index and no full
-    /// build asked for (its step will most likely be incremental).
+    /// Whether the front of the queue has a served index: its step is
+    /// most likely incremental, or a full build that the rule or a client
+    /// asked for, which need not wait for a burst of uploads to end either
+    /// (the changes that arrive while it runs follow as steps). The long
+    /// debounce is for a collection's first build, so that a bulk import
+    /// is built once.
     fn next_is_incremental(&self) -> bool {
         let front = self
             .queue
@@ -622,14 +635,12 @@ impl Indexer {
             .unwrap_or_else(|e| e.into_inner())
             .front()
             .cloned();
-        front.is_some_and(|n| {
-            self.current(&n).is_some()
-                && !self
-                    .full_wanted
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .contains(&n)
-        })
+        front.is_some_and(|n| self.current(&n).is_some())
+    }
+
+    /// Whether the collection changed since `served` was built.
+    fn moved(&self, name: &str, served: &Served) -> bool {
+        matches!(self.store.collection(name), Ok(Some(rec)) if rec.revision != served.revision)
     }
 
     /// Whether `name` waits in the queue for a step.
@@ -732,10 +743,7 @@ impl Indexer {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .contains(name);
-        let moved = match (self.current(name), self.store.collection(name)) {
-            (Some(served), Ok(Some(rec))) => served.revision != rec.revision,
-            _ => false,
-        };
+        let moved = self.current(name).is_some_and(|s| self.moved(name, &s));
         if again || (matches!(outcome, Outcome::Built { .. }) && moved) {
             self.mark_stale(name);
         }

@@ -146,3 +146,63 @@ async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build
     app.stop().await;
     drop(tmp);
 }
+
+#[tokio::test]
+async fn a_clip_uploaded_when_a_full_build_starts_is_searchable_before_the_build_ends() {
+    let app = spawn_app().await;
+    let files = bandai(41);
+    let parts: Vec<(&str, Vec<u8>)> = files[..40]
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.clone()))
+        .collect();
+    app.upload_multipart("busy", &parts).await;
+    let full = wait_ready(&app, "busy").await;
+    assert_eq!(full["builds"], 1);
+
+    // A forced rebuild and an upload right behind it: whichever the worker
+    // sees first, the upload is applied to the old base while the build
+    // runs, not held back until the build ends.
+    let r = app
+        .client
+        .post(app.url("/collections/busy/index/rebuild"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+    let (name, bytes) = &files[40];
+    let r = app.upload_raw("busy", name, bytes.clone()).await;
+    assert_eq!(r.status().as_u16(), 201);
+    let id = r.json::<serde_json::Value>().await.unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    let seen = loop {
+        let (_, s) = app.get_json("/collections/busy/index").await;
+        if s["clips"] == 41 {
+            break s;
+        }
+        assert!(std::time::Instant::now() < deadline, "never applied: {s}");
+        tokio::time::sleep(std::time::Duration::from_millis(5)).await;
+    };
+    assert_eq!(seen["kind"], "incremental", "applied by a step: {seen}");
+    assert_eq!(seen["builds"], 1, "before the forced build ended: {seen}");
+    assert_eq!(seen["next_full_build"]["running"], true, "{seen}");
+    let (_, ids) = search_first(&app, "busy", bytes.clone()).await;
+    assert_eq!(ids[0], id);
+
+    // The build ends and is served with the clip in its base.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    loop {
+        let s = wait_ready(&app, "busy").await;
+        if s["builds"] == 2 && s["kind"] == "full" {
+            assert_eq!(s["clips"], 41, "{s}");
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "no forced build: {s}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    let (_, ids) = search_first(&app, "busy", bytes.clone()).await;
+    assert_eq!(ids[0], id);
+    app.stop().await;
+}

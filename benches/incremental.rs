@@ -313,14 +313,23 @@ async fn main() {
             .unwrap()
             .to_owned();
         // First within `FIRST_BOUND`, or counted apart with the rank it
-        // has in its own answer then (in the index, not first).
+        // has in its own answer then (in the index, not first). An upload's
+        // answer changes only with the served generation, so the probe
+        // polls the status (cheap) and searches once per new generation: a
+        // probe that searched every 20 ms with these long takes would be a
+        // load of its own beside the clients'.
         let mut rank = None;
+        let mut searched = None;
         loop {
-            let hits = search(&http, &base, body.clone()).await;
-            rank = hits.iter().position(|h| *h == id).or(rank);
-            if rank == Some(0) {
-                visible.push(answered.elapsed().as_secs_f64());
-                break;
+            let generation = status(&http, &base).await["generation"].clone();
+            if searched.as_ref() != Some(&generation) {
+                let hits = search(&http, &base, body.clone()).await;
+                rank = hits.iter().position(|h| *h == id).or(rank);
+                if rank == Some(0) {
+                    visible.push(answered.elapsed().as_secs_f64());
+                    break;
+                }
+                searched = Some(generation);
             }
             if answered.elapsed() > FIRST_BOUND {
                 let seen = loop {

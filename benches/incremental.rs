@@ -187,6 +187,11 @@ fn quantiles(mut v: Vec<f64>) -> String {
     )
 }
 
+/// As in `motiondb serve` (mimalloc, counting): the server in this process
+/// allocates as the served one does.
+#[global_allocator]
+static ALLOC: motiondb::service::allocator::Counting = motiondb::service::allocator::Counting;
+
 #[tokio::main]
 async fn main() {
     let args: Args = clap::Parser::parse();

@@ -854,7 +854,9 @@ impl Store {
             .map_err(from_tx)?;
         self.flush().await?;
         let rec = self.collection(collection)?.filter(|r| r.id == id);
-        self.remove_unused_generations_of(id, rec.as_ref())?;
+        // Tens of thousands of keys at 64x: off the runtime's threads.
+        self.blocking(move |s| s.remove_unused_generations_of(id, rec.as_ref()))
+            .await?;
         self.flush().await?;
         Ok(switched.then_some(pointer))
     }
@@ -879,14 +881,18 @@ impl Store {
         let Some((id, generation)) = reserved else {
             return Ok(None);
         };
-        let mut batch = sled::Batch::default();
+        // One insert at a time, not one batch: a sled batch (or
+        // transaction) holds sled's process-wide write lock while it runs,
+        // and every read waits, the searches' included; a 64x generation
+        // is 70,000 chunks. The chunks need no atomicity of their own: the
+        // pointer's transaction publishes them.
         let mut chunks = 0u32;
         for (i, chunk) in data.chunks(CHUNK).enumerate() {
             let n = u32::try_from(i).map_err(|_| StoreError::Corrupt("index too large".into()))?;
-            batch.insert(&index_chunk_key(id, generation, n)[..], chunk);
+            self.index
+                .insert(&index_chunk_key(id, generation, n)[..], chunk)?;
             chunks = n + 1;
         }
-        self.index.apply_batch(batch)?;
         let sha256 = hex::encode(sha2::Sha256::digest(&data));
         Ok(Some(WrittenChunks {
             collection_id: id,
@@ -972,16 +978,27 @@ impl Store {
 
     /// Removes the chunks of generation `generation` of collection `id`.
     fn remove_generation(&self, id: u64, generation: u64) -> Result<(), StoreError> {
-        let mut batch = sled::Batch::default();
-        for item in self
-            .index
-            .scan_prefix(generation_prefix(id, generation))
-            .keys()
-        {
-            batch.remove(item?);
+        self.remove_chunks(|_| true, &generation_prefix(id, generation))
+            .map(drop)
+    }
+
+    /// Removes the index chunks under `prefix` that `doomed` names, one at
+    /// a time for the reason `write_chunks` gives (unused chunks need no
+    /// atomicity either: no pointer names them).
+    fn remove_chunks(
+        &self,
+        doomed: impl Fn(&[u8]) -> bool,
+        prefix: &[u8],
+    ) -> Result<usize, StoreError> {
+        let mut removed = 0;
+        for item in self.index.scan_prefix(prefix).keys() {
+            let k = item?;
+            if doomed(&k) {
+                self.index.remove(k)?;
+                removed += 1;
+            }
         }
-        self.index.apply_batch(batch)?;
-        Ok(())
+        Ok(removed)
     }
 
     /// The current incremental generation's bytes, checked like a full
@@ -1024,21 +1041,16 @@ impl Store {
     /// crash mid-build, or by a deleted collection. Run at start-up.
     pub fn remove_orphan_generations(&self) -> Result<usize, StoreError> {
         let records = self.collections()?;
-        let mut removed = 0;
-        let mut batch = sled::Batch::default();
-        for item in self.index.iter().keys() {
-            let k = item?;
-            let coll = decode_u64(k.get(..8).unwrap_or(&[])).unwrap_or(u64::MAX);
-            let generation = generation_of_chunk_key(&k);
-            let keep = records.iter().any(|r| {
-                r.id == coll && generation.is_some_and(|g| current_generations(r).contains(&g))
-            });
-            if !keep {
-                batch.remove(k);
-                removed += 1;
-            }
-        }
-        self.index.apply_batch(batch)?;
+        let removed = self.remove_chunks(
+            |k| {
+                let coll = decode_u64(k.get(..8).unwrap_or(&[])).unwrap_or(u64::MAX);
+                let generation = generation_of_chunk_key(k);
+                !records.iter().any(|r| {
+                    r.id == coll && generation.is_some_and(|g| current_generations(r).contains(&g))
+                })
+            },
+            &[],
+        )?;
         self.db.flush()?;
         Ok(removed)
     }
@@ -1051,14 +1063,10 @@ impl Store {
         rec: Option<&CollectionRecord>,
     ) -> Result<(), StoreError> {
         let current = rec.map(current_generations).unwrap_or_default();
-        let mut batch = sled::Batch::default();
-        for item in self.index.scan_prefix(collection_prefix(id)).keys() {
-            let k = item?;
-            if generation_of_chunk_key(&k).is_none_or(|g| !current.contains(&g)) {
-                batch.remove(k);
-            }
-        }
-        self.index.apply_batch(batch)?;
+        self.remove_chunks(
+            |k| generation_of_chunk_key(k).is_none_or(|g| !current.contains(&g)),
+            &collection_prefix(id),
+        )?;
         Ok(())
     }
 }

@@ -166,7 +166,7 @@ struct SearchAnswer<'a> {
     generation: u64,
     query: QueryView<'a>,
     sets: Vec<SetView<'a>>,
-    clips: Vec<ClipView<'a>>,
+    clips: Vec<HitView<'a>>,
 }
 
 #[derive(Serialize)]
@@ -196,8 +196,10 @@ struct MemberView<'a> {
     distance: f64,
 }
 
+/// One clip of an answer's flat ranking (`openapi.yaml`, `SearchAnswer`'s
+/// `clips`): a hit, not the clip resource (`routes::ClipView`).
 #[derive(Serialize)]
-struct ClipView<'a> {
+struct HitView<'a> {
     id: String,
     name: &'a str,
     set: usize,
@@ -272,7 +274,7 @@ async fn answer(
         .iter()
         .filter(|h| alive(h.clip))
         .take(p.limit * p.members)
-        .map(|h| ClipView {
+        .map(|h| HitView {
             id: ClipId::render(served.clip_ids[h.clip]),
             name: &served.names[h.clip],
             set: h.set,

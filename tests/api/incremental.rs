@@ -24,6 +24,41 @@ async fn search_first(app: &TestApp, collection: &str, bytes: Vec<u8>) -> (u64, 
     (a["generation"].as_u64().unwrap(), ids)
 }
 
+/// Uploads one clip as the raw body and answers its id.
+async fn upload_one(app: &TestApp, collection: &str, name: &str, bytes: &[u8]) -> String {
+    let r = app.upload_raw(collection, name, bytes.to_vec()).await;
+    assert_eq!(r.status().as_u16(), 201);
+    r.json::<serde_json::Value>().await.unwrap()["id"]
+        .as_str()
+        .unwrap()
+        .to_owned()
+}
+
+/// Asks for a full build.
+async fn force_rebuild(app: &TestApp, collection: &str) {
+    let r = app
+        .client
+        .post(app.url(&format!("/collections/{collection}/index/rebuild")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 202);
+}
+
+/// Waits until the collection is ready with its `builds`-th full build
+/// served, and answers its status.
+async fn wait_full_build(app: &TestApp, collection: &str, builds: u64) -> serde_json::Value {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
+    loop {
+        let s = wait_ready(app, collection).await;
+        if s["builds"] == builds && s["kind"] == "full" {
+            return s;
+        }
+        assert!(std::time::Instant::now() < deadline, "no full build: {s}");
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+}
+
 #[tokio::test]
 async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build_and_a_delete_disappears()
  {
@@ -45,12 +80,7 @@ async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build
 
     // One clip: an incremental generation on top of the full one.
     let (name, bytes) = &files[40];
-    let r = app.upload_raw("inc", name, bytes.clone()).await;
-    assert_eq!(r.status().as_u16(), 201);
-    let id = r.json::<serde_json::Value>().await.unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_owned();
+    let id = upload_one(&app, "inc", name, bytes).await;
     let status = wait_ready(&app, "inc").await;
     assert_eq!(status["kind"], "incremental", "{status}");
     assert_eq!(status["builds"], 1, "no full build: {status}");
@@ -113,36 +143,13 @@ async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build
         .map(|(n, b)| (n.as_str(), b.clone()))
         .collect();
     app.upload_multipart("inc", &parts).await;
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
-    let rebuilt = loop {
-        let s = wait_ready(&app, "inc").await;
-        if s["kind"] == "full" && s["clips"] == 45 {
-            break s;
-        }
-        assert!(std::time::Instant::now() < deadline, "no full build: {s}");
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    };
-    assert_eq!(rebuilt["builds"], 1, "{rebuilt}");
+    let rebuilt = wait_full_build(&app, "inc", 1).await;
+    assert_eq!(rebuilt["clips"], 45, "{rebuilt}");
     assert_eq!(rebuilt["since_full_build"]["added"], 0);
 
     // A forced rebuild is a full one.
-    let r = app
-        .client
-        .post(app.url("/collections/inc/index/rebuild"))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 202);
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
-    loop {
-        let s = wait_ready(&app, "inc").await;
-        if s["builds"] == 2 {
-            assert_eq!(s["kind"], "full");
-            break;
-        }
-        assert!(std::time::Instant::now() < deadline, "no forced build: {s}");
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    }
+    force_rebuild(&app, "inc").await;
+    wait_full_build(&app, "inc", 2).await;
     app.stop().await;
     drop(tmp);
 }
@@ -162,20 +169,9 @@ async fn a_clip_uploaded_when_a_full_build_starts_is_searchable_before_the_build
     // A forced rebuild and an upload right behind it: whichever the worker
     // sees first, the upload is applied to the old base while the build
     // runs, not held back until the build ends.
-    let r = app
-        .client
-        .post(app.url("/collections/busy/index/rebuild"))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 202);
+    force_rebuild(&app, "busy").await;
     let (name, bytes) = &files[40];
-    let r = app.upload_raw("busy", name, bytes.clone()).await;
-    assert_eq!(r.status().as_u16(), 201);
-    let id = r.json::<serde_json::Value>().await.unwrap()["id"]
-        .as_str()
-        .unwrap()
-        .to_owned();
+    let id = upload_one(&app, "busy", name, bytes).await;
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
     let seen = loop {
         let (_, s) = app.get_json("/collections/busy/index").await;
@@ -192,16 +188,8 @@ async fn a_clip_uploaded_when_a_full_build_starts_is_searchable_before_the_build
     assert_eq!(ids[0], id);
 
     // The build ends and is served with the clip in its base.
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(300);
-    loop {
-        let s = wait_ready(&app, "busy").await;
-        if s["builds"] == 2 && s["kind"] == "full" {
-            assert_eq!(s["clips"], 41, "{s}");
-            break;
-        }
-        assert!(std::time::Instant::now() < deadline, "no forced build: {s}");
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
-    }
+    let rebuilt = wait_full_build(&app, "busy", 2).await;
+    assert_eq!(rebuilt["clips"], 41, "{rebuilt}");
     let (_, ids) = search_first(&app, "busy", bytes.clone()).await;
     assert_eq!(ids[0], id);
     app.stop().await;

@@ -45,9 +45,9 @@ pub struct EvalOptions {
     pub seed: u64,
     /// Where to write the JSON report.
     pub json: Option<PathBuf>,
-    /// Overrides of the default settings (as for `PUT /collections/{c}`)
-    /// for the `default`, `pca`, `mds` and recognition methods.
-    pub settings: Option<serde_json::Value>,
+    /// The settings of the `default`, `pca`, `mds` and recognition methods
+    /// (the default preset, or overrides as for `PUT /collections/{c}`).
+    pub settings: IndexSettings,
     /// Evaluate segment search on synthetic long takes instead
     /// (`run_segments`).
     pub segments: bool,
@@ -68,7 +68,7 @@ impl Default for EvalOptions {
             max_queries: None,
             seed: 0,
             json: None,
-            settings: None,
+            settings: IndexSettings::default(),
             segments: false,
             scale: 1,
         }
@@ -201,23 +201,23 @@ impl MethodRegistry {
 /// e.g. `r.add_retriever(Box::new(pipeline::Method::new("default", ..)))`
 /// and `r.add_classifiers("le", (1..=6).map(..).collect())`.
 pub fn registry(default_settings: &IndexSettings) -> MethodRegistry {
+    use crate::core::embed;
     use crate::core::index::methods::{HmmClassifier, PipelineRetriever};
-    use crate::core::index::settings::EmbeddingMethod;
     let mut r = MethodRegistry::baselines();
     for m in PipelineRetriever::standard(default_settings) {
         r.add_retriever(Box::new(m));
     }
     r.add_classifiers(
         "le",
-        HmmClassifier::family("le", default_settings, EmbeddingMethod::Laplacian),
+        HmmClassifier::family("le", default_settings, embed::Method::Laplacian),
     );
     r.add_classifiers(
         "pca",
-        HmmClassifier::family("pca", default_settings, EmbeddingMethod::Pca),
+        HmmClassifier::family("pca", default_settings, embed::Method::Pca),
     );
     r.add_classifiers(
         "mds",
-        HmmClassifier::family("mds", default_settings, EmbeddingMethod::Mds),
+        HmmClassifier::family("mds", default_settings, embed::Method::Mds),
     );
     r
 }
@@ -226,13 +226,7 @@ pub fn registry(default_settings: &IndexSettings) -> MethodRegistry {
 pub fn run(opts: &EvalOptions) -> Result<Report, EvaluateError> {
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    let settings = match &opts.settings {
-        None => IndexSettings::default(),
-        Some(v) => {
-            IndexSettings::from_json(v).map_err(|e| EvaluateError::Settings(e.to_string()))?
-        }
-    };
-    run_with(opts, &registry(&settings), &mut out)
+    run_with(opts, &registry(&opts.settings), &mut out)
 }
 
 /// Loads the clips, runs the selected methods of `registry`, writes the
@@ -329,12 +323,7 @@ pub fn run_segments(
         }
         opts.methods.iter().map(String::as_str).collect()
     };
-    let settings = match &opts.settings {
-        None => IndexSettings::default(),
-        Some(v) => {
-            IndexSettings::from_json(v).map_err(|e| EvaluateError::Settings(e.to_string()))?
-        }
-    };
+    let settings = &opts.settings;
     let (clips, labels) = load(opts)?;
     let mut takes = SyntheticTakes::new(&clips, &labels, opts.seed)
         .map_err(|e| EvaluateError::Settings(e.to_string()))?;

@@ -4,6 +4,8 @@
 //! - `core`: pure code, no IO: BVH parsing and the retrieval pipeline
 //!   (features -> embedding -> pose clusters -> motion strings -> motion
 //!   sets -> HMMs).
+//! - `domain`: the identifiers (collection name, clip id, content digest),
+//!   parsed once where they enter and taken by the store and the service.
 //! - `store`: the only module that touches sled: collections, clips, and
 //!   their durable key layout.
 //! - `service`: the axum HTTP API over the store.
@@ -15,6 +17,7 @@
 pub mod client;
 pub mod config;
 pub mod core;
+pub mod domain;
 pub mod evaluate;
 pub mod keys;
 pub mod service;

@@ -92,17 +92,19 @@ fn main() -> std::process::ExitCode {
         Command::Import(args) => motiondb::client::run_import(args),
         Command::Export(args) => motiondb::client::run_export(args),
         Command::Eval(a) => {
-            let settings = match a
-                .settings
-                .as_deref()
-                .map(serde_json::from_str::<serde_json::Value>)
-                .transpose()
-            {
-                Ok(s) => s,
-                Err(e) => {
+            let settings = match a.settings.as_deref().map(serde_json::from_str) {
+                None => motiondb::core::index::IndexSettings::default(),
+                Some(Err(e)) => {
                     eprintln!("motiondb eval: --settings is not JSON: {e}");
                     return std::process::ExitCode::from(2);
                 }
+                Some(Ok(v)) => match motiondb::core::index::IndexSettings::from_json(&v) {
+                    Ok(s) => s,
+                    Err(e) => {
+                        eprintln!("motiondb eval: --settings: {e}");
+                        return std::process::ExitCode::from(2);
+                    }
+                },
             };
             let opts = motiondb::evaluate::EvalOptions {
                 dir: a.dir,

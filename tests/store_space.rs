@@ -5,8 +5,8 @@
 //! large clips uploaded and deleted.
 
 use motiondb::core::bvh;
+use motiondb::domain::{ClipId, CollectionName, Digest};
 use motiondb::store::{Inserted, NewClip, Store};
-use sha2::Digest;
 
 fn folder_bytes(dir: &std::path::Path) -> u64 {
     std::fs::read_dir(dir)
@@ -33,8 +33,13 @@ fn blob_bytes(dir: &std::path::Path) -> u64 {
     }
 }
 
+/// The collection every test here uses.
+fn space() -> CollectionName {
+    CollectionName::parse("space").expect("a valid name")
+}
+
 /// The bytes of collection `name`'s current full generation.
-fn current_generation(store: &Store, name: &str) -> Vec<u8> {
+fn current_generation(store: &Store, name: &CollectionName) -> Vec<u8> {
     let rec = store.collection(name).expect("read").expect("collection");
     store
         .read_generation(&rec)
@@ -44,7 +49,7 @@ fn current_generation(store: &Store, name: &str) -> Vec<u8> {
 
 /// A store in a fresh temporary data folder (`data` inside the returned
 /// directory) with one empty collection.
-async fn store_with_collection(name: &str) -> (tempfile::TempDir, Store) {
+async fn store_with_collection(name: &CollectionName) -> (tempfile::TempDir, Store) {
     let tmp = tempfile::tempdir().expect("temp dir");
     let store = Store::open(&tmp.path().join("data")).expect("store opens");
     store.put_collection(name, None).await.expect("collection");
@@ -54,17 +59,17 @@ async fn store_with_collection(name: &str) -> (tempfile::TempDir, Store) {
 #[tokio::test]
 async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
     const GENERATION: usize = 4 << 20;
-    let (tmp, store) = store_with_collection("space").await;
+    let (tmp, store) = store_with_collection(&space()).await;
     let dir = tmp.path().join("data");
     for g in 0..40u8 {
         let data = vec![g; GENERATION];
         let pointer = store
-            .write_generation("space", 0, 0.0, data)
+            .write_generation(&space(), 0, 0.0, data)
             .await
             .expect("write");
         assert!(pointer.is_some(), "generation {g} switched in");
     }
-    assert_eq!(current_generation(&store, "space"), vec![39u8; GENERATION]);
+    assert_eq!(current_generation(&store, &space()), vec![39u8; GENERATION]);
     let bytes = folder_bytes(&dir);
     let blob_bytes = blob_bytes(&dir);
     println!(
@@ -90,16 +95,16 @@ async fn forty_replaced_generations_leave_the_folder_near_the_size_of_one() {
 #[tokio::test]
 async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_size_of_one() {
     const GENERATION: usize = 4 << 20;
-    let (tmp, store) = store_with_collection("space").await;
+    let (tmp, store) = store_with_collection(&space()).await;
     let dir = tmp.path().join("data");
     let base = store
-        .write_generation("space", 0, 0.0, vec![255u8; GENERATION])
+        .write_generation(&space(), 0, 0.0, vec![255u8; GENERATION])
         .await
         .expect("write")
         .expect("switched in");
     for g in 0..40u8 {
         let pointer = store
-            .write_delta("space", base.generation, 0, 0.0, vec![g; GENERATION])
+            .write_delta(&space(), base.generation, 0, 0.0, vec![g; GENERATION])
             .await
             .expect("write delta");
         assert!(pointer.is_some(), "delta {g} switched in");
@@ -108,7 +113,7 @@ async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_siz
     // its chunks do not stay.
     let stale = store
         .write_delta(
-            "space",
+            &space(),
             base.generation + 1000,
             0,
             0.0,
@@ -118,7 +123,7 @@ async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_siz
         .expect("write delta");
     assert!(stale.is_none());
     let rec = store
-        .collection("space")
+        .collection(&space())
         .expect("read")
         .expect("collection");
     assert_eq!(
@@ -128,7 +133,10 @@ async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_siz
             .expect("current"),
         vec![39u8; GENERATION]
     );
-    assert_eq!(current_generation(&store, "space"), vec![255u8; GENERATION]);
+    assert_eq!(
+        current_generation(&store, &space()),
+        vec![255u8; GENERATION]
+    );
     let bytes = folder_bytes(&dir);
     println!(
         "a base and 41 incremental generations of 4 MiB: data folder {} KiB",
@@ -172,7 +180,7 @@ fn largest_sample_clips(count: usize) -> Vec<NewClip> {
                     .expect("file name")
                     .to_string_lossy()
                     .into_owned(),
-                sha256: sha2::Sha256::digest(&bytes).into(),
+                sha256: Digest::of(&bytes),
                 bytes: bytes.into(),
                 clip,
                 unmapped: None,
@@ -208,10 +216,10 @@ async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_s
     let store = Store::open(&dir).expect("store opens");
     for round in 0..ROUNDS {
         let inserted = store
-            .insert_clips("space", copies(&clips))
+            .insert_clips(&space(), copies(&clips))
             .await
             .expect("insert");
-        let ids: Vec<u64> = inserted
+        let ids: Vec<ClipId> = inserted
             .iter()
             .map(|i| match i {
                 Inserted::Created(m) => m.id,
@@ -219,7 +227,7 @@ async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_s
             })
             .collect();
         let rec = store
-            .collection("space")
+            .collection(&space())
             .expect("read")
             .expect("collection");
         for (id, clip) in ids.iter().zip(&clips) {
@@ -235,12 +243,12 @@ async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_s
         // Half of the rounds delete clip by clip, half the whole collection.
         if round % 2 == 0 {
             for id in ids {
-                assert!(store.delete_clip("space", id).await.expect("delete clip"));
+                assert!(store.delete_clip(&space(), id).await.expect("delete clip"));
             }
         } else {
             assert!(
                 store
-                    .delete_collection("space")
+                    .delete_collection(&space())
                     .await
                     .expect("delete collection")
             );

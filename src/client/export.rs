@@ -4,11 +4,10 @@
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
-use sha2::{Digest, Sha256};
-
 use super::progress::Progress;
 use super::remote::{Remote, RemoteClip};
 use super::{ClientError, io_error};
+use crate::domain::Digest;
 
 /// What an export did, in listing order.
 #[derive(Debug, Default)]
@@ -98,9 +97,7 @@ pub async fn export(
     for (clip, name) in clips.iter().zip(&names) {
         let path = dir.join(name);
         match std::fs::read(&path) {
-            Ok(old) if hex::encode(Sha256::digest(&old)) == clip.sha256 => {
-                summary.unchanged.push(path)
-            }
+            Ok(old) if Digest::of(&old) == clip.sha256 => summary.unchanged.push(path),
             Ok(_) => conflicts.push(path),
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => todo.push((clip, path)),
             Err(e) => return Err(ClientError::Io { path, source: e }),
@@ -135,7 +132,7 @@ mod tests {
         RemoteClip {
             id: id.into(),
             name: name.into(),
-            sha256: String::new(),
+            sha256: Digest::of(b""),
             bytes: 0,
         }
     }

@@ -5,11 +5,11 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 use futures_util::StreamExt;
-use sha2::{Digest, Sha256};
 
 use super::progress::Progress;
 use super::remote::{Reason, Remote, Uploaded};
 use super::{ClientError, io_error};
+use crate::domain::Digest;
 
 /// What became of each file of an import, in folder order.
 #[derive(Debug, Default)]
@@ -85,13 +85,13 @@ pub async fn import(
         )));
     }
     let files = bvh_files(dir)?;
-    let there: HashSet<String> = remote
+    let there: HashSet<Digest> = remote
         .list_clips()
         .await?
         .into_iter()
         .map(|c| c.sha256)
         .collect();
-    let seen = std::sync::Mutex::new(HashSet::<String>::new());
+    let seen = std::sync::Mutex::new(HashSet::<Digest>::new());
     progress.start("import", files.len());
     let there = &there;
     let seen = &seen;
@@ -101,7 +101,7 @@ pub async fn import(
     let mut results = futures_util::stream::iter(files.iter())
         .map(|path| async move {
             let bytes = tokio::fs::read(path).await.map_err(io_error(path))?;
-            let sha = hex::encode(Sha256::digest(&bytes));
+            let sha = Digest::of(&bytes);
             if there.contains(&sha) {
                 return Ok(FileOutcome::Skipped);
             }

@@ -2,17 +2,16 @@
 //! bodies, so import and export deal in clips and refusals, not requests.
 
 use serde::Deserialize;
-use sha2::{Digest, Sha256};
 
 use super::{ClientError, RemoteArgs};
-use crate::service::extract::CollectionName;
+use crate::domain::{CollectionName, Digest};
 
 /// A clip as the listing shows it (the fields the client needs).
 #[derive(Debug, Clone, Deserialize)]
 pub struct RemoteClip {
     pub id: String,
     pub name: String,
-    pub sha256: String,
+    pub sha256: Digest,
     pub bytes: u64,
 }
 
@@ -50,7 +49,7 @@ const PAGE: usize = 1000;
 
 impl Remote {
     pub fn new(args: &RemoteArgs) -> Result<Remote, ClientError> {
-        CollectionName::parse(&args.collection).map_err(|e| ClientError::Usage(e.body.message))?;
+        CollectionName::parse(&args.collection).map_err(|e| ClientError::Usage(e.to_string()))?;
         let base = args.server.trim_end_matches('/').to_owned();
         if !(base.starts_with("http://") || base.starts_with("https://")) {
             return Err(ClientError::Usage(format!(
@@ -172,7 +171,7 @@ impl Remote {
                 url: url.clone(),
                 source,
             })?;
-        if bytes.len() as u64 != clip.bytes || hex::encode(Sha256::digest(&bytes)) != clip.sha256 {
+        if bytes.len() as u64 != clip.bytes || Digest::of(&bytes) != clip.sha256 {
             return Err(ClientError::Checksum {
                 id: clip.id.clone(),
                 name: clip.name.clone(),

@@ -4,6 +4,7 @@
 
 pub mod bvh;
 pub mod cluster;
+pub mod codec;
 pub mod embed;
 pub mod eval;
 pub mod features;

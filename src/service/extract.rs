@@ -7,66 +7,8 @@ use axum::http::request::Parts;
 use serde::de::DeserializeOwned;
 
 use super::error::AppError;
-
-/// A collection name: 1 to 64 ASCII letters, digits, `-`, `_` or `.`,
-/// starting with a letter or digit (so never `.`, `..` or a hidden name).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct CollectionName(String);
-
-impl CollectionName {
-    pub const MAX_LEN: usize = 64;
-
-    pub fn parse(s: &str) -> Result<CollectionName, AppError> {
-        let ok_len = !s.is_empty() && s.len() <= Self::MAX_LEN;
-        let ok_first = s.bytes().next().is_some_and(|b| b.is_ascii_alphanumeric());
-        let ok_chars = s
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'-' | b'_' | b'.'));
-        if ok_len && ok_first && ok_chars {
-            Ok(CollectionName(s.to_owned()))
-        } else {
-            let mut e = AppError::bad_request(
-                "invalid_name",
-                format!(
-                    "collection name {s:?} is not 1-64 ASCII letters, digits, '-', '_' or '.' starting with a letter or digit"
-                ),
-            );
-            e.body.field = Some("collection".into());
-            Err(e)
-        }
-    }
-
-    pub fn as_str(&self) -> &str {
-        &self.0
-    }
-}
-
-/// A clip id: the store's `u64`, shown as 16 lowercase hex digits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ClipId(pub u64);
-
-impl ClipId {
-    pub fn parse(s: &str) -> Result<ClipId, AppError> {
-        let ok = s.len() == 16
-            && s.bytes()
-                .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b));
-        match ok.then(|| u64::from_str_radix(s, 16).ok()).flatten() {
-            Some(v) => Ok(ClipId(v)),
-            None => {
-                let mut e = AppError::bad_request(
-                    "invalid_id",
-                    format!("clip id {s:?} is not 16 lowercase hex digits"),
-                );
-                e.body.field = Some("id".into());
-                Err(e)
-            }
-        }
-    }
-
-    pub fn render(id: u64) -> String {
-        format!("{id:016x}")
-    }
-}
+use crate::domain::IdError;
+pub use crate::domain::{ClipId, CollectionName};
 
 /// The path parameters of a route, validated: `{collection}` and, where the
 /// route has one, `{id}`.
@@ -98,7 +40,7 @@ impl<S: Send + Sync> FromRequestParts<S> for CollectionName {
     type Rejection = AppError;
     async fn from_request_parts(parts: &mut Parts, _: &S) -> Result<Self, AppError> {
         let params = raw_params(parts).await?;
-        CollectionName::parse(param(&params, "collection")?)
+        Ok(CollectionName::parse(param(&params, "collection")?)?)
     }
 }
 
@@ -123,5 +65,19 @@ impl<S: Send + Sync, T: DeserializeOwned> FromRequestParts<S> for Query<T> {
             Ok(axum::extract::Query(v)) => Ok(Query(v)),
             Err(e) => Err(AppError::bad_request("invalid_parameter", e.body_text())),
         }
+    }
+}
+
+/// A name or id in a URL that does not parse: 400 naming the parameter.
+impl From<IdError> for AppError {
+    fn from(e: IdError) -> AppError {
+        let (code, field) = match e {
+            IdError::CollectionName(_) => ("invalid_name", "collection"),
+            IdError::ClipId(_) => ("invalid_id", "id"),
+            IdError::Digest(_) => ("invalid_digest", "sha256"),
+        };
+        let mut err = AppError::bad_request(code, e.to_string());
+        err.body.field = Some(field.into());
+        err
     }
 }

@@ -32,10 +32,12 @@ use tokio::sync::Notify;
 
 use super::metrics::Histogram;
 use crate::core::bvh::Clip;
-use crate::core::index::{
-    self, Answer, Delta, Depth, Index, IndexError, IndexSettings, Scan, Stage,
-};
+use crate::core::index::{self, Answer, Delta, Depth, Index, IndexError, Scan, Stage};
+use crate::domain::{ClipId, CollectionName};
 use crate::store::Store;
+use crate::store::format::{
+    GenerationHeader, decode_delta, decode_generation, encode_delta, encode_generation,
+};
 
 /// A full rebuild is due when the clips added and removed since the last
 /// full build exceed this share of the clips it was built from: then
@@ -161,7 +163,7 @@ pub struct Served {
     pub peak_bytes: Option<u64>,
     /// Store ids of the index's clips, in index order: the full
     /// generation's, then those the delta added (removed ones included).
-    pub clip_ids: Vec<u64>,
+    pub clip_ids: Vec<ClipId>,
     pub names: Vec<String>,
     /// The frame times of the full generation's clips, in index order.
     pub frame_times: Arc<Vec<f64>>,
@@ -214,7 +216,11 @@ impl Served {
 
     fn full(
         pointer: &crate::store::IndexPointer,
-        Header(clip_ids, names, frame_times): Header,
+        GenerationHeader {
+            clip_ids,
+            names,
+            frame_times,
+        }: GenerationHeader,
         index: Index,
         peak_bytes: Option<u64>,
     ) -> Served {
@@ -237,80 +243,18 @@ impl Served {
     }
 }
 
-/// The stored form of an incremental generation: the added clips' ids and
-/// names, then the delta bytes (which keep the added clips' frame times).
-fn encode_delta(ids: &[u64], names: &[String], delta: &Delta) -> Vec<u8> {
-    with_header(&(ids, names), &delta.to_bytes())
-}
-
-fn decode_delta(base: &Index, bytes: &[u8]) -> Result<(Vec<u64>, Vec<String>, Delta), String> {
-    let (Header(ids, names, _), rest) = split_header(bytes)?;
-    let delta = Delta::from_bytes(base, rest).map_err(|e| e.to_string())?;
-    if ids.len() != delta.added() || names.len() != ids.len() {
-        return Err("delta header does not match its delta".into());
-    }
-    Ok((ids, names, delta))
-}
-
-/// The JSON header of a stored generation: its clips' ids and names in
-/// index order and, for a full generation, their frame times (which an
-/// incremental step needs for the sets it retrains; generations stored
-/// before they were kept have none, and the store's clips give them).
-#[derive(serde::Serialize, serde::Deserialize)]
-struct Header(Vec<u64>, Vec<String>, #[serde(default)] Vec<f64>);
-
-fn with_header(header: &impl serde::Serialize, body: &[u8]) -> Vec<u8> {
-    let header = serde_json::to_vec(header).unwrap_or_default();
-    let mut out = Vec::with_capacity(8 + header.len() + body.len());
-    out.extend_from_slice(&(header.len() as u64).to_le_bytes());
-    out.extend_from_slice(&header);
-    out.extend_from_slice(body);
-    out
-}
-
-/// The header of a stored generation, and what follows it.
-fn split_header(bytes: &[u8]) -> Result<(Header, &[u8]), String> {
-    let n = bytes.get(..8).ok_or("truncated generation")?;
-    let n = usize::try_from(u64::from_le_bytes(n.try_into().map_err(|_| "header")?))
-        .map_err(|_| "header")?;
-    let header = bytes
-        .get(8..8usize.saturating_add(n))
-        .ok_or("truncated generation header")?;
-    let header: Header = serde_json::from_slice(header).map_err(|e| e.to_string())?;
-    Ok((header, &bytes[8 + n..]))
-}
-
-/// The stored form of a generation: ids, names and frame times, then the
-/// index bytes.
-fn encode_generation(header: &Header, index: &Index) -> Vec<u8> {
-    with_header(header, &index.to_bytes())
-}
-
-fn decode_generation(bytes: &[u8]) -> Result<(Header, Index), String> {
-    let (header, rest) = split_header(bytes)?;
-    let index = Index::from_bytes(rest).map_err(|e| e.to_string())?;
-    let Header(ids, names, frame_times) = &header;
-    if ids.len() != index.clips()
-        || names.len() != ids.len()
-        || !(frame_times.is_empty() || frame_times.len() == ids.len())
-    {
-        return Err("generation header does not match its index".into());
-    }
-    Ok((header, index))
-}
-
 /// The frame times of clips `ids` as the store holds them (1/30 s for one
 /// it no longer does): for a generation stored without them.
 fn stored_frame_times(
     store: &Store,
     rec: &crate::store::CollectionRecord,
-    ids: &[u64],
+    ids: &[ClipId],
 ) -> Vec<f64> {
     let listed = store.list_clips(rec, usize::MAX, 0).unwrap_or_else(|e| {
         tracing::warn!(collection = %rec.name, %e, "could not read the clips' frame times; taking 1/30 s");
         Vec::new()
     });
-    let stored: HashMap<u64, f64> = listed.into_iter().map(|m| (m.id, m.frame_time)).collect();
+    let stored: HashMap<ClipId, f64> = listed.into_iter().map(|m| (m.id, m.frame_time)).collect();
     ids.iter()
         .map(|id| stored.get(id).copied().unwrap_or(1.0 / 30.0))
         .collect()
@@ -318,17 +262,17 @@ fn stored_frame_times(
 
 pub struct Indexer {
     store: Store,
-    queue: Mutex<VecDeque<String>>,
-    status: Mutex<HashMap<String, Status>>,
-    served: RwLock<HashMap<String, Arc<Served>>>,
+    queue: Mutex<VecDeque<CollectionName>>,
+    status: Mutex<HashMap<CollectionName, Status>>,
+    served: RwLock<HashMap<CollectionName, Arc<Served>>>,
     totals: Mutex<BuildTotals>,
     last_change: Mutex<Instant>,
     wake: Notify,
     debounce: Duration,
     /// Collections whose next step is a full build (asked for, or due).
-    full_wanted: Mutex<std::collections::HashSet<String>>,
+    full_wanted: Mutex<std::collections::HashSet<CollectionName>>,
     /// Collections with a full build running as its own task.
-    full_running: Mutex<std::collections::HashSet<String>>,
+    full_running: Mutex<std::collections::HashSet<CollectionName>>,
     /// One generation written at a time: a write removes the chunks no
     /// pointer names, which must not include another write's.
     writing: tokio::sync::Mutex<()>,
@@ -338,12 +282,12 @@ pub struct Indexer {
 #[derive(Debug, PartialEq)]
 pub enum Outcome {
     Built {
-        collection: String,
+        collection: CollectionName,
         generation: u64,
     },
     /// An incremental generation was written and is served.
     Applied {
-        collection: String,
+        collection: CollectionName,
         generation: u64,
         added: usize,
         removed: usize,
@@ -352,21 +296,15 @@ pub enum Outcome {
         seconds: [f64; 3],
     },
     /// A full build was started as its own task (the worker loop only).
-    Started {
-        collection: String,
-    },
+    Started { collection: CollectionName },
     Failed {
-        collection: String,
+        collection: CollectionName,
         error: String,
     },
     /// Too few clips to index, or the collection is gone.
-    Skipped {
-        collection: String,
-    },
+    Skipped { collection: CollectionName },
     /// Clips changed while they were read: queued again.
-    Requeued {
-        collection: String,
-    },
+    Requeued { collection: CollectionName },
 }
 
 impl Indexer {
@@ -399,18 +337,19 @@ impl Indexer {
                     .read_generation(&rec)
                     .map_err(|e| e.to_string())
                     .and_then(|b| b.ok_or_else(|| "missing".to_owned()))
-                    .and_then(|b| decode_generation(&b))
+                    .and_then(|b| decode_generation(&b).map_err(|e| e.to_string()))
                 {
                     Ok((mut header, index)) => {
-                        if header.2.is_empty() {
-                            header.2 = stored_frame_times(&ix.store, &rec, &header.0);
+                        if header.frame_times.is_empty() {
+                            header.frame_times =
+                                stored_frame_times(&ix.store, &rec, &header.clip_ids);
                         }
                         // Stale too when it was built with other settings
                         // than the collection's now read as: after an
                         // upgrade that changed a preset (the default
                         // preset's move to the canonical body), the old
                         // generation serves until its rebuild is done.
-                        let current = IndexSettings::from_json(&rec.settings).ok();
+                        let current = rec.settings.resolved().ok();
                         let mut served = Served::full(p, header, index, None);
                         // The incremental generation on top, if any: one
                         // that does not load leaves the full one serving,
@@ -419,8 +358,12 @@ impl Indexer {
                             .store
                             .read_delta(&rec)
                             .map_err(|e| e.to_string())
-                            .and_then(|b| b.map(|b| decode_delta(&served.index, &b)).transpose())
-                        {
+                            .and_then(|b| {
+                                b.map(|b| {
+                                    decode_delta(&served.index, &b).map_err(|e| e.to_string())
+                                })
+                                .transpose()
+                            }) {
                             Ok(Some((ids, names, delta))) => {
                                 if let Some(d) = &p.delta {
                                     served.generation = d.generation;
@@ -438,7 +381,7 @@ impl Indexer {
                             }
                         }
                         stale = served.revision != rec.revision
-                            || current.is_some_and(|s| s != *served.index.settings());
+                            || current.is_some_and(|s| s != served.index.settings());
                         ix.served
                             .write()
                             .unwrap_or_else(|e| e.into_inner())
@@ -457,12 +400,12 @@ impl Indexer {
         ix
     }
 
-    fn set_status(&self, name: &str, f: impl FnOnce(&mut Status)) {
+    fn set_status(&self, name: &CollectionName, f: impl FnOnce(&mut Status)) {
         let mut map = self.status.lock().unwrap_or_else(|e| e.into_inner());
         f(map.entry(name.to_owned()).or_default());
     }
 
-    pub fn status(&self, name: &str) -> Status {
+    pub fn status(&self, name: &CollectionName) -> Status {
         self.status
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -478,7 +421,7 @@ impl Indexer {
             .clone()
     }
 
-    pub fn current(&self, name: &str) -> Option<Arc<Served>> {
+    pub fn current(&self, name: &CollectionName) -> Option<Arc<Served>> {
         self.served
             .read()
             .unwrap_or_else(|e| e.into_inner())
@@ -488,11 +431,11 @@ impl Indexer {
 
     /// Queues a rebuild of `name` (once, however often it is called) and
     /// wakes the worker. Call it after the change is durable.
-    pub fn mark_stale(&self, name: &str) {
+    pub fn mark_stale(&self, name: &CollectionName) {
         {
             let mut q = self.queue.lock().unwrap_or_else(|e| e.into_inner());
             if !q.iter().any(|n| n == name) {
-                q.push_back(name.to_owned());
+                q.push_back(name.clone());
             }
         }
         *self.last_change.lock().unwrap_or_else(|e| e.into_inner()) = Instant::now();
@@ -506,7 +449,7 @@ impl Indexer {
 
     /// Queues a full rebuild of `name` (`POST .../index/rebuild`, a
     /// settings change): its next step builds from every clip.
-    pub fn request_full(&self, name: &str) {
+    pub fn request_full(&self, name: &CollectionName) {
         self.full_wanted
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -515,7 +458,7 @@ impl Indexer {
     }
 
     /// Whether a full build of `name` is running or asked for.
-    pub fn full_pending(&self, name: &str) -> bool {
+    pub fn full_pending(&self, name: &CollectionName) -> bool {
         self.full_wanted
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -523,14 +466,14 @@ impl Indexer {
             || self.full_running(name)
     }
 
-    fn full_running(&self, name: &str) -> bool {
+    fn full_running(&self, name: &CollectionName) -> bool {
         self.full_running
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .contains(name)
     }
 
-    fn serve(&self, name: &str, served: Served) {
+    fn serve(&self, name: &CollectionName, served: Served) {
         self.served
             .write()
             .unwrap_or_else(|e| e.into_inner())
@@ -538,7 +481,7 @@ impl Indexer {
     }
 
     /// Forgets a deleted collection.
-    pub fn forget(&self, name: &str) {
+    pub fn forget(&self, name: &CollectionName) {
         self.queue
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -639,12 +582,12 @@ impl Indexer {
     }
 
     /// Whether the collection changed since `served` was built.
-    fn moved(&self, name: &str, served: &Served) -> bool {
+    fn moved(&self, name: &CollectionName, served: &Served) -> bool {
         matches!(self.store.collection(name), Ok(Some(rec)) if rec.revision != served.revision)
     }
 
     /// Whether `name` waits in the queue for a step.
-    fn queued(&self, name: &str) -> bool {
+    fn queued(&self, name: &CollectionName) -> bool {
         self.queue
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -652,7 +595,7 @@ impl Indexer {
             .any(|n| n == name)
     }
 
-    fn pop(&self) -> Option<String> {
+    fn pop(&self) -> Option<CollectionName> {
         self.queue
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -676,7 +619,7 @@ impl Indexer {
     /// What the next step of `name` is: incremental when its served index
     /// was built with the collection's settings and no full build is asked
     /// for, else full.
-    fn plan(&self, name: &str) -> Plan {
+    fn plan(&self, name: &CollectionName) -> Plan {
         let wanted = self
             .full_wanted
             .lock()
@@ -688,9 +631,10 @@ impl Indexer {
         let Ok(Some(rec)) = self.store.collection(name) else {
             return Plan::Full;
         };
-        let same = IndexSettings::from_json(&rec.settings)
-            .ok()
-            .is_some_and(|s| s == *served.index.settings());
+        let same = rec
+            .settings
+            .resolved()
+            .is_ok_and(|s| s == served.index.settings());
         if !same {
             return Plan::Full;
         }
@@ -717,7 +661,7 @@ impl Indexer {
         }
     }
 
-    fn begin_full(&self, name: &str) {
+    fn begin_full(&self, name: &CollectionName) {
         self.full_wanted
             .lock()
             .unwrap_or_else(|e| e.into_inner())
@@ -729,7 +673,7 @@ impl Indexer {
         self.set_status(name, |s| s.full_building = true);
     }
 
-    async fn full(self: &Arc<Self>, name: &str) -> Outcome {
+    async fn full(self: &Arc<Self>, name: &CollectionName) -> Outcome {
         let outcome = self.build(name).await;
         self.full_running
             .lock()
@@ -754,7 +698,7 @@ impl Indexer {
     /// when the collection's revision did not move meanwhile. `None` when
     /// it did not; else what the caller answers (requeued, or skipped for a
     /// collection that is gone).
-    fn moved_since(&self, name: &str, revision: u64) -> Option<Outcome> {
+    fn moved_since(&self, name: &CollectionName, revision: u64) -> Option<Outcome> {
         match self.store.collection(name) {
             Ok(Some(after)) if after.revision == revision => None,
             Ok(Some(_)) => {
@@ -771,7 +715,7 @@ impl Indexer {
 
     /// One incremental step: the clips stored and deleted since the served
     /// generation, applied to its delta, written, then served.
-    async fn incremental(self: &Arc<Self>, name: &str, served: Arc<Served>) -> Outcome {
+    async fn incremental(self: &Arc<Self>, name: &CollectionName, served: Arc<Served>) -> Outcome {
         let skipped = Outcome::Skipped {
             collection: name.to_owned(),
         };
@@ -785,13 +729,13 @@ impl Indexer {
         let store = self.store.clone();
         let on = Arc::clone(&served);
         let listed = tokio::task::spawn_blocking(move || {
-            let stored: std::collections::HashSet<u64> =
+            let stored: std::collections::HashSet<ClipId> =
                 store.clip_ids(&rec)?.into_iter().collect();
-            let position: std::collections::HashSet<u64> = on.clip_ids.iter().copied().collect();
+            let position: std::collections::HashSet<ClipId> = on.clip_ids.iter().copied().collect();
             let removes: Vec<usize> = (0..on.clip_ids.len())
                 .filter(|&i| !on.delta.is_removed(i) && !stored.contains(&on.clip_ids[i]))
                 .collect();
-            let mut new: Vec<u64> = stored.difference(&position).copied().collect();
+            let mut new: Vec<ClipId> = stored.difference(&position).copied().collect();
             new.sort_unstable();
             let mut adds = Vec::new();
             for id in new {
@@ -829,7 +773,7 @@ impl Indexer {
         let started = Instant::now();
         let read = (started - began).as_secs_f64();
         let (n_add, n_remove) = (adds.len(), removes.len());
-        let ids: Vec<u64> = adds.iter().map(|c| c.meta.id).collect();
+        let ids: Vec<ClipId> = adds.iter().map(|c| c.meta.id).collect();
         let added_names: Vec<String> = adds.iter().map(|c| c.meta.name.clone()).collect();
         let on = Arc::clone(&served);
         let applied = tokio::task::spawn_blocking(move || {
@@ -846,7 +790,7 @@ impl Indexer {
             Ok(Err(_)) => return self.fail(name, "the incremental step panicked".into()),
             Err(e) => return self.fail(name, format!("the incremental step failed: {e}")),
         };
-        let all_ids: Vec<u64> = served.clip_ids[served.index.clips()..]
+        let all_ids: Vec<ClipId> = served.clip_ids[served.index.clips()..]
             .iter()
             .copied()
             .chain(ids.iter().copied())
@@ -931,7 +875,7 @@ impl Indexer {
         }
     }
 
-    async fn build(self: &Arc<Self>, name: &str) -> Outcome {
+    async fn build(self: &Arc<Self>, name: &CollectionName) -> Outcome {
         let skipped = Outcome::Skipped {
             collection: name.to_owned(),
         };
@@ -959,7 +903,12 @@ impl Indexer {
             });
             return skipped;
         }
-        let settings = match IndexSettings::from_json(&rec.settings).and_then(|s| s.check()) {
+        let settings = match rec
+            .settings
+            .resolved()
+            .map_err(Clone::clone)
+            .and_then(|s| s.check())
+        {
             Ok(s) => s,
             Err(e) => return self.fail(name, e.to_string()),
         };
@@ -968,11 +917,11 @@ impl Indexer {
             s.stage = Some(Stage::Features.name());
             s.progress = 0.0;
         });
-        let header = Header(
-            clips.iter().map(|c| c.meta.id).collect(),
-            clips.iter().map(|c| c.meta.name.clone()).collect(),
-            clips.iter().map(|c| c.clip.frame_time).collect(),
-        );
+        let header = GenerationHeader {
+            clip_ids: clips.iter().map(|c| c.meta.id).collect(),
+            names: clips.iter().map(|c| c.meta.name.clone()).collect(),
+            frame_times: clips.iter().map(|c| c.clip.frame_time).collect(),
+        };
         let this = Arc::clone(self);
         let coll = name.to_owned();
         let started = Instant::now();
@@ -1042,8 +991,8 @@ impl Indexer {
         }
     }
 
-    fn fail(&self, name: &str, error: String) -> Outcome {
-        tracing::warn!(collection = name, %error, "index build failed; the previous generation keeps serving");
+    fn fail(&self, name: &CollectionName, error: String) -> Outcome {
+        tracing::warn!(collection = %name, %error, "index build failed; the previous generation keeps serving");
         self.set_status(name, |s| {
             s.state = State::Failed;
             s.stage = None;
@@ -1064,28 +1013,4 @@ enum Plan {
     /// A full build is running and the changes are too many for a step:
     /// its end queues the collection again.
     Wait,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_generation_header_stored_without_frame_times_still_reads() {
-        let old = serde_json::to_vec(&(vec![1u64, 2], vec!["a", "b"])).unwrap();
-        let mut bytes = (old.len() as u64).to_le_bytes().to_vec();
-        bytes.extend_from_slice(&old);
-        bytes.extend_from_slice(b"rest");
-        let (Header(ids, names, frame_times), rest) = split_header(&bytes).unwrap();
-        assert_eq!(
-            (ids, names),
-            (vec![1, 2], vec!["a".to_owned(), "b".to_owned()])
-        );
-        assert!(frame_times.is_empty());
-        assert_eq!(rest, b"rest");
-
-        let now = with_header(&Header(vec![7], vec!["c".into()], vec![0.25]), b"x");
-        let (Header(ids, _, frame_times), rest) = split_header(&now).unwrap();
-        assert_eq!((ids, frame_times, rest), (vec![7], vec![0.25], &b"x"[..]));
-    }
 }

@@ -289,7 +289,7 @@ pub async fn metrics(State(state): State<AppState>) -> AppResult<impl IntoRespon
             generation: state.indexer.current(&r.name).map(|s| s.generation),
             clips: r.clips,
             frames: r.frames,
-            name: r.name,
+            name: r.name.to_string(),
         })
         .collect();
     let text = render(&state.metrics, collections, state.indexer.build_totals())

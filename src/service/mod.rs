@@ -54,7 +54,7 @@ pub struct AppState {
 impl AppState {
     pub fn collection(&self, name: &CollectionName) -> Result<CollectionRecord, AppError> {
         self.store
-            .collection(name.as_str())?
+            .collection(name)?
             .ok_or_else(|| routes::collection_not_found(name))
     }
 }

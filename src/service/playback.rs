@@ -6,7 +6,6 @@
 use axum::Json;
 use axum::extract::{Request, State};
 use serde::{Deserialize, Serialize, Serializer};
-use sha2::{Digest, Sha256};
 
 use super::AppState;
 use super::error::{AppError, AppResult};
@@ -73,10 +72,10 @@ impl Serialize for Frames {
 }
 
 impl PositionsView {
-    fn new(id: Option<u64>, name: String, p: Playback) -> PositionsView {
+    fn new(id: Option<ClipId>, name: String, p: Playback) -> PositionsView {
         let frames = p.frames();
         PositionsView {
-            id: id.map(ClipId::render),
+            id: id.map(|id| id.to_string()),
             name,
             source_frames: p.source_frames,
             source_frame_time: p.source_frame_time,
@@ -117,7 +116,7 @@ pub async fn clip_positions(
     let rec = state.collection(&path.collection)?;
     let stored = state
         .store
-        .clip(&rec, path.id.0)?
+        .clip(&rec, path.id)?
         .ok_or_else(|| super::routes::clip_not_found(&path))?;
     let posed = pose(stored.clip, fps).await?;
     Ok(Json(PositionsView::new(
@@ -145,6 +144,6 @@ pub async fn body_positions(
     let posed = pose(parsed.clip, fps).await?;
     let name = parsed
         .name
-        .unwrap_or_else(|| upload::content_name(&Sha256::digest(&parsed.bytes).into()));
+        .unwrap_or_else(|| upload::content_name(&crate::domain::Digest::of(&parsed.bytes)));
     Ok(Json(PositionsView::new(None, name, posed)))
 }

@@ -13,12 +13,13 @@ use serde::{Deserialize, Serialize};
 use super::AppState;
 use super::body::WholeBody;
 use super::error::{AppError, AppResult};
-use super::extract::{ClipId, ClipPath, CollectionName, Query};
+use super::extract::{ClipPath, CollectionName, Query};
 use super::upload::{self, UploadKind};
 use crate::core::bvh::Skeleton;
-use crate::core::index::IndexSettings;
+use crate::core::index::CollectionSettings;
 use crate::core::rig::{self, RigMapping};
-use crate::store::{ClipMeta, CollectionRecord, Inserted, NewClip};
+use crate::domain::Digest;
+use crate::store::{ClipMeta, CollectionRecord, Inserted};
 
 // ---- response types -------------------------------------------------
 
@@ -30,7 +31,7 @@ pub struct ClipView {
     pub frame_time: f64,
     pub joints: u64,
     pub duration_s: f64,
-    pub sha256: String,
+    pub sha256: Digest,
     pub created_at: String,
     pub bytes: u64,
 }
@@ -38,13 +39,13 @@ pub struct ClipView {
 impl From<&ClipMeta> for ClipView {
     fn from(m: &ClipMeta) -> Self {
         ClipView {
-            id: ClipId::render(m.id),
+            id: m.id.to_string(),
             name: m.name.clone(),
             frames: m.frames,
             frame_time: m.frame_time,
             joints: m.joints,
             duration_s: m.duration_s,
-            sha256: m.sha256.clone(),
+            sha256: m.sha256,
             created_at: m.created_at.clone(),
             bytes: m.bytes,
         }
@@ -112,7 +113,7 @@ pub struct SkeletonView {
 
 #[derive(Serialize)]
 pub struct CollectionView {
-    pub name: String,
+    pub name: CollectionName,
     pub created_at: String,
     pub clips: u64,
     pub frames: u64,
@@ -132,9 +133,7 @@ impl From<&CollectionRecord> for CollectionView {
                 names: s.joints.iter().map(|j| j.name.clone()).collect(),
                 fingerprint: s.fingerprint.clone(),
             }),
-            settings: IndexSettings::from_json(&r.settings)
-                .map(|s| s.to_json())
-                .unwrap_or_else(|_| r.settings.clone()),
+            settings: r.settings.to_json(),
         }
     }
 }
@@ -183,19 +182,18 @@ pub async fn put_collection(
         // Validate now (400 naming the field), store what the client sent:
         // the overrides of a preset, so a later default still reaches the
         // fields it left out.
-        IndexSettings::from_json(&v).map_err(|e| {
+        Some(CollectionSettings::parse(v).map_err(|e| {
             let mut err = AppError::bad_request("invalid_settings", e.to_string());
             err.body.field = Some(e.field.clone());
             err
-        })?;
-        Some(v)
+        })?)
     };
     let changed = settings.is_some();
-    let (rec, created) = state.store.put_collection(name.as_str(), settings).await?;
+    let (rec, created) = state.store.put_collection(&name, settings).await?;
     if changed && rec.clips > 0 {
         // New settings mean new landmarks, clusters and sets: never an
         // incremental step.
-        state.indexer.request_full(name.as_str());
+        state.indexer.request_full(&name);
     }
     let status = if created {
         StatusCode::CREATED
@@ -209,8 +207,8 @@ pub async fn delete_collection(
     State(state): State<AppState>,
     name: CollectionName,
 ) -> AppResult<StatusCode> {
-    if state.store.delete_collection(name.as_str()).await? {
-        state.indexer.forget(name.as_str());
+    if state.store.delete_collection(&name).await? {
+        state.indexer.forget(&name);
         Ok(StatusCode::NO_CONTENT)
     } else {
         Err(collection_not_found(&name))
@@ -234,23 +232,13 @@ pub async fn upload_clips(
     // A collection's joint overrides map its rigs; a new collection has none.
     let overrides = state
         .store
-        .collection(name.as_str())?
-        .and_then(|rec| crate::store::rig_overrides(&rec.settings));
-    let parsed = upload::parse_files(files, state.parse_limits.clone(), overrides).await?;
-    let names: Vec<String> = parsed.iter().map(|p| p.name.clone()).collect();
-    let new: Vec<NewClip> = parsed
-        .into_iter()
-        .map(|p| NewClip {
-            name: p.name,
-            bytes: p.bytes,
-            clip: p.clip,
-            sha256: p.sha256,
-            unmapped: p.unmapped,
-        })
-        .collect();
+        .collection(&name)?
+        .and_then(|rec| rec.settings.rig_overrides().cloned());
+    let new = upload::parse_files(files, state.parse_limits.clone(), overrides).await?;
+    let names: Vec<String> = new.iter().map(|p| p.name.clone()).collect();
     let inserted = state
         .store
-        .insert_clips(name.as_str(), new)
+        .insert_clips(&name, new)
         .await
         .map_err(|e| match e {
             crate::store::StoreError::SkeletonMismatch { index, .. }
@@ -262,7 +250,7 @@ pub async fn upload_clips(
         })?;
     let any_created = inserted.iter().any(|i| matches!(i, Inserted::Created(_)));
     if any_created {
-        state.indexer.mark_stale(name.as_str());
+        state.indexer.mark_stale(&name);
     }
     let status = if any_created {
         StatusCode::CREATED
@@ -287,11 +275,7 @@ pub async fn upload_clips(
     .map_err(|e| AppError::internal("serialise", e))?;
     let mut resp = (status, Json(body)).into_response();
     if let (UploadKind::Raw, Some(first)) = (kind, inserted.first()) {
-        let location = format!(
-            "/collections/{}/clips/{}",
-            name.as_str(),
-            ClipId::render(first.meta().id)
-        );
+        let location = format!("/collections/{}/clips/{}", name.as_str(), first.meta().id);
         if let Ok(v) = header::HeaderValue::from_str(&location) {
             resp.headers_mut().insert(header::LOCATION, v);
         }
@@ -348,13 +332,13 @@ pub async fn get_clip(
 ) -> AppResult<Json<ClipDetails>> {
     let rec = state.collection(&path.collection)?;
     let store = state.store.clone();
-    let id = path.id.0;
+    let id = path.id;
     let details = tokio::task::spawn_blocking(move || -> AppResult<Option<ClipDetails>> {
         let Some(stored) = store.clip(&rec, id)? else {
             return Ok(None);
         };
-        let overrides = crate::store::rig_overrides(&rec.settings);
-        let (rig, rig_error) = match rig::map_clip(&stored.clip, overrides.as_ref()) {
+        let overrides = rec.settings.rig_overrides();
+        let (rig, rig_error) = match rig::map_clip(&stored.clip, overrides) {
             Ok(m) => (Some(RigView::new(&m, &stored.clip.skeleton)), None),
             Err(e) => (None, Some(e.to_string())),
         };
@@ -373,11 +357,11 @@ pub async fn get_clip_bvh(State(state): State<AppState>, path: ClipPath) -> AppR
     let rec = state.collection(&path.collection)?;
     let meta = state
         .store
-        .clip_meta(&rec, path.id.0)?
+        .clip_meta(&rec, path.id)?
         .ok_or_else(|| clip_not_found(&path))?;
     let bytes = state
         .store
-        .clip_bvh(&rec, path.id.0)?
+        .clip_bvh(&rec, path.id)?
         .ok_or_else(|| clip_not_found(&path))?;
     let file = meta.name.replace(['"', '\\'], "_");
     let file = if file.to_ascii_lowercase().ends_with(".bvh") {
@@ -400,12 +384,8 @@ pub async fn get_clip_bvh(State(state): State<AppState>, path: ClipPath) -> AppR
 }
 
 pub async fn delete_clip(State(state): State<AppState>, path: ClipPath) -> AppResult<StatusCode> {
-    if state
-        .store
-        .delete_clip(path.collection.as_str(), path.id.0)
-        .await?
-    {
-        state.indexer.mark_stale(path.collection.as_str());
+    if state.store.delete_clip(&path.collection, path.id).await? {
+        state.indexer.mark_stale(&path.collection);
         Ok(StatusCode::NO_CONTENT)
     } else {
         Err(clip_not_found(&path))
@@ -424,7 +404,7 @@ pub fn clip_not_found(path: &ClipPath) -> AppError {
         "clip_not_found",
         format!(
             "no clip {} in collection {:?}",
-            ClipId::render(path.id.0),
+            path.id,
             path.collection.as_str()
         ),
     )

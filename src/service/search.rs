@@ -72,8 +72,8 @@ impl SearchParams {
 
 /// The served index, or 409 with the collection's state.
 pub(super) fn served(state: &AppState, name: &CollectionName) -> AppResult<std::sync::Arc<Served>> {
-    state.indexer.current(name.as_str()).ok_or_else(|| {
-        let state_name = state.indexer.status(name.as_str()).state.as_str();
+    state.indexer.current(name).ok_or_else(|| {
+        let state_name = state.indexer.status(name).state.as_str();
         AppError::new(
             StatusCode::CONFLICT,
             "index_not_ready",
@@ -100,7 +100,7 @@ pub(super) async fn read_query(
         what,
         state.config.max_body_bytes,
         state.parse_limits.clone(),
-        crate::store::rig_overrides(&rec.settings),
+        rec.settings.rig_overrides().cloned(),
     )
     .await?;
     check_query_rig(rec, &parsed.clip, parsed.unmapped.as_deref())?;
@@ -113,7 +113,7 @@ pub(super) async fn read_query(
 /// settings compare the collection's skeleton only, the canonical body any
 /// skeleton that maps onto it (`unmapped`: why it does not).
 fn check_query_rig(rec: &CollectionRecord, clip: &Clip, unmapped: Option<&str>) -> AppResult<()> {
-    if crate::store::single_rig(&rec.settings) {
+    if rec.settings.single_rig() {
         return check_skeleton(rec, clip);
     }
     match unmapped {
@@ -125,7 +125,7 @@ fn check_query_rig(rec: &CollectionRecord, clip: &Clip, unmapped: Option<&str>) 
 /// Whether the served generation compares with a query of another rig: one
 /// built before the settings became canonical takes its skeleton only.
 fn check_served_rig(rec: &CollectionRecord, clip: &Clip, served: &Served) -> AppResult<()> {
-    if !crate::store::single_rig(&rec.settings) && served.index.single_rig() {
+    if !rec.settings.single_rig() && served.index.single_rig() {
         return check_skeleton(rec, clip);
     }
     Ok(())
@@ -214,7 +214,7 @@ async fn answer(
     rec: &CollectionRecord,
     served: std::sync::Arc<Served>,
     clip: Clip,
-    exclude: Option<u64>,
+    exclude: Option<ClipId>,
     p: Checked,
 ) -> AppResult<Response> {
     // The answer shows `offset + limit` sets and `limit * members` clips,
@@ -244,7 +244,7 @@ async fn answer(
                 .unwrap_or(false)
     };
     let member = |c: usize, distance: f64| MemberView {
-        id: ClipId::render(served.clip_ids[c]),
+        id: served.clip_ids[c].to_string(),
         name: &served.names[c],
         distance,
     };
@@ -275,7 +275,7 @@ async fn answer(
         .filter(|h| alive(h.clip))
         .take(p.limit * p.members)
         .map(|h| HitView {
-            id: ClipId::render(served.clip_ids[h.clip]),
+            id: served.clip_ids[h.clip].to_string(),
             name: &served.names[h.clip],
             set: h.set,
             distance: h.distance,
@@ -319,10 +319,10 @@ pub async fn similar(
     let rec = state.collection(&path.collection)?;
     let stored = state
         .store
-        .clip(&rec, path.id.0)?
+        .clip(&rec, path.id)?
         .ok_or_else(|| super::routes::clip_not_found(&path))?;
     let served = served(&state, &path.collection)?;
-    answer(&state, &rec, served, stored.clip, Some(path.id.0), p).await
+    answer(&state, &rec, served, stored.clip, Some(path.id), p).await
 }
 
 pub async fn index_status(
@@ -330,8 +330,8 @@ pub async fn index_status(
     name: CollectionName,
 ) -> AppResult<Json<serde_json::Value>> {
     let rec = state.collection(&name)?;
-    let status = state.indexer.status(name.as_str());
-    let served = state.indexer.current(name.as_str());
+    let status = state.indexer.status(&name);
+    let served = state.indexer.current(&name);
     let stale = served
         .as_ref()
         .map_or(rec.clips > 0, |s| s.revision != rec.revision);
@@ -352,7 +352,7 @@ pub async fn index_status(
         let until = indexer::changes_until_full(s.index.clips(), s.changes());
         serde_json::json!({
             "running": status.full_building,
-            "due": state.indexer.full_pending(name.as_str())
+            "due": state.indexer.full_pending(&name)
                 || indexer::full_build_due(s.index.clips(), s.changes(), s.delta.steps()),
             "after_changes": until,
             "after_steps": indexer::REBUILD_STEPS.saturating_sub(s.delta.steps()),
@@ -386,10 +386,10 @@ pub async fn rebuild(
     name: CollectionName,
 ) -> AppResult<(StatusCode, Json<serde_json::Value>)> {
     state.collection(&name)?;
-    state.indexer.request_full(name.as_str());
+    state.indexer.request_full(&name);
     Ok((
         StatusCode::ACCEPTED,
-        Json(serde_json::json!({"state": state.indexer.status(name.as_str()).state})),
+        Json(serde_json::json!({"state": state.indexer.status(&name).state})),
     ))
 }
 
@@ -425,7 +425,7 @@ pub async fn embedding(
         .map(|&r| {
             let c = ix.frame_coords(r);
             let clip = ix.clip_of_row(r);
-            serde_json::json!({"x": c.first(), "y": c.get(1), "coords": c, "cluster": ix.frame_cluster(r), "clip": ClipId::render(served.clip_ids[clip])})
+            serde_json::json!({"x": c.first(), "y": c.get(1), "coords": c, "cluster": ix.frame_cluster(r), "clip": served.clip_ids[clip].to_string()})
         })
         .collect();
     Ok(Json(

@@ -100,7 +100,7 @@ enum QueryOf {
 
 /// Where a range query comes from.
 struct Source {
-    id: u64,
+    id: ClipId,
     start: usize,
     end: usize,
 }
@@ -155,7 +155,7 @@ async fn answer(
             u64::try_from(end).unwrap_or(meta.frames),
         );
         segments.push(SegmentView {
-            id: ClipId::render(id),
+            id: id.to_string(),
             name: &served.names[h.clip],
             start,
             end,
@@ -173,7 +173,7 @@ async fn answer(
             string: &result.string,
             set: result.set,
             set_score: result.set_score,
-            id: source.as_ref().map(|s| ClipId::render(s.id)),
+            id: source.as_ref().map(|s| s.id.to_string()),
             start: source.as_ref().map(|s| s.start),
             end: source.as_ref().map(|s| s.end),
         },
@@ -203,7 +203,7 @@ pub async fn similar_segments(
     let rec = state.collection(&path.collection)?;
     let meta = state
         .store
-        .clip_meta(&rec, path.id.0)?
+        .clip_meta(&rec, path.id)?
         .ok_or_else(|| super::routes::clip_not_found(&path))?;
     let frames = usize::try_from(meta.frames).unwrap_or(usize::MAX);
     let start = q.start.unwrap_or(0);
@@ -224,7 +224,7 @@ pub async fn similar_segments(
     let exclude_self = q.exclude_self.unwrap_or(false);
     let in_base = served.clip_ids[..served.index.clips()]
         .iter()
-        .position(|&c| c == path.id.0);
+        .position(|&c| c == path.id);
     let query = match in_base {
         Some(clip) => QueryOf::Indexed {
             clip,
@@ -235,7 +235,7 @@ pub async fn similar_segments(
         None => {
             let stored = state
                 .store
-                .clip(&rec, path.id.0)?
+                .clip(&rec, path.id)?
                 .ok_or_else(|| super::routes::clip_not_found(&path))?;
             QueryOf::Range {
                 clip: stored.clip,
@@ -244,7 +244,7 @@ pub async fn similar_segments(
         }
     };
     let source = Source {
-        id: path.id.0,
+        id: path.id,
         start,
         end,
     };

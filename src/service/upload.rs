@@ -6,12 +6,13 @@ use axum::body::Bytes;
 use axum::extract::multipart::MultipartError;
 use axum::extract::{FromRequest, Multipart, Request};
 use axum::http::{StatusCode, header};
-use sha2::{Digest, Sha256};
 
 use super::body;
 use super::error::AppError;
 use crate::core::bvh::{self, Clip, ParseLimits};
 use crate::core::rig;
+use crate::domain::Digest;
+use crate::store::NewClip;
 
 /// One uploaded file, not yet parsed. `name` is `None` for a raw body sent
 /// without `?name=`: an upload then names it after its content
@@ -23,8 +24,8 @@ pub struct UploadFile {
 
 /// The name of a clip uploaded without one: `clip-` and the first 12 hex
 /// digits of its SHA-256, so re-uploading the same bytes gives the same name.
-pub fn content_name(sha256: &[u8; 32]) -> String {
-    format!("clip-{}", &hex::encode(sha256)[..12])
+pub fn content_name(sha256: &Digest) -> String {
+    format!("clip-{}", &sha256.to_string()[..12])
 }
 
 /// The body's shape, which decides the answer's shape.
@@ -180,7 +181,7 @@ pub struct OneClip {
     pub name: Option<String>,
     pub bytes: Bytes,
     pub clip: Clip,
-    /// As `ParsedFile::unmapped`.
+    /// As `NewClip::unmapped`.
     pub unmapped: Option<String>,
 }
 
@@ -230,35 +231,25 @@ fn parse_file(bytes: &[u8], limits: &ParseLimits, name: Option<&str>) -> Result<
     })
 }
 
-/// A file that parsed.
-pub struct ParsedFile {
-    pub name: String,
-    pub bytes: Bytes,
-    pub clip: Clip,
-    pub sha256: [u8; 32],
-    /// Why its skeleton does not map onto the canonical body, if it does
-    /// not (`rig::map_clip`'s error message).
-    pub unmapped: Option<String>,
-}
-
 /// Parses every file on the blocking pool and maps its skeleton (with the
-/// collection's `overrides`); the first failure names its file.
+/// collection's `overrides`) into what the store takes; the first failure
+/// names its file.
 pub async fn parse_files(
     files: Vec<UploadFile>,
     limits: ParseLimits,
     overrides: Option<rig::Overrides>,
-) -> Result<Vec<ParsedFile>, AppError> {
+) -> Result<Vec<NewClip>, AppError> {
     tokio::task::spawn_blocking(move || {
         files
             .into_iter()
             .map(|f| {
-                let sha256: [u8; 32] = Sha256::digest(&f.bytes).into();
+                let sha256 = Digest::of(&f.bytes);
                 let name = f.name.unwrap_or_else(|| content_name(&sha256));
                 let clip = parse_file(&f.bytes, &limits, Some(&name))?;
                 let unmapped = rig::map_clip(&clip, overrides.as_ref())
                     .err()
                     .map(|e| e.to_string());
-                Ok(ParsedFile {
+                Ok(NewClip {
                     name,
                     bytes: f.bytes,
                     clip,

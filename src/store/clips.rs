@@ -15,7 +15,7 @@ impl Store {
     /// keeps the first clip's skeleton either way.
     pub async fn insert_clips(
         &self,
-        collection: &str,
+        collection: &CollectionName,
         new: Vec<NewClip>,
     ) -> Result<Vec<Inserted>, StoreError> {
         let collection = collection.to_owned();
@@ -30,7 +30,7 @@ impl Store {
 
     fn insert_clips_tx(
         &self,
-        collection: &str,
+        collection: &CollectionName,
         new: &[NewClip],
     ) -> Result<Vec<Inserted>, StoreError> {
         let poses: Vec<Vec<u8>> = new.iter().map(|n| codec::encode_clip(&n.clip)).collect();
@@ -52,7 +52,7 @@ impl Store {
                     Some(rec) => rec,
                     None => new_collection(meta, collection)?,
                 };
-                let single_rig = single_rig(&rec.settings);
+                let single_rig = rec.settings.single_rig();
                 let mut results = Vec::with_capacity(new.len());
                 for (i, n) in new.iter().enumerate() {
                     if let (false, Some(message)) = (single_rig, &n.unmapped) {
@@ -87,7 +87,7 @@ impl Store {
                             });
                         }
                     }
-                    let skey = sha_key(rec.id, &n.sha256);
+                    let skey = sha_key(rec.id, n.sha256.as_bytes());
                     if let Some(id) = sha.get(skey)? {
                         let id = decode_u64(&id).ok_or_else(|| {
                             ConflictableTransactionError::Abort(Abort::Corrupt("sha index".into()))
@@ -104,13 +104,13 @@ impl Store {
                     }
                     let id = next_id(meta, KEY_NEXT_CLIP_ID)?;
                     let m = ClipMeta {
-                        id,
+                        id: ClipId(id),
                         name: n.name.clone(),
                         frames: n.clip.frames as u64,
                         frame_time: n.clip.frame_time,
                         joints: n.clip.skeleton.joints.len() as u64,
                         duration_s: n.clip.duration_s(),
-                        sha256: hex::encode(n.sha256),
+                        sha256: n.sha256,
                         created_at: created_at.clone(),
                         bytes: n.bytes.len() as u64,
                     };
@@ -178,9 +178,9 @@ impl Store {
     pub fn clip_meta(
         &self,
         rec: &CollectionRecord,
-        id: u64,
+        id: ClipId,
     ) -> Result<Option<ClipMeta>, StoreError> {
-        match self.clips.get(clip_key(rec.id, id))? {
+        match self.clips.get(clip_key(rec.id, id.0))? {
             None => Ok(None),
             Some(v) => Ok(Some(serde_json::from_slice(&v)?)),
         }
@@ -190,36 +190,42 @@ impl Store {
     /// from the keys alone: an incremental step asks which clips came and
     /// went, and decoding every clip's metadata for that costs tens of
     /// milliseconds at 20,000 clips.
-    pub fn clip_ids(&self, rec: &CollectionRecord) -> Result<Vec<u64>, StoreError> {
+    pub fn clip_ids(&self, rec: &CollectionRecord) -> Result<Vec<ClipId>, StoreError> {
         self.clips
             .scan_prefix(collection_prefix(rec.id))
             .keys()
             .map(|k| {
                 let k = k?;
-                clip_of_key(&k).ok_or_else(|| StoreError::Corrupt("clip key length".into()))
+                clip_of_key(&k)
+                    .map(ClipId)
+                    .ok_or_else(|| StoreError::Corrupt("clip key length".into()))
             })
             .collect()
     }
 
     /// Whether the clip is stored (no decoding: a query asks this for every
     /// clip it shows when the collection changed since its index was built).
-    pub fn clip_exists(&self, rec: &CollectionRecord, id: u64) -> Result<bool, StoreError> {
-        Ok(self.clips.contains_key(clip_key(rec.id, id))?)
+    pub fn clip_exists(&self, rec: &CollectionRecord, id: ClipId) -> Result<bool, StoreError> {
+        Ok(self.clips.contains_key(clip_key(rec.id, id.0))?)
     }
 
     /// The original bytes, exactly as uploaded (their length checked
     /// against the metadata).
-    pub fn clip_bvh(&self, rec: &CollectionRecord, id: u64) -> Result<Option<Vec<u8>>, StoreError> {
+    pub fn clip_bvh(
+        &self,
+        rec: &CollectionRecord,
+        id: ClipId,
+    ) -> Result<Option<Vec<u8>>, StoreError> {
         let Some(meta) = self.clip_meta(rec, id)? else {
             return Ok(None);
         };
-        let key = clip_key(rec.id, id);
+        let key = clip_key(rec.id, id.0);
         self.read_clip_value(&self.clip_bvh, &key, |bytes| {
             if bytes.len() as u64 == meta.bytes {
                 Ok(bytes)
             } else {
                 Err(StoreError::Corrupt(format!(
-                    "clip {id:016x} has {} bytes stored, its metadata says {}",
+                    "clip {id} has {} bytes stored, its metadata says {}",
                     bytes.len(),
                     meta.bytes
                 )))
@@ -227,11 +233,15 @@ impl Store {
         })
     }
 
-    pub fn clip(&self, rec: &CollectionRecord, id: u64) -> Result<Option<StoredClip>, StoreError> {
+    pub fn clip(
+        &self,
+        rec: &CollectionRecord,
+        id: ClipId,
+    ) -> Result<Option<StoredClip>, StoreError> {
         let Some(meta) = self.clip_meta(rec, id)? else {
             return Ok(None);
         };
-        let clip = self.read_clip_value(&self.clip_pose, &clip_key(rec.id, id), |p| {
+        let clip = self.read_clip_value(&self.clip_pose, &clip_key(rec.id, id.0), |p| {
             Ok(codec::decode_clip(&p)?)
         })?;
         Ok(clip.map(|clip| StoredClip { meta, clip }))
@@ -277,7 +287,11 @@ impl Store {
     }
 
     /// Removes a clip. Answers false when it did not exist.
-    pub async fn delete_clip(&self, collection: &str, id: u64) -> Result<bool, StoreError> {
+    pub async fn delete_clip(
+        &self,
+        collection: &CollectionName,
+        id: ClipId,
+    ) -> Result<bool, StoreError> {
         let removed = (
             &self.collections,
             &self.clips,
@@ -289,7 +303,7 @@ impl Store {
                 let Some(mut rec) = read_collection(colls, collection)? else {
                     return Ok(false);
                 };
-                let key = clip_key(rec.id, id);
+                let key = clip_key(rec.id, id.0);
                 let Some(m) = clips.remove(&key)? else {
                     return Ok(false);
                 };
@@ -297,10 +311,7 @@ impl Store {
                     serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
                 remove_chunks(bvh, &key)?;
                 remove_chunks(pose, &key)?;
-                let mut digest = [0u8; 32];
-                if hex::decode_to_slice(&m.sha256, &mut digest).is_ok() {
-                    sha.remove(&sha_key(rec.id, &digest)[..])?;
-                }
+                sha.remove(&sha_key(rec.id, m.sha256.as_bytes())[..])?;
                 rec.clips = rec.clips.saturating_sub(1);
                 rec.frames = rec.frames.saturating_sub(m.frames);
                 rec.revision += 1;

@@ -16,7 +16,7 @@ impl Store {
     /// deleted meanwhile (its chunks are removed again).
     pub async fn write_generation(
         &self,
-        collection: &str,
+        collection: &CollectionName,
         revision: u64,
         build_seconds: f64,
         data: Vec<u8>,
@@ -66,7 +66,7 @@ impl Store {
 
     fn write_chunks(
         &self,
-        collection: &str,
+        collection: &CollectionName,
         data: Vec<u8>,
     ) -> Result<Option<WrittenChunks>, StoreError> {
         // Hand out the generation number first, so two builds never share one.
@@ -96,7 +96,7 @@ impl Store {
                 .insert(&index_chunk_key(id, generation, n)[..], chunk)?;
             chunks = n + 1;
         }
-        let sha256 = hex::encode(sha2::Sha256::digest(&data));
+        let sha256 = Digest::of(&data);
         Ok(Some(WrittenChunks {
             collection_id: id,
             generation,
@@ -123,7 +123,7 @@ impl Store {
     /// in meanwhile).
     pub async fn write_delta(
         &self,
-        collection: &str,
+        collection: &CollectionName,
         base: u64,
         revision: u64,
         build_seconds: f64,
@@ -220,7 +220,7 @@ impl Store {
         generation: u64,
         chunks: u32,
         bytes: u64,
-        sha256: &str,
+        sha256: &Digest,
     ) -> Result<Vec<u8>, StoreError> {
         let mut data = Vec::with_capacity(usize::try_from(bytes).unwrap_or(0).min(1 << 30));
         for n in 0..chunks {
@@ -232,7 +232,7 @@ impl Store {
                 })?;
             data.extend_from_slice(&chunk);
         }
-        if data.len() as u64 != bytes || hex::encode(sha2::Sha256::digest(&data)) != sha256 {
+        if data.len() as u64 != bytes || Digest::of(&data) != *sha256 {
             return Err(StoreError::Corrupt(format!(
                 "generation {generation} does not match its checksum"
             )));
@@ -289,5 +289,5 @@ struct WrittenChunks {
     generation: u64,
     chunks: u32,
     bytes: u64,
-    sha256: String,
+    sha256: Digest,
 }

@@ -204,10 +204,11 @@ mod version_2_folders {
     //! layout (`migrations/0001_initial_layout.md`: one value per clip in
     //! `clip_bvh` and `clip_pose`), the way `insert_clips_tx` wrote it.
 
-    use sha2::Digest;
+    use sha2::Digest as _;
 
     use super::*;
     use crate::core::bvh::{self, binary as codec};
+    use crate::domain::{ClipId, CollectionName, Digest};
     use crate::store::keys::*;
     use crate::store::{CHUNK, ClipMeta, CollectionRecord, Store, StoredSkeleton};
 
@@ -243,7 +244,7 @@ mod version_2_folders {
             db.open_tree(TREE_CLIP_POSE).unwrap(),
             db.open_tree(TREE_CLIP_SHA).unwrap(),
         );
-        let mut rec = CollectionRecord::empty(1, "old");
+        let mut rec = CollectionRecord::empty(1, &CollectionName::parse("old").unwrap());
         let mut out = Vec::new();
         for (i, file) in FILES.iter().enumerate() {
             let bytes = std::fs::read(dir.join(file)).unwrap_or_else(|e| {
@@ -255,13 +256,13 @@ mod version_2_folders {
             let sha: [u8; 32] = sha2::Sha256::digest(&bytes).into();
             let id = i as u64 + 1;
             let m = ClipMeta {
-                id,
+                id: ClipId(id),
                 name: (*file).to_owned(),
                 frames: clip.frames as u64,
                 frame_time: clip.frame_time,
                 joints: clip.skeleton.joints.len() as u64,
                 duration_s: clip.duration_s(),
-                sha256: hex::encode(sha),
+                sha256: Digest::of(&bytes),
                 created_at: rec.created_at.clone(),
                 bytes: bytes.len() as u64,
             };
@@ -313,22 +314,31 @@ mod version_2_folders {
 
     fn assert_reads_as_written(store: &Store, old: &[OldClip]) {
         assert_eq!(store.schema_version().unwrap(), 3);
-        let rec = store.collection("old").unwrap().expect("collection");
+        let rec = store
+            .collection(&CollectionName::parse("old").unwrap())
+            .unwrap()
+            .expect("collection");
         for c in old {
-            let meta = store.clip_meta(&rec, c.id).unwrap().expect("metadata");
-            let bvh = store.clip_bvh(&rec, c.id).unwrap().expect("original bytes");
+            let meta = store
+                .clip_meta(&rec, ClipId(c.id))
+                .unwrap()
+                .expect("metadata");
+            let bvh = store
+                .clip_bvh(&rec, ClipId(c.id))
+                .unwrap()
+                .expect("original bytes");
             assert!(
                 bvh == c.bvh,
                 "clip {}: the original bytes read back unchanged",
                 c.id
             );
             assert_eq!(
-                hex::encode(sha2::Sha256::digest(&bvh)),
+                Digest::of(&bvh),
                 meta.sha256,
                 "clip {}: the bytes match their SHA-256",
                 c.id
             );
-            let stored = store.clip(&rec, c.id).unwrap().expect("pose data");
+            let stored = store.clip(&rec, ClipId(c.id)).unwrap().expect("pose data");
             assert!(
                 codec::encode_clip(&stored.clip) == c.pose,
                 "clip {}: the pose data reads back unchanged",
@@ -337,7 +347,7 @@ mod version_2_folders {
         }
         let all = store.all_clips(&rec).unwrap();
         assert_eq!(
-            all.iter().map(|s| s.meta.id).collect::<Vec<_>>(),
+            all.iter().map(|s| s.meta.id.0).collect::<Vec<_>>(),
             old.iter().map(|c| c.id).collect::<Vec<_>>()
         );
         for (s, c) in all.iter().zip(old) {
@@ -365,14 +375,27 @@ mod version_2_folders {
         );
         let store = Store::open(tmp.path()).unwrap();
         assert_reads_as_written(&store, &old);
-        let rec = store.collection("old").unwrap().unwrap();
+        let rec = store
+            .collection(&CollectionName::parse("old").unwrap())
+            .unwrap()
+            .unwrap();
 
-        assert!(store.delete_clip("old", old[0].id).await.unwrap());
         assert!(
-            store.clip_bvh(&rec, old[0].id).unwrap().is_none()
-                && store.clip(&rec, old[0].id).unwrap().is_none()
+            store
+                .delete_clip(&CollectionName::parse("old").unwrap(), ClipId(old[0].id))
+                .await
+                .unwrap()
         );
-        assert!(store.delete_collection("old").await.unwrap());
+        assert!(
+            store.clip_bvh(&rec, ClipId(old[0].id)).unwrap().is_none()
+                && store.clip(&rec, ClipId(old[0].id)).unwrap().is_none()
+        );
+        assert!(
+            store
+                .delete_collection(&CollectionName::parse("old").unwrap())
+                .await
+                .unwrap()
+        );
         assert_eq!(
             store.clip_bvh.len() + store.clip_pose.len(),
             0,

@@ -24,16 +24,18 @@
 //! chunks; `generations`: index generations and deltas.
 
 mod clips;
+pub mod format;
 mod generations;
 mod keys;
 pub mod migrations;
 
 use serde::{Deserialize, Serialize};
-use sha2::Digest;
 use sled::Transactional;
 use sled::transaction::{ConflictableTransactionError, TransactionError, TransactionalTree};
 
 use crate::core::bvh::{Channel, Clip, Joint, Skeleton, SkeletonDifference};
+use crate::core::index::CollectionSettings;
+use crate::domain::{ClipId, CollectionName, Digest};
 use clips::{insert_chunks, remove_chunks, stored_clip_key};
 use keys::*;
 
@@ -67,7 +69,7 @@ pub enum StoreError {
 
 impl From<CodecError> for StoreError {
     fn from(e: CodecError) -> Self {
-        StoreError::Corrupt(e.to_string())
+        StoreError::Corrupt(format!("stored data is damaged: {e}"))
     }
 }
 
@@ -82,9 +84,9 @@ impl From<serde_json::Error> for StoreError {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct CollectionRecord {
     pub id: u64,
-    pub name: String,
+    pub name: CollectionName,
     pub created_at: String,
-    pub settings: serde_json::Value,
+    pub settings: CollectionSettings,
     pub skeleton: Option<StoredSkeleton>,
     pub clips: u64,
     pub frames: u64,
@@ -111,7 +113,7 @@ pub struct IndexPointer {
     pub revision: u64,
     pub bytes: u64,
     pub chunks: u32,
-    pub sha256: String,
+    pub sha256: Digest,
     pub built_at: String,
     pub build_seconds: f64,
     /// The incremental generation served on top of this one (the clips
@@ -130,7 +132,7 @@ pub struct DeltaPointer {
     pub revision: u64,
     pub bytes: u64,
     pub chunks: u32,
-    pub sha256: String,
+    pub sha256: Digest,
     pub built_at: String,
     pub build_seconds: f64,
 }
@@ -217,13 +219,13 @@ impl StoredSkeleton {
 /// What the service shows of a clip.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct ClipMeta {
-    pub id: u64,
+    pub id: ClipId,
     pub name: String,
     pub frames: u64,
     pub frame_time: f64,
     pub joints: u64,
     pub duration_s: f64,
-    pub sha256: String,
+    pub sha256: Digest,
     pub created_at: String,
     pub bytes: u64,
 }
@@ -234,7 +236,7 @@ pub struct NewClip {
     pub name: String,
     pub bytes: bytes::Bytes,
     pub clip: Clip,
-    pub sha256: [u8; 32],
+    pub sha256: Digest,
     /// Why the skeleton does not map onto the canonical body (the
     /// `RigError` message), `None` when it maps. A collection whose
     /// settings are not single-rig refuses such a clip.
@@ -308,21 +310,6 @@ fn from_tx(e: TransactionError<Abort>) -> StoreError {
     }
 }
 
-/// Whether a collection with these stored settings holds one skeleton
-/// (`IndexSettings::single_rig`). Settings that do not read (they were
-/// checked when stored) count as single-rig, the stricter rule.
-pub fn single_rig(settings: &serde_json::Value) -> bool {
-    crate::core::index::IndexSettings::from_json(settings).map_or(true, |s| s.single_rig())
-}
-
-/// The joint overrides of a collection's settings (`rig`), if any.
-pub fn rig_overrides(settings: &serde_json::Value) -> Option<crate::core::rig::Overrides> {
-    crate::core::index::IndexSettings::from_json(settings)
-        .ok()
-        .map(|s| s.rig)
-        .filter(|o| !o.is_empty())
-}
-
 fn now_rfc3339() -> String {
     time::OffsetDateTime::now_utc()
         .format(&time::format_description::well_known::Rfc3339)
@@ -387,7 +374,10 @@ impl Store {
 
     // ---- collections -------------------------------------------------
 
-    pub fn collection(&self, name: &str) -> Result<Option<CollectionRecord>, StoreError> {
+    pub fn collection(
+        &self,
+        name: &CollectionName,
+    ) -> Result<Option<CollectionRecord>, StoreError> {
         match self.collections.get(name.as_bytes())? {
             None => Ok(None),
             Some(v) => Ok(Some(serde_json::from_slice(&v)?)),
@@ -408,8 +398,8 @@ impl Store {
     /// several skeletons answer `MixedRigs`, changing nothing.
     pub async fn put_collection(
         &self,
-        name: &str,
-        settings: Option<serde_json::Value>,
+        name: &CollectionName,
+        settings: Option<CollectionSettings>,
     ) -> Result<(CollectionRecord, bool), StoreError> {
         let out = (&self.meta, &self.collections)
             .transaction(|(meta, colls)| {
@@ -418,7 +408,7 @@ impl Store {
                     None => (new_collection(meta, name)?, true),
                 };
                 if let Some(s) = &settings {
-                    if rec.mixed_rigs && single_rig(s) {
+                    if rec.mixed_rigs && s.single_rig() {
                         return abort(Abort::MixedRigs);
                     }
                     rec.settings = s.clone();
@@ -433,7 +423,7 @@ impl Store {
 
     /// Deletes the collection and every clip in it. Answers false when it
     /// did not exist.
-    pub async fn delete_collection(&self, name: &str) -> Result<bool, StoreError> {
+    pub async fn delete_collection(&self, name: &CollectionName) -> Result<bool, StoreError> {
         // The keys are listed outside the transaction (it cannot scan); a
         // clip stored meanwhile, or the collection made anew, would be left
         // behind, so the transaction starts over when the record moved.
@@ -474,7 +464,7 @@ impl Store {
                     for k in &chunk_keys {
                         index.remove(k)?;
                     }
-                    colls.remove(name.as_bytes())?;
+                    colls.remove(name.as_str().as_bytes())?;
                     for k in &clip_keys {
                         clips.remove(&k[..])?;
                         remove_chunks(bvh, k)?;
@@ -495,7 +485,10 @@ impl Store {
     }
 }
 
-fn read_collection(colls: &TransactionalTree, name: &str) -> TxResult<Option<CollectionRecord>> {
+fn read_collection(
+    colls: &TransactionalTree,
+    name: &CollectionName,
+) -> TxResult<Option<CollectionRecord>> {
     match colls.get(name.as_bytes())? {
         None => Ok(None),
         Some(v) => serde_json::from_slice(&v)
@@ -510,7 +503,7 @@ fn write_collection(colls: &TransactionalTree, rec: &CollectionRecord) -> TxResu
     Ok(())
 }
 
-fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRecord> {
+fn new_collection(meta: &TransactionalTree, name: &CollectionName) -> TxResult<CollectionRecord> {
     Ok(CollectionRecord::empty(
         next_id(meta, KEY_NEXT_COLLECTION_ID)?,
         name,
@@ -519,12 +512,12 @@ fn new_collection(meta: &TransactionalTree, name: &str) -> TxResult<CollectionRe
 
 impl CollectionRecord {
     /// A collection created now: default settings, no clips, no index.
-    fn empty(id: u64, name: &str) -> CollectionRecord {
+    fn empty(id: u64, name: &CollectionName) -> CollectionRecord {
         CollectionRecord {
             id,
             name: name.to_owned(),
             created_at: now_rfc3339(),
-            settings: serde_json::Value::Object(Default::default()),
+            settings: CollectionSettings::default(),
             skeleton: None,
             clips: 0,
             frames: 0,

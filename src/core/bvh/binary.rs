@@ -4,85 +4,68 @@
 //! checks: a damaged value is an error, never a panic.
 
 use super::{Channel, Clip, Joint, Skeleton};
+pub use crate::core::codec::CodecError;
+use crate::core::codec::{Reader, Writer};
 
 const MAGIC: &[u8; 4] = b"MDBC";
 const VERSION: u8 = 1;
 
-#[derive(Debug, thiserror::Error)]
-#[error("stored pose data is damaged: {0}")]
-pub struct CodecError(&'static str);
-
+/// Layout: magic, version `u8`, frame time `f64`, frames `u64`, joints
+/// `u32`; per joint its name (`str32`), parent `u32` (`u32::MAX` for the
+/// root), offset `f64 x 3`, channels `u8` and one `u8` code each, end sites
+/// `u32` and `f64 x 3` each; then the motion, `f32 x frames x channels`.
 pub fn encode_clip(clip: &Clip) -> Vec<u8> {
-    let mut out = Vec::with_capacity(64 + clip.motion.len() * 4);
-    out.extend_from_slice(MAGIC);
-    out.push(VERSION);
-    out.extend_from_slice(&clip.frame_time.to_le_bytes());
-    out.extend_from_slice(&(clip.frames as u64).to_le_bytes());
-    out.extend_from_slice(&(clip.skeleton.joints.len() as u32).to_le_bytes());
+    let mut w = Writer::with_capacity(64 + clip.motion.len() * 4);
+    w.raw(MAGIC);
+    w.u8(VERSION);
+    w.f64(clip.frame_time);
+    w.usize(clip.frames);
+    w.usize32(clip.skeleton.joints.len());
     for j in &clip.skeleton.joints {
-        let name = j.name.as_bytes();
-        out.extend_from_slice(&(name.len() as u32).to_le_bytes());
-        out.extend_from_slice(name);
-        let parent = j.parent.map_or(u32::MAX, |p| p as u32);
-        out.extend_from_slice(&parent.to_le_bytes());
-        for v in j.offset {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        out.push(j.channels.len() as u8);
+        w.str32(&j.name);
+        w.u32(j.parent.map_or(u32::MAX, |p| p as u32));
+        w.f64s(&j.offset);
+        // At most six channels, checked by the parser.
+        w.u8(j.channels.len() as u8);
         for c in &j.channels {
-            out.push(channel_code(*c));
+            w.u8(channel_code(*c));
         }
-        out.extend_from_slice(&(j.end_sites.len() as u32).to_le_bytes());
+        w.usize32(j.end_sites.len());
         for e in &j.end_sites {
-            for v in e {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
+            w.f64s(e);
         }
     }
-    for v in &clip.motion {
-        out.extend_from_slice(&v.to_le_bytes());
-    }
-    out
+    w.f32s(&clip.motion);
+    w.into_bytes()
 }
 
 pub fn decode_clip(bytes: &[u8]) -> Result<Clip, CodecError> {
-    let mut r = Reader { bytes, pos: 0 };
-    if r.take(4)? != MAGIC {
-        return Err(CodecError("bad magic"));
-    }
+    let mut r = Reader::new(bytes);
+    r.magic(MAGIC, "pose data")?;
     if r.u8()? != VERSION {
-        return Err(CodecError("unknown version"));
+        return Err(r.error("unknown pose data version"));
     }
     let frame_time = r.f64()?;
-    let frames = usize::try_from(r.u64()?).map_err(|_| CodecError("frame count"))?;
-    let n_joints = r.u32()? as usize;
-    // A joint takes at least 37 bytes: refuse counts the buffer cannot hold
-    // before allocating for them.
-    if n_joints > r.remaining() / 37 {
-        return Err(CodecError("joint count larger than the data"));
-    }
+    let frames = r.value()?;
+    // A joint takes at least 37 bytes.
+    let n_joints = r.count32(37)?;
     let mut joints = Vec::with_capacity(n_joints);
     let mut channel_start = 0usize;
     for i in 0..n_joints {
-        let len = r.u32()? as usize;
-        let name = std::str::from_utf8(r.take(len)?)
-            .map_err(|_| CodecError("joint name"))?
-            .to_owned();
+        let name = r.str32()?.to_owned();
         let parent = match r.u32()? {
             u32::MAX => None,
             p if (p as usize) < i => Some(p as usize),
-            _ => return Err(CodecError("parent index")),
+            _ => return Err(r.error("parent index")),
         };
         let offset = [r.f64()?, r.f64()?, r.f64()?];
-        let n_channels = r.u8()? as usize;
+        let n_channels = usize::from(r.u8()?);
         let mut channels = Vec::with_capacity(n_channels);
         for _ in 0..n_channels {
-            channels.push(channel_from_code(r.u8()?)?);
+            let code = r.u8()?;
+            channels.push(channel_from_code(code).ok_or_else(|| r.error("channel code"))?);
         }
-        let n_end = r.u32()? as usize;
-        if n_end > r.remaining() / 24 {
-            return Err(CodecError("end site count larger than the data"));
-        }
+        let n_end = r.count32(24)?;
         let mut end_sites = Vec::with_capacity(n_end);
         for _ in 0..n_end {
             end_sites.push([r.f64()?, r.f64()?, r.f64()?]);
@@ -99,14 +82,10 @@ pub fn decode_clip(bytes: &[u8]) -> Result<Clip, CodecError> {
     }
     let values = frames
         .checked_mul(channel_start)
-        .ok_or(CodecError("motion size"))?;
-    if values.checked_mul(4) != Some(r.remaining()) {
-        return Err(CodecError("motion length does not match frames x channels"));
-    }
-    let motion = r.bytes[r.pos..]
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
+        .filter(|&v| v.checked_mul(4) == Some(r.remaining()))
+        .ok_or_else(|| r.error("motion length does not match frames x channels"))?;
+    let motion = r.f32s(values)?;
+    r.finish()?;
     Ok(Clip {
         skeleton: Skeleton {
             joints,
@@ -129,45 +108,8 @@ fn channel_code(c: Channel) -> u8 {
     }
 }
 
-fn channel_from_code(code: u8) -> Result<Channel, CodecError> {
-    Channel::ALL
-        .get(usize::from(code))
-        .copied()
-        .ok_or(CodecError("channel code"))
-}
-
-struct Reader<'a> {
-    bytes: &'a [u8],
-    pos: usize,
-}
-
-impl<'a> Reader<'a> {
-    fn remaining(&self) -> usize {
-        self.bytes.len() - self.pos
-    }
-    fn take(&mut self, n: usize) -> Result<&'a [u8], CodecError> {
-        if n > self.remaining() {
-            return Err(CodecError("truncated"));
-        }
-        let s = &self.bytes[self.pos..self.pos + n];
-        self.pos += n;
-        Ok(s)
-    }
-    fn u8(&mut self) -> Result<u8, CodecError> {
-        Ok(self.take(1)?[0])
-    }
-    fn u32(&mut self) -> Result<u32, CodecError> {
-        let b = self.take(4)?;
-        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-    }
-    fn u64(&mut self) -> Result<u64, CodecError> {
-        let mut a = [0u8; 8];
-        a.copy_from_slice(self.take(8)?);
-        Ok(u64::from_le_bytes(a))
-    }
-    fn f64(&mut self) -> Result<f64, CodecError> {
-        Ok(f64::from_bits(self.u64()?))
-    }
+fn channel_from_code(code: u8) -> Option<Channel> {
+    Channel::ALL.get(usize::from(code)).copied()
 }
 
 #[cfg(test)]

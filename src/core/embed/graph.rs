@@ -196,7 +196,7 @@ pub(super) fn build(
     }
     let c = match kernel {
         KernelWidth::Fixed(c) => c,
-        KernelWidth::MedianKnn { scale } => {
+        KernelWidth::MedianKnn(scale) => {
             let med = median(&nb.dist).unwrap_or(0.0);
             let med = if med > 0.0 {
                 med
@@ -329,7 +329,7 @@ mod tests {
             .map(|i| ((i * i) % 17) as f64 + 0.01 * i as f64)
             .collect();
         let index = index_of(pts.clone(), 1);
-        let g = build(&index, 3, KernelWidth::MedianKnn { scale: 1.0 }).unwrap();
+        let g = build(&index, 3, KernelWidth::MedianKnn(1.0)).unwrap();
         let nb = index.nearest(index.points(), 3, true);
         for i in 0..40 {
             for &j in nb.row(i).0 {
@@ -357,7 +357,7 @@ mod tests {
             }
         }
         let index = index_of(pts, 2);
-        let g = build(&index, 2, KernelWidth::MedianKnn { scale: 1.0 }).unwrap();
+        let g = build(&index, 2, KernelWidth::MedianKnn(1.0)).unwrap();
         assert_eq!(g.components, 3);
         assert_eq!(g.bridges, 2);
         assert!(is_connected(&g.weights));

@@ -6,8 +6,10 @@
 
 use super::EmbedError;
 
-/// Which dimensionality reduction to fit.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Which dimensionality reduction to fit (`"laplacian"`, `"pca"`, `"mds"`
+/// in settings).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Method {
     /// Laplacian Eigenmaps on a landmark kNN graph, extended by Nystrom (the
     /// paper's method).
@@ -20,16 +22,19 @@ pub enum Method {
     Mds,
 }
 
-/// How the heat-kernel width `c` of `W = exp(-d / (2c))` is chosen.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// How the heat-kernel width `c` of `W = exp(-d / (2c))` is chosen
+/// (`{"fixed": c}` or `{"median_knn": scale}` in settings).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum KernelWidth {
     /// A fixed `c` in the units of `d` (the paper's `c = 50000` on squared
     /// wrapped degrees).
     Fixed(f64),
-    /// `c = scale * median(d over the directed kNN edges of the landmarks)`,
-    /// so that a median edge weighs `exp(-1 / (2 scale))` (0.61 at scale 1)
-    /// whatever the units and dimension of the features.
-    MedianKnn { scale: f64 },
+    /// `c = scale * median(d over the directed kNN edges of the landmarks)`
+    /// for the given `scale`, so that a median edge weighs
+    /// `exp(-1 / (2 scale))` (0.61 at scale 1) whatever the units and
+    /// dimension of the features.
+    MedianKnn(f64),
 }
 
 /// The pose distance `d(a, b)`. Both are squared distances, which is what
@@ -72,7 +77,7 @@ impl Default for EmbedParams {
             dims: 5,
             landmarks: 2000,
             knn: 10,
-            kernel: KernelWidth::MedianKnn { scale: 1.0 },
+            kernel: KernelWidth::MedianKnn(1.0),
             nystrom_k: 8,
             metric: Metric::SqEuclidean,
             seed: 0,
@@ -134,7 +139,7 @@ impl EmbedParams {
                     "a fixed kernel width must be finite and > 0, got {c}"
                 ));
             }
-            KernelWidth::MedianKnn { scale } if !(scale.is_finite() && scale > 0.0) => {
+            KernelWidth::MedianKnn(scale) if !(scale.is_finite() && scale > 0.0) => {
                 return invalid(format!(
                     "the kernel scale must be finite and > 0, got {scale}"
                 ));
@@ -228,7 +233,7 @@ mod tests {
                 ..Default::default()
             },
             EmbedParams {
-                kernel: KernelWidth::MedianKnn { scale: -1.0 },
+                kernel: KernelWidth::MedianKnn(-1.0),
                 ..Default::default()
             },
             EmbedParams {

@@ -1,6 +1,7 @@
 //! The trained model: its parameters, the precomputed Gaussian factors that
 //! make scoring cheap, scoring, decoding and the byte format. Never trains.
 
+use crate::core::codec::{CodecError, Reader, Writer};
 use crate::core::matrix::Rows;
 
 use super::HmmError;
@@ -751,36 +752,29 @@ impl GaussianHmm {
     pub fn to_bytes(&self) -> Vec<u8> {
         let n_values =
             self.initial.len() + self.transitions.len() + self.means.len() + self.covariances.len();
-        let mut out = Vec::with_capacity(16 + 8 * n_values);
-        out.extend_from_slice(MAGIC);
+        let mut w = Writer::with_capacity(16 + 8 * n_values);
+        w.raw(MAGIC);
         // Both fit u32: checked at construction.
-        out.extend_from_slice(&(self.states as u32).to_le_bytes());
-        out.extend_from_slice(&(self.dims as u32).to_le_bytes());
-        for v in self
-            .initial
-            .iter()
-            .chain(&self.transitions)
-            .chain(&self.means)
-            .chain(&self.covariances)
-        {
-            out.extend_from_slice(&v.to_le_bytes());
+        w.usize32(self.states);
+        w.usize32(self.dims);
+        for part in [
+            &self.initial,
+            &self.transitions,
+            &self.means,
+            &self.covariances,
+        ] {
+            w.f64s(part);
         }
-        out
+        w.into_bytes()
     }
 
     /// Parses `to_bytes` output, checking every invariant again.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, HmmError> {
-        let bad = |m: &str| HmmError::BadBytes(m.to_string());
-        let header = bytes
-            .get(..16)
-            .ok_or_else(|| bad("shorter than the header"))?;
-        if &header[..8] != MAGIC {
-            return Err(bad("not an HMM (wrong magic or version)"));
-        }
-        let word =
-            |i: usize| u32::from_le_bytes([header[i], header[i + 1], header[i + 2], header[i + 3]]);
-        let states = usize::try_from(word(8)).map_err(|_| bad("state count does not fit"))?;
-        let dims = usize::try_from(word(12)).map_err(|_| bad("dimension count does not fit"))?;
+        let bad = |e: CodecError| HmmError::BadBytes(e.to_string());
+        let mut r = Reader::new(bytes);
+        r.magic(MAGIC, "an HMM of this version").map_err(bad)?;
+        let states = r.value32().map_err(bad)?;
+        let dims = r.value32().map_err(bad)?;
         // states * (1 + states + dims + dims^2) values.
         let n_values = dims
             .checked_mul(dims)
@@ -788,16 +782,9 @@ impl GaussianHmm {
             .and_then(|v| v.checked_add(states))
             .and_then(|v| v.checked_add(1))
             .and_then(|v| v.checked_mul(states))
-            .ok_or_else(|| bad("shape overflows"))?;
-        let body = &bytes[16..];
-        if n_values.checked_mul(8) != Some(body.len()) {
-            return Err(bad("length does not match the shape"));
-        }
-        let mut values = body.chunks_exact(8).map(|c| {
-            let mut b = [0u8; 8];
-            b.copy_from_slice(c);
-            f64::from_le_bytes(b)
-        });
+            .filter(|n| n.checked_mul(8) == Some(r.remaining()))
+            .ok_or_else(|| bad(r.error("length does not match the shape")))?;
+        let mut values = r.f64s(n_values).map_err(bad)?.into_iter();
         let mut take = |k: usize| values.by_ref().take(k).collect::<Vec<f64>>();
         let initial = take(states);
         let transitions = take(states * states);

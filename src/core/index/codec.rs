@@ -2,116 +2,32 @@
 //! with bounds checks so damaged bytes are an error, never a panic.
 
 use super::rerank::Rerank;
-use super::{BuildStats, Index, IndexError, IndexSettings, Lookup, mix, word_index};
+use super::{BuildStats, Index, IndexError, IndexSettings, Lookup, Stage, mix, word_index};
 use crate::core::bvh::binary::{decode_clip, encode_clip};
 use crate::core::bvh::{Clip, Skeleton};
+use crate::core::codec::{CodecError, Reader, Writer};
 use crate::core::embed::Embedding;
 use crate::core::hmm::GaussianHmm;
-use crate::core::matrix::Rows;
 use crate::core::sets::MotionSet;
 use crate::core::strings::{CostModel, MotionString};
 
 const MAGIC: &[u8; 4] = b"MDBI";
 const VERSION: u8 = 1;
 
-pub(super) struct Writer(pub(super) Vec<u8>);
-
-impl Writer {
-    pub(super) fn u32(&mut self, v: u32) {
-        self.0.extend_from_slice(&v.to_le_bytes());
-    }
-    pub(super) fn u64(&mut self, v: u64) {
-        self.0.extend_from_slice(&v.to_le_bytes());
-    }
-    pub(super) fn usize(&mut self, v: usize) {
-        self.u64(v as u64);
-    }
-    pub(super) fn f64(&mut self, v: f64) {
-        self.0.extend_from_slice(&v.to_le_bytes());
-    }
-    pub(super) fn bytes(&mut self, b: &[u8]) {
-        self.usize(b.len());
-        self.0.extend_from_slice(b);
-    }
-    pub(super) fn rows(&mut self, r: &Rows) {
-        self.usize(r.rows());
-        self.usize(r.cols());
-        for v in r.as_slice() {
-            self.f64(*v);
-        }
-    }
-}
-
-pub(super) struct Reader<'a> {
-    pub(super) b: &'a [u8],
-    pub(super) pos: usize,
-}
-
 pub(super) fn corrupt(what: &str) -> IndexError {
     IndexError::Corrupt(what.to_owned())
 }
 
-impl<'a> Reader<'a> {
-    pub(super) fn take(&mut self, n: usize) -> Result<&'a [u8], IndexError> {
-        if n > self.b.len() - self.pos {
-            return Err(corrupt("truncated"));
-        }
-        let s = &self.b[self.pos..self.pos + n];
-        self.pos += n;
-        Ok(s)
-    }
-    pub(super) fn u32(&mut self) -> Result<u32, IndexError> {
-        let mut a = [0u8; 4];
-        a.copy_from_slice(self.take(4)?);
-        Ok(u32::from_le_bytes(a))
-    }
-    pub(super) fn u64(&mut self) -> Result<u64, IndexError> {
-        let mut a = [0u8; 8];
-        a.copy_from_slice(self.take(8)?);
-        Ok(u64::from_le_bytes(a))
-    }
-    /// A count, refused when `unit`-byte items of that count cannot fit in
-    /// what is left (so a damaged count never drives an allocation).
-    pub(super) fn count(&mut self, unit: usize) -> Result<usize, IndexError> {
-        let n = usize::try_from(self.u64()?).map_err(|_| corrupt("count"))?;
-        if n.checked_mul(unit.max(1))
-            .is_none_or(|b| b > self.b.len() - self.pos)
-        {
-            return Err(corrupt("count larger than the data"));
-        }
-        Ok(n)
-    }
-    /// A plain number (an index or a statistic, not a count of items).
-    pub(super) fn value(&mut self) -> Result<usize, IndexError> {
-        usize::try_from(self.u64()?).map_err(|_| corrupt("value"))
-    }
-    pub(super) fn f64(&mut self) -> Result<f64, IndexError> {
-        Ok(f64::from_bits(self.u64()?))
-    }
-    pub(super) fn bytes(&mut self) -> Result<&'a [u8], IndexError> {
-        let n = self.count(1)?;
-        self.take(n)
-    }
-    pub(super) fn rows(&mut self) -> Result<Rows, IndexError> {
-        let rows = self.value()?;
-        let cols = self.value()?;
-        let n = rows
-            .checked_mul(cols)
-            .ok_or_else(|| corrupt("matrix size"))?;
-        if n.checked_mul(8).is_none_or(|b| b > self.b.len() - self.pos) {
-            return Err(corrupt("matrix larger than the data"));
-        }
-        let data = (0..n).map(|_| self.f64()).collect::<Result<Vec<_>, _>>()?;
-        Rows::new(data, cols).map_err(|e| IndexError::Corrupt(e.to_string()))
+impl From<CodecError> for IndexError {
+    fn from(e: CodecError) -> Self {
+        IndexError::Corrupt(e.to_string())
     }
 }
 
 pub fn encode(ix: &Index) -> Vec<u8> {
-    let mut w = Writer(Vec::with_capacity(
-        ix.coords.as_slice().len() * 8 + (1 << 16),
-    ));
-    w.0.extend_from_slice(MAGIC);
-    w.0.push(VERSION);
+    let mut w = Writer::with_capacity(ix.coords.as_slice().len() * 8 + (1 << 16));
+    w.raw(MAGIC);
+    w.u8(VERSION);
     w.bytes(&serde_json::to_vec(&ix.settings).unwrap_or_default());
     let skeleton_only = Clip {
         skeleton: ix.skeleton.clone(),
@@ -147,9 +63,9 @@ pub fn encode(ix: &Index) -> Vec<u8> {
         w.bytes(&h.to_bytes());
     }
     match &ix.rerank {
-        None => w.0.push(0),
+        None => w.u8(0),
         Some(r) => {
-            w.0.push(1);
+            w.u8(1);
             w.bytes(&r.pca.to_bytes());
             w.rows(&r.coords);
             w.usize(r.starts.len());
@@ -163,19 +79,17 @@ pub fn encode(ix: &Index) -> Vec<u8> {
         w.usize(v);
     }
     w.usize(st.seconds.len());
-    for (name, s) in &st.seconds {
-        w.bytes(name.as_bytes());
+    for (stage, s) in &st.seconds {
+        w.bytes(stage.name().as_bytes());
         w.f64(*s);
     }
-    w.0
+    w.into_bytes()
 }
 
 pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
-    let mut r = Reader { b: bytes, pos: 0 };
-    if r.take(4)? != MAGIC {
-        return Err(corrupt("not an index"));
-    }
-    if r.take(1)?[0] != VERSION {
+    let mut r = Reader::new(bytes);
+    r.magic(MAGIC, "an index")?;
+    if r.u8()? != VERSION {
         return Err(corrupt("unknown index version"));
     }
     let settings: IndexSettings =
@@ -241,18 +155,7 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     for _ in 0..n_sec {
         let name = std::str::from_utf8(r.bytes()?).map_err(|_| corrupt("stage name"))?;
         let s = r.f64()?;
-        let known = [
-            "features",
-            "embedding",
-            "clustering",
-            "strings",
-            "sets",
-            "hmms",
-            "rerank",
-        ]
-        .into_iter()
-        .find(|k| *k == name)
-        .ok_or_else(|| corrupt("stage name"))?;
+        let known = Stage::from_name(name).ok_or_else(|| corrupt("stage name"))?;
         seconds.push((known, s));
     }
     // Cross-checks, so a query never indexes out of bounds.

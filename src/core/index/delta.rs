@@ -34,12 +34,13 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use rayon::prelude::*;
 
-use super::codec::{Reader, Writer, corrupt};
+use super::codec::corrupt;
 use super::{
     Answer, Depth, Index, IndexError, QueryFront, Scan, StageClock, View, every_nth_owned,
     hmm_stride, mix, pose_stride, rank, summary,
 };
 use crate::core::bvh::Clip;
+use crate::core::codec::{Reader, Writer};
 use crate::core::hmm::{self, GaussianHmm, HmmParams};
 use crate::core::matrix::{Rows, sq_dist};
 use crate::core::seqdist;
@@ -422,17 +423,17 @@ impl Delta {
     }
 
     pub fn to_bytes(&self) -> Vec<u8> {
-        let mut w = Writer(Vec::new());
-        w.0.extend_from_slice(MAGIC);
-        w.0.push(VERSION);
+        let mut w = Writer::default();
+        w.raw(MAGIC);
+        w.u8(VERSION);
         w.usize(self.base_clips);
         w.usize(self.base_sets);
         w.usize(self.new_sets);
         w.u64(self.steps);
         match self.model {
-            None => w.0.push(0),
+            None => w.u8(0),
             Some(m) => {
-                w.0.push(1);
+                w.u8(1);
                 w.f64(m.threshold);
                 w.f64(m.variance);
             }
@@ -456,9 +457,9 @@ impl Delta {
         for (&s, entry) in &self.sets {
             w.usize(s);
             match entry {
-                None => w.0.push(0),
+                None => w.u8(0),
                 Some(e) => {
-                    w.0.push(1);
+                    w.u8(1);
                     w.usize(e.set.medoid);
                     w.usize(e.set.members.len());
                     for &m in &e.set.members {
@@ -468,17 +469,15 @@ impl Delta {
                 }
             }
         }
-        w.0
+        w.into_bytes()
     }
 
     /// Reads a delta of `base`, checked against it so that a query never
     /// reads out of bounds.
     pub fn from_bytes(base: &Index, bytes: &[u8]) -> Result<Delta, IndexError> {
-        let mut r = Reader { b: bytes, pos: 0 };
-        if r.take(4)? != MAGIC {
-            return Err(corrupt("not an index delta"));
-        }
-        if r.take(1)?[0] != VERSION {
+        let mut r = Reader::new(bytes);
+        r.magic(MAGIC, "an index delta")?;
+        if r.u8()? != VERSION {
             return Err(corrupt("unknown index delta version"));
         }
         let base_clips = r.value()?;
@@ -530,9 +529,7 @@ impl Delta {
             };
             sets.insert(s, entry);
         }
-        if r.pos != bytes.len() {
-            return Err(corrupt("bytes after the delta"));
-        }
+        r.finish()?;
         let dims = base.coords.cols();
         let k = base.centres.rows();
         let rerank_dims = base.rerank.as_ref().map(|r| r.coords.cols());

@@ -5,7 +5,7 @@
 
 use rayon::prelude::*;
 
-use super::settings::{EmbeddingMethod, IndexSettings, Preset};
+use super::settings::{IndexSettings, Preset};
 use super::{Index, build};
 use crate::core::bvh::Clip;
 use crate::core::embed;
@@ -35,7 +35,7 @@ impl PipelineRetriever {
     /// evaluation command can override fields to measure a change).
     pub fn standard(default_settings: &IndexSettings) -> Vec<PipelineRetriever> {
         let default = default_settings.clone();
-        let with = |m: EmbeddingMethod| {
+        let with = |m: embed::Method| {
             let mut s = default.clone();
             s.embedding.method = m;
             s
@@ -43,8 +43,8 @@ impl PipelineRetriever {
         vec![
             PipelineRetriever::new("default", default.clone()),
             PipelineRetriever::new("paper", IndexSettings::preset(Preset::Paper)),
-            PipelineRetriever::new("pca", with(EmbeddingMethod::Pca)),
-            PipelineRetriever::new("mds", with(EmbeddingMethod::Mds)),
+            PipelineRetriever::new("pca", with(embed::Method::Pca)),
+            PipelineRetriever::new("mds", with(embed::Method::Mds)),
         ]
     }
 }
@@ -90,7 +90,7 @@ impl HmmClassifier {
     pub fn family(
         family: &str,
         base: &IndexSettings,
-        method: EmbeddingMethod,
+        method: embed::Method,
     ) -> Vec<Box<dyn Classifier>> {
         (1..=6)
             .map(|states| {

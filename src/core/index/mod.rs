@@ -41,7 +41,7 @@ use crate::core::words::{WordError, WordIndex};
 
 pub use delta::Delta;
 pub use segments::{Exclude, SegmentAnswer, SegmentHit};
-pub use settings::{CheckedSettings, IndexSettings, Preset, SettingsError};
+pub use settings::{CheckedSettings, CollectionSettings, IndexSettings, Preset, SettingsError};
 
 #[derive(Debug, thiserror::Error)]
 pub enum IndexError {
@@ -69,7 +69,7 @@ pub enum IndexError {
     Corrupt(String),
 }
 
-/// The stages of a build, for progress reports.
+/// The stages of a build, for progress reports and timings.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Stage {
     Features,
@@ -78,9 +78,21 @@ pub enum Stage {
     Strings,
     Sets,
     Hmms,
+    /// The re-ranking sequences (none in the paper preset).
+    Rerank,
 }
 
 impl Stage {
+    pub const ALL: [Stage; 7] = [
+        Stage::Features,
+        Stage::Embedding,
+        Stage::Clustering,
+        Stage::Strings,
+        Stage::Sets,
+        Stage::Hmms,
+        Stage::Rerank,
+    ];
+
     pub fn name(self) -> &'static str {
         match self {
             Stage::Features => "features",
@@ -89,7 +101,12 @@ impl Stage {
             Stage::Strings => "strings",
             Stage::Sets => "sets",
             Stage::Hmms => "hmms",
+            Stage::Rerank => "rerank",
         }
+    }
+
+    pub fn from_name(name: &str) -> Option<Stage> {
+        Stage::ALL.into_iter().find(|s| s.name() == name)
     }
 
     /// Where the stage starts on a 0..1 progress bar (by typical cost).
@@ -101,7 +118,14 @@ impl Stage {
             Stage::Strings => 0.7,
             Stage::Sets => 0.75,
             Stage::Hmms => 0.8,
+            Stage::Rerank => 0.95,
         }
+    }
+}
+
+impl std::fmt::Display for Stage {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
     }
 }
 
@@ -113,7 +137,7 @@ pub struct BuildStats {
     pub landmarks: usize,
     pub clusters: usize,
     pub sets: usize,
-    pub seconds: Vec<(&'static str, f64)>,
+    pub seconds: Vec<(Stage, f64)>,
 }
 
 /// A built index. Clip `i` is the `i`-th clip given to `build`.
@@ -443,12 +467,14 @@ fn mix(seed: u64, i: u64) -> u64 {
 }
 
 /// Wall time per pipeline stage, for `IndexStats` and `Answer`.
-struct StageClock {
-    laps: Vec<(&'static str, f64)>,
+/// Wall seconds per stage, in order: a build's (`Stage`) or a query's
+/// (named by `&'static str`).
+struct StageClock<K = &'static str> {
+    laps: Vec<(K, f64)>,
     since: Instant,
 }
 
-impl StageClock {
+impl<K> StageClock<K> {
     fn new() -> Self {
         StageClock {
             laps: Vec::new(),
@@ -456,7 +482,7 @@ impl StageClock {
         }
     }
 
-    fn lap(&mut self, stage: &'static str) {
+    fn lap(&mut self, stage: K) {
         self.laps.push((stage, self.since.elapsed().as_secs_f64()));
         self.since = Instant::now();
     }
@@ -477,7 +503,7 @@ pub fn build(
             got: clips.len(),
         });
     }
-    let mut clock = StageClock::new();
+    let mut clock = StageClock::<Stage>::new();
 
     progress(Stage::Features, Stage::Features.start());
     let layout = settings
@@ -500,14 +526,14 @@ pub fn build(
             .map_err(|source| IndexError::Features { clip: i, source })
     })?;
     let total = features.rows();
-    clock.lap("features");
+    clock.lap(Stage::Features);
 
     progress(Stage::Embedding, Stage::Embedding.start());
     let fitted = embed::fit(&features, &settings.embed)?;
     drop(features);
     let embedding = fitted.embedding;
     let coords = fitted.coords;
-    clock.lap("embedding");
+    clock.lap(Stage::Embedding);
 
     progress(Stage::Clustering, Stage::Clustering.start());
     // Clusters on the leading coordinates only (`clusters.dims`); the
@@ -522,7 +548,7 @@ pub fn build(
     } else {
         cluster::clara(&coords, &settings.clara)?
     };
-    clock.lap("clustering");
+    clock.lap(Stage::Clustering);
 
     progress(Stage::Strings, Stage::Strings.start());
     let strings: Vec<MotionString> = (0..clips.len())
@@ -536,12 +562,12 @@ pub fn build(
     let costs = CostModel::new(&clustering.centres)?;
     let seed = settings.settings.seed;
     let priority: Vec<u64> = (0..clips.len() as u64).map(|i| mix(seed, i)).collect();
-    clock.lap("strings");
+    clock.lap(Stage::Strings);
 
     progress(Stage::Sets, Stage::Sets.start());
     let words = word_index(&strings)?;
     let sets = motion_sets(&strings, &words, &costs, &priority, settings)?;
-    clock.lap("sets");
+    clock.lap(Stage::Sets);
 
     progress(Stage::Hmms, Stage::Hmms.start());
     // One floor for every set: the variance of the whole embedding, so a set
@@ -575,12 +601,12 @@ pub fn build(
                 .map_err(|source| IndexError::Hmm { set: s, source })
         })
         .collect::<Result<_, _>>()?;
-    clock.lap("hmms");
+    clock.lap(Stage::Hmms);
     let rerank = match (&settings.settings.rerank, &settings.rerank) {
         (Some(r), Some(c)) => Some(rerank::Rerank::build(clips, r, c)?),
         _ => None,
     };
-    clock.lap("rerank");
+    clock.lap(Stage::Rerank);
     progress(Stage::Hmms, 1.0);
 
     let lookup = Lookup::new(

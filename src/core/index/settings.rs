@@ -21,31 +21,14 @@ pub enum Preset {
     Paper,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum EmbeddingMethod {
-    Laplacian,
-    Pca,
-    Mds,
-}
-
-/// The kernel width `c` of `exp(-d / (2c))`: the paper's fixed value, or
-/// derived from the data (the median k-NN distance times `scale`).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Kernel {
-    Fixed(f64),
-    MedianKnn(f64),
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EmbeddingSettings {
-    pub method: EmbeddingMethod,
+    pub method: Method,
     pub dims: usize,
     pub landmarks: usize,
     pub knn: usize,
-    pub kernel: Kernel,
+    pub kernel: KernelWidth,
     pub nystrom_k: usize,
     /// Frames per second the pose pipeline sees (embedding, clusters,
     /// strings, and the HMMs before `hmm.hz`): every `round(fps / hz)`-th
@@ -240,11 +223,11 @@ impl IndexSettings {
                 preset,
                 features: FeatureParams::canonical(),
                 embedding: EmbeddingSettings {
-                    method: EmbeddingMethod::Laplacian,
+                    method: Method::Laplacian,
                     dims: 8,
                     landmarks: 2000,
                     knn: 200,
-                    kernel: Kernel::MedianKnn(20.0),
+                    kernel: KernelWidth::MedianKnn(20.0),
                     nystrom_k: 8,
                     hz: Some(15.0),
                 },
@@ -278,11 +261,11 @@ impl IndexSettings {
                 preset,
                 features: FeatureParams::paper(),
                 embedding: EmbeddingSettings {
-                    method: EmbeddingMethod::Laplacian,
+                    method: Method::Laplacian,
                     dims: 5,
                     landmarks: 2000,
                     knn: 10,
-                    kernel: Kernel::Fixed(50_000.0),
+                    kernel: KernelWidth::Fixed(50_000.0),
                     nystrom_k: 8,
                     hz: None,
                 },
@@ -357,18 +340,11 @@ impl IndexSettings {
             .with_overrides(&self.rig);
         let e = &self.embedding;
         let embed = EmbedParams {
-            method: match e.method {
-                EmbeddingMethod::Laplacian => Method::Laplacian,
-                EmbeddingMethod::Pca => Method::Pca,
-                EmbeddingMethod::Mds => Method::Mds,
-            },
+            method: e.method,
             dims: e.dims,
             landmarks: e.landmarks,
             knn: e.knn,
-            kernel: match e.kernel {
-                Kernel::Fixed(c) => KernelWidth::Fixed(c),
-                Kernel::MedianKnn(scale) => KernelWidth::MedianKnn { scale },
-            },
+            kernel: e.kernel,
             nystrom_k: e.nystrom_k,
             metric: match self.features.encoding {
                 AngleEncoding::Degrees => Metric::WrappedDegrees,
@@ -488,6 +464,101 @@ impl IndexSettings {
     }
 }
 
+/// A collection's settings: what its client sent with `PUT
+/// /collections/{c}` (overrides of a preset), read once into the settings
+/// they mean. The stored form is what the client sent, not the resolved
+/// whole, so a later release's better default still reaches every field
+/// the client left out (the indexer then rebuilds with it).
+///
+/// Reading never fails: settings stored by an older release that this one
+/// no longer accepts keep their JSON and carry the error, which the indexer
+/// reports as the collection's index error and the rig checks treat as
+/// single-rig (the stricter rule).
+#[derive(Debug, Clone)]
+pub struct CollectionSettings {
+    given: serde_json::Value,
+    resolved: Result<IndexSettings, SettingsError>,
+}
+
+impl CollectionSettings {
+    /// Settings from a client: a JSON object of preset overrides, refused
+    /// (naming the field) when they do not read or do not check.
+    pub fn parse(given: serde_json::Value) -> Result<CollectionSettings, SettingsError> {
+        let resolved = IndexSettings::from_json(&given)?;
+        Ok(CollectionSettings {
+            given,
+            resolved: Ok(resolved),
+        })
+    }
+
+    /// What the client sent.
+    pub fn given(&self) -> &serde_json::Value {
+        &self.given
+    }
+
+    /// The settings the overrides mean, or why they no longer read.
+    pub fn resolved(&self) -> Result<&IndexSettings, &SettingsError> {
+        self.resolved.as_ref()
+    }
+
+    /// `IndexSettings::single_rig`; settings that no longer read count as
+    /// single-rig.
+    pub fn single_rig(&self) -> bool {
+        self.resolved
+            .as_ref()
+            .map_or(true, IndexSettings::single_rig)
+    }
+
+    /// The joint overrides (`rig`), if any.
+    pub fn rig_overrides(&self) -> Option<&crate::core::rig::Overrides> {
+        self.resolved
+            .as_ref()
+            .ok()
+            .map(|s| &s.rig)
+            .filter(|o| !o.is_empty())
+    }
+
+    /// The whole settings as a client sees them: every field resolved, or
+    /// what was sent when it no longer reads.
+    pub fn to_json(&self) -> serde_json::Value {
+        match &self.resolved {
+            Ok(s) => s.to_json(),
+            Err(_) => self.given.clone(),
+        }
+    }
+}
+
+impl Default for CollectionSettings {
+    /// A new collection's: no overrides, the default preset.
+    fn default() -> Self {
+        CollectionSettings {
+            given: serde_json::Value::Object(Default::default()),
+            resolved: Ok(IndexSettings::default()),
+        }
+    }
+}
+
+/// Equal when the client sent the same JSON (what resolves from it follows).
+impl PartialEq for CollectionSettings {
+    fn eq(&self, other: &Self) -> bool {
+        self.given == other.given
+    }
+}
+
+impl Serialize for CollectionSettings {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        self.given.serialize(s)
+    }
+}
+
+impl<'de> Deserialize<'de> for CollectionSettings {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let given = serde_json::Value::deserialize(d)?;
+        let resolved = IndexSettings::from_json(&given);
+        Ok(CollectionSettings { given, resolved })
+    }
+}
+
 /// Overlays `patch` on `base`, object by object. A one-key object patched
 /// with another one-key object of a different key is replaced, not merged:
 /// that is an enum of serde's external tagging changing variant
@@ -587,16 +658,38 @@ mod merge_tests {
     }
 
     #[test]
+    fn collection_settings_store_what_was_sent_and_read_what_it_means() {
+        let s = CollectionSettings::parse(serde_json::json!({"clusters": {"k": 60}})).unwrap();
+        assert_eq!(s.resolved().unwrap().clusters.k, 60);
+        let stored = serde_json::to_string(&s).unwrap();
+        assert_eq!(stored, r#"{"clusters":{"k":60}}"#);
+        let back: CollectionSettings = serde_json::from_str(&stored).unwrap();
+        assert_eq!(back, s);
+        assert_eq!(back.resolved().unwrap(), s.resolved().unwrap());
+        assert!(!back.single_rig() && back.rig_overrides().is_none());
+        assert!(CollectionSettings::parse(serde_json::json!({"clusters": {"k": 0}})).is_err());
+        // Stored settings this release no longer accepts still read, keep
+        // their JSON and count as single-rig.
+        let old: CollectionSettings = serde_json::from_str(r#"{"gone": 1}"#).unwrap();
+        assert!(old.resolved().is_err() && old.single_rig());
+        assert_eq!(old.to_json(), serde_json::json!({"gone": 1}));
+        assert_eq!(serde_json::to_string(&old).unwrap(), r#"{"gone":1}"#);
+        let new = CollectionSettings::default();
+        assert_eq!(new.resolved().unwrap(), &IndexSettings::default());
+        assert_eq!(serde_json::to_string(&new).unwrap(), "{}");
+    }
+
+    #[test]
     fn an_override_may_change_the_kernel_to_the_other_variant() {
         let s =
             IndexSettings::from_json(&serde_json::json!({"embedding": {"kernel": {"fixed": 5.0}}}))
                 .unwrap();
-        assert_eq!(s.embedding.kernel, Kernel::Fixed(5.0));
+        assert_eq!(s.embedding.kernel, KernelWidth::Fixed(5.0));
         let s = IndexSettings::from_json(
             &serde_json::json!({"preset": "paper", "embedding": {"kernel": {"median_knn": 3.0}}}),
         )
         .unwrap();
-        assert_eq!(s.embedding.kernel, Kernel::MedianKnn(3.0));
+        assert_eq!(s.embedding.kernel, KernelWidth::MedianKnn(3.0));
         // Another field of a one-field struct is still an unknown field.
         assert!(
             IndexSettings::from_json(&serde_json::json!({"strings": {"min_runs": 2}})).is_err()

@@ -24,6 +24,7 @@ mod data;
 
 use std::time::Instant;
 
+use clap::Parser;
 use motiondb::core::bvh::Clip;
 use motiondb::core::index::{Depth, IndexSettings, Preset, Scan, build};
 use rand::{Rng, SeedableRng};
@@ -94,10 +95,32 @@ fn median(v: &mut [f64]) -> f64 {
     percentile(v, 50)
 }
 
+/// Index build and query speed on the Bandai sample.
+#[derive(Parser)]
+struct Args {
+    /// Builds of the sample (fewer when profiling queries).
+    #[arg(long, default_value_t = 3)]
+    builds: usize,
+    /// Rounds of every sample clip as a query.
+    #[arg(long, default_value_t = 2)]
+    query_rounds: usize,
+    /// Also the scaling table: each size in its own process.
+    #[arg(long)]
+    scaling: bool,
+    /// The sizes of the scaling table, in copies of the sample.
+    #[arg(long, value_delimiter = ',', default_values_t = [1, 4, 16, 64])]
+    sizes: Vec<usize>,
+    /// One size of the scaling table (the child process's own flag).
+    #[arg(long, hide = true)]
+    child_scale: Option<usize>,
+    /// Passed by `cargo bench`; ignored.
+    #[arg(long, hide = true)]
+    bench: bool,
+}
+
 fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if let Some(i) = args.iter().position(|a| a == "--child-scale") {
-        let times: usize = args[i + 1].parse().unwrap();
+    let args = Args::parse();
+    if let Some(times) = args.child_scale {
         child_scale(times);
         return;
     }
@@ -110,14 +133,7 @@ fn main() {
     );
     let mut totals = Vec::new();
     let mut last = None;
-    // `--builds N` (default 3): fewer builds when profiling queries.
-    let builds = args
-        .iter()
-        .position(|a| a == "--builds")
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(3usize);
-    for run in 0..builds.max(1) {
+    for run in 0..args.builds.max(1) {
         let (index, secs) = build_once(&clips);
         let stages: Vec<String> = index
             .stats()
@@ -153,12 +169,7 @@ fn main() {
     // cost a loaded server pays (the load bench's clients send these).
     let mut times = Vec::new();
     let mut stages: Vec<(&str, f64)> = Vec::new();
-    let rounds = args
-        .iter()
-        .position(|a| a == "--query-rounds")
-        .and_then(|i| args.get(i + 1))
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(2usize);
+    let rounds = args.query_rounds;
     let cpu0 = cpu_seconds();
     for _ in 0..rounds {
         for c in &clips {
@@ -186,23 +197,15 @@ fn main() {
         per.join(", ")
     );
 
-    if args.iter().any(|a| a == "--scaling") {
-        let sizes: Vec<String> = args
-            .iter()
-            .position(|a| a == "--sizes")
-            .and_then(|i| args.get(i + 1))
-            .map_or_else(
-                || vec!["1".into(), "4".into(), "16".into(), "64".into()],
-                |s| s.split(',').map(str::to_owned).collect(),
-            );
+    if args.scaling {
         println!("scaling (child process per size)");
         println!(
             "size\tclips\tframes\tbuild_s\tstages\tpeak_MiB\tindex_MiB\tquery_p50_ms\tquery_p99_ms\tone_thread_p50_ms\tone_thread_p99_ms\tfull_p50_ms\trecall@10\tsets\tscored_sets"
         );
         let exe = std::env::current_exe().unwrap();
-        for times in sizes {
+        for times in &args.sizes {
             let out = std::process::Command::new(&exe)
-                .args(["--child-scale", &times])
+                .args(["--child-scale", &times.to_string()])
                 .output()
                 .unwrap();
             print!("{}", String::from_utf8_lossy(&out.stdout));

@@ -24,7 +24,7 @@ pub enum IdError {
 /// A collection name: 1 to 64 ASCII letters, digits, `-`, `_` or `.`,
 /// starting with a letter or digit (so never `.`, `..` or a hidden name,
 /// and always safe in a URL path segment and a file name).
-#[derive(Debug, Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
+#[derive(Clone, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub struct CollectionName(String);
 
 impl CollectionName {
@@ -56,6 +56,13 @@ impl CollectionName {
 impl fmt::Display for CollectionName {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(&self.0)
+    }
+}
+
+/// As the name in quotes: logs print `collection: "demo"`.
+impl fmt::Debug for CollectionName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:?}", self.0)
     }
 }
 

@@ -62,9 +62,17 @@ fn added_clips_find_themselves_first_and_removed_clips_never_appear() {
         let index = build_on(&base, &s);
         let frame_time = |c: usize| base[c].frame_time;
         // Added in steps of a few clips, as uploads come.
+        // Stored as the service does: the first step's delta whole, then
+        // each step's own changes.
         let mut delta = Delta::empty(&index);
+        let mut records: Vec<Vec<u8>> = Vec::new();
         for chunk in added.chunks(7) {
-            delta = delta.apply(&index, chunk, &[], &frame_time).unwrap();
+            let next = delta.apply(&index, chunk, &[], &frame_time).unwrap();
+            records.push(match records.is_empty() {
+                true => next.to_bytes(),
+                false => next.diff_bytes(&delta).unwrap(),
+            });
+            delta = next;
         }
         assert_eq!(delta.added(), added.len());
         assert_eq!(delta.alive(), all.len());
@@ -95,9 +103,33 @@ fn added_clips_find_themselves_first_and_removed_clips_never_appear() {
                 assert_eq!(seen.len(), a.clips.len(), "a clip appears twice");
             }
         }
+        records.push(after.diff_bytes(&delta).unwrap());
+        // The whole record and the steps' records replay into the same
+        // delta; a step's record is a small part of the whole.
+        let replayed = Delta::replay(&index, records.iter().map(Vec::as_slice)).unwrap();
+        assert_eq!(replayed.to_bytes(), after.to_bytes());
+        let whole = after.to_bytes().len();
+        assert!(
+            records[1..].iter().all(|r| r.len() * 3 < whole),
+            "step records of {:?} bytes against a whole delta of {whole}",
+            records.iter().map(Vec::len).collect::<Vec<_>>()
+        );
+        // A record left out, or replayed out of order, is refused.
+        let skipped = [&records[0][..], &records[2][..]];
+        assert!(Delta::replay(&index, skipped).is_err());
+        let swapped = [&records[1][..], &records[0][..]];
+        assert!(Delta::replay(&index, swapped).is_err());
+        // A state the delta did not grow from has no diff.
+        assert!(delta.diff_bytes(&after).is_err());
         // The stored form answers the same.
         let stored = Delta::from_bytes(&index, &after.to_bytes()).unwrap();
         assert_eq!(stored.to_bytes(), after.to_bytes());
+        for q in added.iter().step_by(6) {
+            assert_eq!(
+                replayed.query(&index, q, None).unwrap(),
+                after.query(&index, q, None).unwrap()
+            );
+        }
         for q in added.iter().step_by(6) {
             assert_eq!(
                 stored.query(&index, q, None).unwrap(),

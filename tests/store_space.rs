@@ -104,7 +104,7 @@ async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_siz
         .expect("switched in");
     for g in 0..40u8 {
         let pointer = store
-            .write_delta(&space(), base.generation, 0, 0.0, vec![g; GENERATION])
+            .write_delta(&space(), base.generation, None, 0, 0.0, vec![g; GENERATION])
             .await
             .expect("write delta");
         assert!(pointer.is_some(), "delta {g} switched in");
@@ -115,6 +115,7 @@ async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_siz
         .write_delta(
             &space(),
             base.generation + 1000,
+            None,
             0,
             0.0,
             vec![7u8; GENERATION],
@@ -131,7 +132,7 @@ async fn forty_incremental_generations_on_one_base_leave_the_folder_near_the_siz
             .read_delta(&rec)
             .expect("read delta")
             .expect("current"),
-        vec![39u8; GENERATION]
+        vec![vec![39u8; GENERATION]]
     );
     assert_eq!(
         current_generation(&store, &space()),
@@ -277,5 +278,76 @@ async fn large_clips_uploaded_and_deleted_many_times_leave_the_folder_near_the_s
         "the data folder holds {} MiB after {ROUNDS} rounds of {} KiB of clips uploaded and deleted",
         bytes >> 20,
         round_bytes >> 10
+    );
+}
+
+#[tokio::test]
+async fn a_delta_grows_by_records_and_a_whole_one_replaces_them_all() {
+    const RECORD: usize = 64 << 10;
+    let (tmp, store) = store_with_collection(&space()).await;
+    let dir = tmp.path().join("data");
+    let base = store
+        .write_generation(&space(), 0, 0.0, vec![255u8; RECORD])
+        .await
+        .expect("write")
+        .expect("switched in");
+    let name = space();
+    let write = |extends: Option<u64>, fill: u8| {
+        store.write_delta(&name, base.generation, extends, 0, 0.0, vec![fill; RECORD])
+    };
+    let read = || {
+        let rec = store
+            .collection(&space())
+            .expect("read")
+            .expect("collection");
+        store
+            .read_delta(&rec)
+            .expect("read delta")
+            .expect("current")
+    };
+    let mut last = write(None, 0).await.expect("write").expect("switched in");
+    for fill in 1..4u8 {
+        last = write(Some(last.generation), fill)
+            .await
+            .expect("write")
+            .expect("appended");
+        assert_eq!(last.earlier.len(), usize::from(fill));
+    }
+    let records = read();
+    assert_eq!(
+        records,
+        (0..4u8).map(|f| vec![f; RECORD]).collect::<Vec<_>>(),
+        "the records read back oldest first"
+    );
+    // A record that follows another delta than the current one is not
+    // switched in, and its chunks do not stay.
+    assert!(
+        write(Some(last.generation + 1000), 9)
+            .await
+            .expect("write")
+            .is_none()
+    );
+    assert_eq!(read(), records);
+    // Many rounds of whole deltas and appends: the folder stays near the
+    // size of one round, so every replaced record's chunks are gone.
+    for round in 0..30u8 {
+        let mut last = write(None, round).await.expect("write").expect("whole");
+        for _ in 0..3 {
+            last = write(Some(last.generation), round)
+                .await
+                .expect("write")
+                .expect("appended");
+        }
+    }
+    assert_eq!(read().len(), 4);
+    let bytes = folder_bytes(&dir);
+    println!(
+        "120 delta records of 64 KiB, 4 current: data folder {} KiB",
+        bytes >> 10
+    );
+    assert!(
+        bytes < 24 << 20,
+        "the data folder holds {} MiB after 120 records of 64 KiB",
+        bytes >> 20
     );
 }

@@ -36,7 +36,7 @@ use crate::core::index::{self, Answer, Delta, Depth, Index, IndexError, Scan, St
 use crate::domain::{ClipId, CollectionName};
 use crate::store::Store;
 use crate::store::format::{
-    GenerationHeader, decode_delta, decode_generation, encode_delta, encode_generation,
+    GenerationHeader, decode_delta, decode_generation, encode_delta_record, encode_generation,
 };
 
 /// A full rebuild is due when the clips added and removed since the last
@@ -54,6 +54,13 @@ pub const INCREMENTAL_DEBOUNCE: Duration = Duration::from_millis(100);
 /// The most clips one incremental step takes past the rule: a larger
 /// batch waits for a full build.
 pub const INCREMENTAL_BATCH: usize = 64;
+
+/// A delta is stored as a whole record and then one record per step (its
+/// own changes) until it has this many; the next step stores it whole
+/// again. A step then writes about `1/DELTA_RECORDS` of the delta on
+/// average instead of all of it (at 64x the sample, after 250 steps, the
+/// whole delta is some 8 MB), and a start-up replays at most this many.
+pub const DELTA_RECORDS: usize = 16;
 
 /// Whether changes to an index of `base_clips` clips call for a full build.
 pub fn full_build_due(base_clips: usize, changes: usize, steps: u64) -> bool {
@@ -170,6 +177,8 @@ pub struct Served {
     /// The full generation's index, shared by the incremental ones on it.
     pub index: Arc<Index>,
     pub delta: Arc<Delta>,
+    /// The stored records `delta` is read from (0: none, a full one).
+    pub delta_records: usize,
 }
 
 impl Served {
@@ -239,6 +248,7 @@ impl Served {
             frame_times: Arc::new(frame_times),
             index: Arc::new(index),
             delta,
+            delta_records: 0,
         }
     }
 }
@@ -370,6 +380,7 @@ impl Indexer {
                                     served.revision = d.revision;
                                     served.built_at = d.built_at.clone();
                                     served.build_seconds = d.build_seconds;
+                                    served.delta_records = d.earlier.len() + 1;
                                 }
                                 served.clip_ids.extend(ids);
                                 served.names.extend(names);
@@ -790,28 +801,54 @@ impl Indexer {
             Ok(Err(_)) => return self.fail(name, "the incremental step panicked".into()),
             Err(e) => return self.fail(name, format!("the incremental step failed: {e}")),
         };
-        let all_ids: Vec<ClipId> = served.clip_ids[served.index.clips()..]
-            .iter()
-            .copied()
-            .chain(ids.iter().copied())
-            .collect();
-        let all_names: Vec<String> = served.names[served.index.clips()..]
-            .iter()
-            .cloned()
-            .chain(added_names.iter().cloned())
-            .collect();
-        let bytes = encode_delta(&all_ids, &all_names, &delta);
+        // The step's own changes on top of the stored records, or the whole
+        // delta again every `DELTA_RECORDS` records (so reading it back
+        // never replays more than that) or when there are none to extend.
+        let diff = (served.delta_records > 0 && served.delta_records < DELTA_RECORDS)
+            .then(|| delta.diff_bytes(&served.delta).ok())
+            .flatten();
+        let whole = || {
+            let all_ids: Vec<ClipId> = served.clip_ids[served.index.clips()..]
+                .iter()
+                .copied()
+                .chain(ids.iter().copied())
+                .collect();
+            let all_names: Vec<String> = served.names[served.index.clips()..]
+                .iter()
+                .cloned()
+                .chain(added_names.iter().cloned())
+                .collect();
+            encode_delta_record(&all_ids, &all_names, &delta.to_bytes())
+        };
+        let (bytes, extends, mut records) = match diff {
+            Some(body) => (
+                encode_delta_record(&ids, &added_names, &body),
+                Some(served.generation),
+                served.delta_records + 1,
+            ),
+            None => (whole(), None, 1),
+        };
         let seconds = started.elapsed().as_secs_f64();
         let written = Instant::now();
         // Held until the generation is served: a full build's write and
         // swap cannot fall between this step's, so the served map never
         // goes back to the base the store no longer points at.
         let one = self.writing.lock().await;
-        let pointer = match self
+        let base = served.base_generation;
+        let mut stored = self
             .store
-            .write_delta(name, served.base_generation, rec.revision, seconds, bytes)
-            .await
-        {
+            .write_delta(name, base, extends, rec.revision, seconds, bytes)
+            .await;
+        if extends.is_some() && matches!(stored, Ok(None)) {
+            // The stored delta is not the served one (the one this step's
+            // record extends): store the whole delta instead.
+            records = 1;
+            stored = self
+                .store
+                .write_delta(name, base, None, rec.revision, seconds, whole())
+                .await;
+        }
+        let pointer = match stored {
             Ok(Some(p)) => p,
             // A full build swapped in meanwhile: redo on its base.
             Ok(None) => {
@@ -848,6 +885,7 @@ impl Indexer {
                 frame_times: Arc::clone(&served.frame_times),
                 index: Arc::clone(&served.index),
                 delta: Arc::new(delta),
+                delta_records: records,
             },
         );
         drop(one);

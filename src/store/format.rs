@@ -124,33 +124,42 @@ pub fn decode_generation(bytes: &[u8]) -> Result<(GenerationHeader, Index), Stor
     Ok((header, index))
 }
 
-/// An incremental generation: the added clips' ids and names, then the
-/// delta (which keeps the added clips' frame times).
-pub fn encode_delta(clip_ids: &[ClipId], names: &[String], delta: &Delta) -> Vec<u8> {
+/// One record of an incremental generation: the ids and names of the
+/// clips the record adds, then its delta bytes (`Delta::to_bytes` for a
+/// whole delta, `Delta::diff_bytes` for one step's changes; both keep the
+/// added clips' frame times).
+pub fn encode_delta_record(clip_ids: &[ClipId], names: &[String], body: &[u8]) -> Vec<u8> {
     let header = GenerationHeader {
         clip_ids: clip_ids.to_vec(),
         names: names.to_vec(),
         frame_times: Vec::new(),
     };
-    let mut w = Writer::default();
+    let mut w = Writer::with_capacity(body.len() + 32 * clip_ids.len() + 64);
     header.encode(&mut w);
-    w.raw(&delta.to_bytes());
+    w.raw(body);
     w.into_bytes()
 }
 
-/// Reads a delta of `base`, its header checked against it.
+/// Reads a delta of `base` from its records (oldest first), the clips'
+/// ids and names checked against it.
 pub fn decode_delta(
     base: &Index,
-    bytes: &[u8],
+    records: &[Vec<u8>],
 ) -> Result<(Vec<ClipId>, Vec<String>, Delta), StoreError> {
-    let (h, rest) = GenerationHeader::decode(bytes)?;
-    let delta = Delta::from_bytes(base, rest).map_err(|e| StoreError::Corrupt(e.to_string()))?;
-    if h.clip_ids.len() != delta.added() || h.names.len() != h.clip_ids.len() {
+    let (mut ids, mut names, mut bodies) = (Vec::new(), Vec::new(), Vec::new());
+    for bytes in records {
+        let (h, rest) = GenerationHeader::decode(bytes)?;
+        ids.extend(h.clip_ids);
+        names.extend(h.names);
+        bodies.push(rest);
+    }
+    let delta = Delta::replay(base, bodies).map_err(|e| StoreError::Corrupt(e.to_string()))?;
+    if ids.len() != delta.added() || names.len() != ids.len() {
         return Err(StoreError::Corrupt(
             "delta header does not match its delta".into(),
         ));
     }
-    Ok((h.clip_ids, h.names, delta))
+    Ok((ids, names, delta))
 }
 
 #[cfg(test)]

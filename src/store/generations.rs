@@ -114,17 +114,20 @@ impl Store {
             .map(Some)
     }
 
-    /// Stores `data` as the incremental generation served on top of full
-    /// generation `base` at clip `revision`, and makes it current: chunks
-    /// written and flushed, then one transaction moves the pointer's delta,
-    /// so a crash leaves the previous delta (or none) current. Answers
-    /// `None` (and removes the chunks) when the collection is gone or its
-    /// current full generation is no longer `base` (a full build swapped
-    /// in meanwhile).
+    /// Stores `data` as a record of the collection's incremental generation
+    /// on top of full generation `base`, bringing it to clip `revision`,
+    /// and makes it current: written and flushed before the pointer moves,
+    /// so a crash leaves the previous delta (or none) current. `extends`:
+    /// the delta generation whose records `data` follows (a diff of one
+    /// step), or `None` for a whole delta that replaces any before it.
+    /// Answers `None` (and removes the chunks) when the collection is gone,
+    /// its current full generation is no longer `base` (a full build
+    /// swapped in meanwhile) or its delta is not `extends`.
     pub async fn write_delta(
         &self,
         collection: &CollectionName,
         base: u64,
+        extends: Option<u64>,
         revision: u64,
         build_seconds: f64,
         data: Vec<u8>,
@@ -143,40 +146,53 @@ impl Store {
             sha256: w.sha256,
             built_at: now_rfc3339(),
             build_seconds,
+            earlier: Vec::new(),
         };
-        // `Ok(replaced)`: switched, from the incremental generation
-        // `replaced` (if any); `Err(())`: not switched.
+        // `Ok((pointer, replaced))`: switched, from the delta records
+        // `replaced` (those a whole delta makes unused); `Err(())`: not.
         let switched = self
             .collections
             .transaction(|colls| {
                 let Some(mut rec) = read_collection(colls, collection)? else {
                     return Ok(Err(()));
                 };
-                let replaced = match rec.index.as_mut() {
-                    Some(p) if p.generation == base => {
-                        p.delta.replace(pointer.clone()).map(|d| d.generation)
-                    }
-                    _ => return Ok(Err(())),
+                let Some(p) = rec.index.as_mut().filter(|p| p.generation == base) else {
+                    return Ok(Err(()));
                 };
+                let mut next = pointer.clone();
+                let replaced = match (extends, p.delta.as_ref()) {
+                    (None, current) => current
+                        .map_or_else(Vec::new, |d| d.records().map(|r| r.generation).collect()),
+                    (Some(g), Some(current)) if current.generation == g => {
+                        next.earlier = current.records().collect();
+                        Vec::new()
+                    }
+                    (Some(_), _) => return Ok(Err(())),
+                };
+                p.delta = Some(next.clone());
                 write_collection(colls, &rec)?;
-                Ok(Ok(replaced))
+                Ok(Ok((next, replaced)))
             })
             .map_err(from_tx)?;
         self.flush().await?;
-        // Only the one generation this write made unused goes: a scan of
-        // every chunk key of the collection (a full generation of a large
-        // library is tens of thousands) would cost each step more than the
-        // step itself. What a crash leaves behind goes at the next start
+        // Only the generations this write made unused go: a scan of every
+        // chunk key of the collection (a full generation of a large library
+        // is tens of thousands) would cost each step more than the step
+        // itself. What a crash leaves behind goes at the next start
         // (`remove_orphan_generations`) or the next full build.
-        let unused = match switched {
-            Ok(replaced) => replaced,
-            Err(()) => Some(w.generation),
+        let (pointer, unused) = match switched {
+            Ok((next, replaced)) => (Some(next), replaced),
+            Err(()) => (None, vec![w.generation]),
         };
-        if let Some(g) = unused {
-            self.blocking(move |s| s.remove_generation(w.collection_id, g))
-                .await?;
+        if !unused.is_empty() {
+            self.blocking(move |s| {
+                unused
+                    .iter()
+                    .try_for_each(|&g| s.remove_generation(w.collection_id, g))
+            })
+            .await?;
         }
-        Ok(switched.is_ok().then_some(pointer))
+        Ok(pointer)
     }
 
     /// Removes the chunks of generation `generation` of collection `id`.
@@ -204,13 +220,16 @@ impl Store {
         Ok(removed)
     }
 
-    /// The current incremental generation's bytes, checked like a full
-    /// generation's; `None` when the current generation is a full one.
-    pub fn read_delta(&self, rec: &CollectionRecord) -> Result<Option<Vec<u8>>, StoreError> {
+    /// The current incremental generation's records, oldest first, each
+    /// checked like a full generation's bytes; `None` when the current
+    /// generation is a full one.
+    pub fn read_delta(&self, rec: &CollectionRecord) -> Result<Option<Vec<Vec<u8>>>, StoreError> {
         let Some(d) = rec.index.as_ref().and_then(|p| p.delta.as_ref()) else {
             return Ok(None);
         };
-        self.read_chunks_of(rec.id, d.generation, d.chunks, d.bytes, &d.sha256)
+        d.records()
+            .map(|r| self.read_chunks_of(rec.id, r.generation, r.chunks, r.bytes, &r.sha256))
+            .collect::<Result<Vec<_>, _>>()
             .map(Some)
     }
 
@@ -275,11 +294,17 @@ impl Store {
 }
 
 /// The generations whose chunks a collection's pointer names: the full
-/// one and the incremental one on top of it.
+/// one and the records of the incremental one on top of it.
 fn current_generations(rec: &CollectionRecord) -> Vec<u64> {
     rec.index
         .iter()
-        .flat_map(|p| std::iter::once(p.generation).chain(p.delta.as_ref().map(|d| d.generation)))
+        .flat_map(|p| {
+            let records = p
+                .delta
+                .iter()
+                .flat_map(|d| d.records().map(|r| r.generation));
+            std::iter::once(p.generation).chain(records)
+        })
         .collect()
 }
 

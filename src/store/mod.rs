@@ -123,8 +123,11 @@ pub struct IndexPointer {
     pub delta: Option<DeltaPointer>,
 }
 
-/// Where an incremental generation's delta lives: chunks like a full
-/// generation's, numbered from the same counter.
+/// Where an incremental generation's delta lives: records of chunks like a
+/// full generation's, numbered from the same counter. The last record is
+/// this pointer's own; `earlier` are the ones before it, oldest first: a
+/// whole delta, then each later step's changes (`Delta::diff_bytes`), so a
+/// step writes what it changed, not the whole delta again.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct DeltaPointer {
     pub generation: u64,
@@ -135,6 +138,34 @@ pub struct DeltaPointer {
     pub sha256: Digest,
     pub built_at: String,
     pub build_seconds: f64,
+    /// Absent in pointers written before records were chained (one
+    /// record, the whole delta).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub earlier: Vec<DeltaRecord>,
+}
+
+/// One earlier record of a delta: where its chunks are and their checksum.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct DeltaRecord {
+    pub generation: u64,
+    pub bytes: u64,
+    pub chunks: u32,
+    pub sha256: Digest,
+}
+
+impl DeltaPointer {
+    /// The records of the delta, oldest first.
+    pub fn records(&self) -> impl Iterator<Item = DeltaRecord> + '_ {
+        self.earlier
+            .iter()
+            .cloned()
+            .chain(std::iter::once(DeltaRecord {
+                generation: self.generation,
+                bytes: self.bytes,
+                chunks: self.chunks,
+                sha256: self.sha256,
+            }))
+    }
 }
 
 /// Size of one stored chunk of an index generation, and of a clip's

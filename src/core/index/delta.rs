@@ -49,7 +49,7 @@ use crate::core::strings::{self, MotionString};
 use crate::core::words::WordIndex;
 
 const MAGIC: &[u8; 4] = b"MDBD";
-const VERSION: u8 = 1;
+const VERSION: u8 = 2;
 
 /// At most this many existing sets take a new clip (its nearest by medoid
 /// distance): each costs an HMM retraining on the upload's path.
@@ -422,7 +422,39 @@ impl Delta {
         Ok(())
     }
 
+    /// The whole delta as one record (`replay` of it alone gives it back).
     pub fn to_bytes(&self) -> Vec<u8> {
+        self.encode_from(None)
+    }
+
+    /// What changed from `earlier`, a state this delta grew from (by
+    /// `apply`): replayed after `earlier`'s records it gives this delta, so
+    /// a step can store its own changes instead of the whole delta again.
+    /// The clips added since, the clips removed since and the sets that
+    /// differ: a delta only grows (clips are appended, removals and set
+    /// entries only added or replaced), so nothing else can have changed.
+    pub fn diff_bytes(&self, earlier: &Delta) -> Result<Vec<u8>, IndexError> {
+        let grew = earlier.base_clips == self.base_clips
+            && earlier.base_sets == self.base_sets
+            && earlier.strings.len() <= self.strings.len()
+            && earlier.steps <= self.steps
+            && earlier.removed.is_subset(&self.removed)
+            && earlier.sets.keys().all(|k| self.sets.contains_key(k));
+        if !grew {
+            return Err(IndexError::Query(
+                "a delta diffed against a state it did not grow from".into(),
+            ));
+        }
+        Ok(self.encode_from(Some(earlier)))
+    }
+
+    /// Layout (version 2): magic, version, base clips and sets, new sets,
+    /// steps, the model (flag, threshold, variance), the number of added
+    /// clips before this record's, this record's added clips (embedded
+    /// rows, symbols, ranking rows, frame time), removed clips, and set
+    /// entries (number; flag, medoid, members and HMM bytes, or removed).
+    /// Version 1 (one record, the whole delta) had no count before.
+    fn encode_from(&self, earlier: Option<&Delta>) -> Vec<u8> {
         let mut w = Writer::default();
         w.raw(MAGIC);
         w.u8(VERSION);
@@ -438,8 +470,10 @@ impl Delta {
                 w.f64(m.variance);
             }
         }
-        w.usize(self.strings.len());
-        for i in 0..self.strings.len() {
+        let from = earlier.map_or(0, |e| e.strings.len());
+        w.usize(from);
+        w.usize(self.strings.len() - from);
+        for i in from..self.strings.len() {
             w.rows(&self.coords[i]);
             let s = self.strings[i].symbols();
             w.usize(s.len());
@@ -449,12 +483,19 @@ impl Delta {
             w.rows(&self.ranking[i]);
             w.f64(self.frame_times[i]);
         }
-        w.usize(self.removed.len());
-        for &r in &self.removed {
-            w.usize(r);
-        }
-        w.usize(self.sets.len());
-        for (&s, entry) in &self.sets {
+        let removed: Vec<usize> = match earlier {
+            None => self.removed.iter().copied().collect(),
+            Some(e) => self.removed.difference(&e.removed).copied().collect(),
+        };
+        w.usize(removed.len());
+        removed.iter().for_each(|&r| w.usize(r));
+        let sets: Vec<(&usize, &Option<DeltaSet>)> = self
+            .sets
+            .iter()
+            .filter(|(k, v)| earlier.is_none_or(|e| e.sets.get(k) != Some(v)))
+            .collect();
+        w.usize(sets.len());
+        for (&s, entry) in sets {
             w.usize(s);
             match entry {
                 None => w.u8(0),
@@ -472,19 +513,42 @@ impl Delta {
         w.into_bytes()
     }
 
-    /// Reads a delta of `base`, checked against it so that a query never
-    /// reads out of bounds.
+    /// Reads a delta of `base` stored as one record, checked against it so
+    /// that a query never reads out of bounds.
     pub fn from_bytes(base: &Index, bytes: &[u8]) -> Result<Delta, IndexError> {
+        Delta::replay(base, [bytes])
+    }
+
+    /// Reads a delta of `base` stored as records: a whole one (`to_bytes`)
+    /// and the diffs (`diff_bytes`) of the steps after it, in order.
+    pub fn replay<'a>(
+        base: &Index,
+        records: impl IntoIterator<Item = &'a [u8]>,
+    ) -> Result<Delta, IndexError> {
+        let mut d = Delta::empty(base);
+        for (i, bytes) in records.into_iter().enumerate() {
+            d.overlay(bytes)
+                .map_err(|e| IndexError::Corrupt(format!("delta record {i}: {e}")))?;
+        }
+        d.validate(base)?;
+        d.derive(base)?;
+        Ok(d)
+    }
+
+    /// Applies one record's changes, unchecked against the base (`validate`
+    /// does that once, after the last record).
+    fn overlay(&mut self, bytes: &[u8]) -> Result<(), IndexError> {
         let mut r = Reader::new(bytes);
         r.magic(MAGIC, "an index delta")?;
-        if r.u8()? != VERSION {
+        let version = r.u8()?;
+        if version != 1 && version != VERSION {
             return Err(corrupt("unknown index delta version"));
         }
         let base_clips = r.value()?;
         let base_sets = r.value()?;
         let new_sets = r.value()?;
         let steps = r.u64()?;
-        let model = match r.take(1)?[0] {
+        let model = match r.u8()? {
             0 => None,
             1 => Some(Model {
                 threshold: r.f64()?,
@@ -492,27 +556,32 @@ impl Delta {
             }),
             _ => return Err(corrupt("delta model flag")),
         };
+        let from = if version == 1 { 0 } else { r.value()? };
+        if base_clips != self.base_clips
+            || base_sets != self.base_sets
+            || from != self.strings.len()
+            || steps < self.steps
+            || new_sets < self.new_sets
+        {
+            return Err(corrupt("the record does not follow the one before"));
+        }
         let n = r.count(8)?;
-        let (mut coords, mut strings, mut ranking, mut frame_times) =
-            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for _ in 0..n {
-            coords.push(r.rows()?);
+            self.coords.push(r.rows()?);
             let len = r.count(4)?;
             let symbols = (0..len).map(|_| r.u32()).collect::<Result<Vec<_>, _>>()?;
-            strings.push(MotionString::from_symbols(&symbols));
-            ranking.push(r.rows()?);
-            frame_times.push(r.f64()?);
+            self.strings.push(MotionString::from_symbols(&symbols));
+            self.ranking.push(r.rows()?);
+            self.frame_times.push(r.f64()?);
         }
-        let total = base_clips + n;
         let n_removed = r.count(8)?;
-        let removed = (0..n_removed)
-            .map(|_| r.value())
-            .collect::<Result<BTreeSet<_>, _>>()?;
+        for _ in 0..n_removed {
+            self.removed.insert(r.value()?);
+        }
         let n_sets = r.count(9)?;
-        let mut sets = BTreeMap::new();
         for _ in 0..n_sets {
             let s = r.value()?;
-            let entry = match r.take(1)?[0] {
+            let entry = match r.u8()? {
                 0 => None,
                 1 => {
                     let medoid = r.value()?;
@@ -527,26 +596,37 @@ impl Delta {
                 }
                 _ => return Err(corrupt("delta set flag")),
             };
-            sets.insert(s, entry);
+            self.sets.insert(s, entry);
         }
         r.finish()?;
+        self.new_sets = new_sets;
+        self.steps = steps;
+        self.model = model.or(self.model);
+        Ok(())
+    }
+
+    /// Whether every part is within `base` and itself, so that a query
+    /// never reads out of bounds.
+    fn validate(&self, base: &Index) -> Result<(), IndexError> {
         let dims = base.coords.cols();
         let k = base.centres.rows();
         let rerank_dims = base.rerank.as_ref().map(|r| r.coords.cols());
-        let consistent = base_clips == base.clips()
-            && base_sets == base.sets.len()
-            && coords.iter().all(|c| c.cols() == dims && c.rows() > 0)
-            && strings
+        let total = self.clips();
+        let consistent = self.base_clips == base.clips()
+            && self.base_sets == base.sets.len()
+            && self.coords.iter().all(|c| c.cols() == dims && c.rows() > 0)
+            && self
+                .strings
                 .iter()
                 .all(|s| s.symbols().iter().all(|&c| (c as usize) < k))
-            && ranking.iter().all(|q| match rerank_dims {
+            && self.ranking.iter().all(|q| match rerank_dims {
                 Some(d) => q.cols() == d && q.rows() > 0,
                 None => q.rows() == 0,
             })
-            && frame_times.iter().all(|t| t.is_finite() && *t > 0.0)
-            && removed.iter().all(|&c| c < total)
-            && sets.iter().all(|(&s, e)| {
-                s < base_sets + new_sets
+            && self.frame_times.iter().all(|t| t.is_finite() && *t > 0.0)
+            && self.removed.iter().all(|&c| c < total)
+            && self.sets.iter().all(|(&s, e)| {
+                s < self.base_sets + self.new_sets
                     && e.as_ref().is_none_or(|e| {
                         !e.set.members.is_empty()
                             && e.set.members.windows(2).all(|w| w[0] < w[1])
@@ -555,25 +635,11 @@ impl Delta {
                             && e.hmm.dims() == dims
                     })
             });
-        if !consistent {
-            return Err(corrupt("the delta disagrees with its base"));
+        if consistent {
+            Ok(())
+        } else {
+            Err(corrupt("the delta disagrees with its base"))
         }
-        let mut d = Delta {
-            base_clips,
-            base_sets,
-            coords,
-            strings,
-            ranking,
-            frame_times,
-            removed,
-            sets,
-            new_sets,
-            model,
-            steps,
-            derived: Derived::default(),
-        };
-        d.derive(base)?;
-        Ok(d)
     }
 }
 

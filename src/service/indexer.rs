@@ -182,6 +182,26 @@ pub struct Served {
 }
 
 impl Served {
+    /// The same index, current at clip `revision`.
+    fn at_revision(&self, revision: u64) -> Served {
+        Served {
+            generation: self.generation,
+            base_generation: self.base_generation,
+            revision,
+            base_revision: self.base_revision,
+            built_at: self.built_at.clone(),
+            base_built_at: self.base_built_at.clone(),
+            build_seconds: self.build_seconds,
+            peak_bytes: self.peak_bytes,
+            clip_ids: self.clip_ids.clone(),
+            names: self.names.clone(),
+            frame_times: Arc::clone(&self.frame_times),
+            index: Arc::clone(&self.index),
+            delta: Arc::clone(&self.delta),
+            delta_records: self.delta_records,
+        }
+    }
+
     /// The query of the served generation (base and delta), spelled out
     /// to `depth`.
     pub fn query(
@@ -774,6 +794,19 @@ impl Indexer {
             };
         }
         if adds.is_empty() && removes.is_empty() {
+            // The stored clips are the served ones at a later revision (an
+            // upload deleted again before its step, or a stored delta that
+            // did not load and whose changes cancel out): what is served
+            // is current. Without this the collection would read stale
+            // until its next change.
+            let one = self.writing.lock().await;
+            if self
+                .current(name)
+                .is_some_and(|now| Arc::ptr_eq(&now, &served) && now.revision < rec.revision)
+            {
+                self.serve(name, served.at_revision(rec.revision));
+            }
+            drop(one);
             self.set_status(name, |s| {
                 if s.state != State::Building {
                     s.state = State::Ready;

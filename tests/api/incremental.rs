@@ -194,3 +194,40 @@ async fn a_clip_uploaded_when_a_full_build_starts_is_searchable_before_the_build
     assert_eq!(ids[0], id);
     app.stop().await;
 }
+
+#[tokio::test]
+async fn a_clip_deleted_before_its_step_leaves_the_index_current_not_stale() {
+    // The worker waits an hour before a full build; the test drives it.
+    let tmp = tempfile::tempdir().unwrap();
+    let mut config = motiondb::config::Config::for_data_dir(tmp.path().join("data"));
+    config.rebuild_debounce = std::time::Duration::from_secs(3600);
+    let app = spawn_app_with(config).await;
+    let files = bandai(41);
+    let parts: Vec<(&str, Vec<u8>)> = files[..40]
+        .iter()
+        .map(|(n, b)| (n.as_str(), b.clone()))
+        .collect();
+    app.upload_multipart("gone", &parts).await;
+    while app.indexer.try_execute_task().await.is_some() {}
+    let built = wait_ready(&app, "gone").await;
+    // Uploaded and deleted at once: the step that follows finds the clips
+    // it serves (when the worker took the upload alone first, a second
+    // step removes it; either way the index must end current).
+    let (name, bytes) = &files[40];
+    let id = upload_one(&app, "gone", name, bytes).await;
+    let r = app
+        .client
+        .delete(app.url(&format!("/collections/gone/clips/{id}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    while app.indexer.try_execute_task().await.is_some() {}
+    let after = wait_ready(&app, "gone").await;
+    assert_eq!(after["clips"], 40, "{after}");
+    assert_eq!(after["builds"], built["builds"], "no full build: {after}");
+    let (_, ids) = search_first(&app, "gone", bytes.clone()).await;
+    assert!(!ids.contains(&id), "the deleted clip never appears");
+    app.stop().await;
+    drop(tmp);
+}

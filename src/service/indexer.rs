@@ -539,9 +539,10 @@ impl Indexer {
                 self.wake.notified().await;
             }
             // Debounce: wait until no change arrived for `debounce`, or for
-            // `INCREMENTAL_DEBOUNCE` when the next step is incremental (it
-            // costs little, and a new clip should be searchable in seconds).
-            let debounce = if self.next_is_incremental() {
+            // `INCREMENTAL_DEBOUNCE` when the next collection has a served
+            // index (its step costs little, and a new clip should be
+            // searchable in seconds).
+            let debounce = if self.front_is_served() {
                 self.debounce.min(INCREMENTAL_DEBOUNCE)
             } else {
                 self.debounce
@@ -602,7 +603,7 @@ impl Indexer {
     /// (the changes that arrive while it runs follow as steps). The long
     /// debounce is for a collection's first build, so that a bulk import
     /// is built once.
-    fn next_is_incremental(&self) -> bool {
+    fn front_is_served(&self) -> bool {
         let front = self
             .queue
             .lock()

@@ -24,6 +24,27 @@ async fn search_first(app: &TestApp, collection: &str, bytes: Vec<u8>) -> (u64, 
     (a["generation"].as_u64().unwrap(), ids)
 }
 
+/// Uploads `files` as one multipart batch.
+async fn upload_all(
+    app: &TestApp,
+    collection: &str,
+    files: &[(String, Vec<u8>)],
+) -> reqwest::Response {
+    let parts: Vec<(&str, Vec<u8>)> = files.iter().map(|(n, b)| (n.as_str(), b.clone())).collect();
+    app.upload_multipart(collection, &parts).await
+}
+
+/// Deletes clip `id`; the answer's status.
+async fn delete_one(app: &TestApp, collection: &str, id: &str) -> u16 {
+    app.client
+        .delete(app.url(&format!("/collections/{collection}/clips/{id}")))
+        .send()
+        .await
+        .unwrap()
+        .status()
+        .as_u16()
+}
+
 /// Uploads one clip as the raw body and answers its id.
 async fn upload_one(app: &TestApp, collection: &str, name: &str, bytes: &[u8]) -> String {
     let r = app.upload_raw(collection, name, bytes.to_vec()).await;
@@ -64,12 +85,11 @@ async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build
  {
     let app = spawn_app().await;
     let files = bandai(46);
-    let parts: Vec<(&str, Vec<u8>)> = files[..40]
-        .iter()
-        .map(|(n, b)| (n.as_str(), b.clone()))
-        .collect();
     assert_eq!(
-        app.upload_multipart("inc", &parts).await.status().as_u16(),
+        upload_all(&app, "inc", &files[..40])
+            .await
+            .status()
+            .as_u16(),
         201
     );
     let full = wait_ready(&app, "inc").await;
@@ -110,13 +130,7 @@ async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build
     // A delete of a clip of the full generation: gone from every answer.
     let (_, list) = app.get_json("/collections/inc/clips?limit=3").await;
     let gone = list["clips"][1]["id"].as_str().unwrap().to_owned();
-    let r = app
-        .client
-        .delete(app.url(&format!("/collections/inc/clips/{gone}")))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 204);
+    assert_eq!(delete_one(&app, "inc", &gone).await, 204);
     let status = wait_ready(&app, "inc").await;
     assert_eq!(status["since_full_build"]["removed"], 1, "{status}");
     assert_eq!(status["clips"], 40);
@@ -138,11 +152,7 @@ async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build
 
     // Past the rule (more than a tenth of the 40 clips): a full build
     // follows in the background.
-    let parts: Vec<(&str, Vec<u8>)> = files[41..46]
-        .iter()
-        .map(|(n, b)| (n.as_str(), b.clone()))
-        .collect();
-    app.upload_multipart("inc", &parts).await;
+    upload_all(&app, "inc", &files[41..46]).await;
     let rebuilt = wait_full_build(&app, "inc", 1).await;
     assert_eq!(rebuilt["clips"], 45, "{rebuilt}");
     assert_eq!(rebuilt["since_full_build"]["added"], 0);
@@ -158,11 +168,7 @@ async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build
 async fn a_clip_uploaded_when_a_full_build_starts_is_searchable_before_the_build_ends() {
     let app = spawn_app().await;
     let files = bandai(41);
-    let parts: Vec<(&str, Vec<u8>)> = files[..40]
-        .iter()
-        .map(|(n, b)| (n.as_str(), b.clone()))
-        .collect();
-    app.upload_multipart("busy", &parts).await;
+    upload_all(&app, "busy", &files[..40]).await;
     let full = wait_ready(&app, "busy").await;
     assert_eq!(full["builds"], 1);
 
@@ -203,11 +209,7 @@ async fn a_clip_deleted_before_its_step_leaves_the_index_current_not_stale() {
     config.rebuild_debounce = std::time::Duration::from_secs(3600);
     let app = spawn_app_with(config).await;
     let files = bandai(41);
-    let parts: Vec<(&str, Vec<u8>)> = files[..40]
-        .iter()
-        .map(|(n, b)| (n.as_str(), b.clone()))
-        .collect();
-    app.upload_multipart("gone", &parts).await;
+    upload_all(&app, "gone", &files[..40]).await;
     while app.indexer.try_execute_task().await.is_some() {}
     let built = wait_ready(&app, "gone").await;
     // Uploaded and deleted at once: the step that follows finds the clips
@@ -215,13 +217,7 @@ async fn a_clip_deleted_before_its_step_leaves_the_index_current_not_stale() {
     // step removes it; either way the index must end current).
     let (name, bytes) = &files[40];
     let id = upload_one(&app, "gone", name, bytes).await;
-    let r = app
-        .client
-        .delete(app.url(&format!("/collections/gone/clips/{id}")))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 204);
+    assert_eq!(delete_one(&app, "gone", &id).await, 204);
     while app.indexer.try_execute_task().await.is_some() {}
     let after = wait_ready(&app, "gone").await;
     assert_eq!(after["clips"], 40, "{after}");

@@ -39,7 +39,8 @@ impl Store {
             .map(|n| StoredSkeleton::from_skeleton(&n.clip.skeleton))
             .collect();
         let created_at = now_rfc3339();
-        (
+        let _writing = self.memory.writing();
+        let (results, rec) = (
             &self.meta,
             &self.collections,
             &self.clips,
@@ -128,9 +129,18 @@ impl Store {
                     results.push(Inserted::Created(m));
                 }
                 write_collection(colls, &rec)?;
-                Ok(results)
+                Ok((results, rec))
             })
-            .map_err(from_tx)
+            .map_err(from_tx)?;
+        let created: Vec<ClipId> = results
+            .iter()
+            .filter_map(|r| match r {
+                Inserted::Created(m) => Some(m.id),
+                Inserted::Existing(_) => None,
+            })
+            .collect();
+        self.memory.changed(rec, &created, None);
+        Ok(results)
     }
 
     /// One page of a collection's clips in id (upload) order, and the total.
@@ -191,22 +201,13 @@ impl Store {
     /// went, and decoding every clip's metadata for that costs tens of
     /// milliseconds at 20,000 clips.
     pub fn clip_ids(&self, rec: &CollectionRecord) -> Result<Vec<ClipId>, StoreError> {
-        self.clips
-            .scan_prefix(collection_prefix(rec.id))
-            .keys()
-            .map(|k| {
-                let k = k?;
-                clip_of_key(&k)
-                    .map(ClipId)
-                    .ok_or_else(|| StoreError::Corrupt("clip key length".into()))
-            })
-            .collect()
+        Ok(self.memory.clip_ids(rec))
     }
 
     /// Whether the clip is stored (no decoding: a query asks this for every
     /// clip it shows when the collection changed since its index was built).
     pub fn clip_exists(&self, rec: &CollectionRecord, id: ClipId) -> Result<bool, StoreError> {
-        Ok(self.clips.contains_key(clip_key(rec.id, id.0))?)
+        Ok(self.memory.has_clip(rec, id))
     }
 
     /// The original bytes, exactly as uploaded (their length checked
@@ -292,6 +293,7 @@ impl Store {
         collection: &CollectionName,
         id: ClipId,
     ) -> Result<bool, StoreError> {
+        let writing = self.memory.writing();
         let removed = (
             &self.collections,
             &self.clips,
@@ -301,11 +303,11 @@ impl Store {
         )
             .transaction(|(colls, clips, bvh, pose, sha)| {
                 let Some(mut rec) = read_collection(colls, collection)? else {
-                    return Ok(false);
+                    return Ok(None);
                 };
                 let key = clip_key(rec.id, id.0);
                 let Some(m) = clips.remove(&key)? else {
-                    return Ok(false);
+                    return Ok(None);
                 };
                 let m: ClipMeta =
                     serde_json::from_slice(&m).or_else(|e| abort(Abort::Corrupt(e.to_string())))?;
@@ -321,13 +323,16 @@ impl Store {
                     rec.mixed_rigs = false;
                 }
                 write_collection(colls, &rec)?;
-                Ok(true)
+                Ok(Some(rec))
             })
             .map_err(from_tx)?;
-        if removed {
-            self.flush().await?;
-        }
-        Ok(removed)
+        let Some(rec) = removed else {
+            return Ok(false);
+        };
+        self.memory.changed(rec, &[], Some(id));
+        drop(writing);
+        self.flush().await?;
+        Ok(true)
     }
 }
 

@@ -44,17 +44,20 @@ impl Store {
             build_seconds,
             delta: None,
         };
+        let writing = self.memory.writing();
         let switched = self
             .collections
             .transaction(|colls| {
                 let Some(mut rec) = read_collection(colls, collection)? else {
-                    return Ok(false);
+                    return Ok(None);
                 };
                 rec.index = Some(pointer.clone());
                 write_collection(colls, &rec)?;
-                Ok(true)
+                Ok(Some(rec))
             })
             .map_err(from_tx)?;
+        let switched = switched.map(|rec| self.memory.put(rec)).is_some();
+        drop(writing);
         self.flush().await?;
         let rec = self.collection(collection)?.filter(|r| r.id == id);
         // Tens of thousands of keys at 64x: off the runtime's threads.
@@ -70,6 +73,7 @@ impl Store {
         data: Vec<u8>,
     ) -> Result<Option<WrittenChunks>, StoreError> {
         // Hand out the generation number first, so two builds never share one.
+        let writing = self.memory.writing();
         let reserved = self
             .collections
             .transaction(|colls| {
@@ -78,12 +82,17 @@ impl Store {
                 };
                 rec.last_generation += 1;
                 write_collection(colls, &rec)?;
-                Ok(Some((rec.id, rec.last_generation)))
+                Ok(Some(rec))
             })
             .map_err(from_tx)?;
-        let Some((id, generation)) = reserved else {
+        let Some((id, generation)) = reserved.map(|rec| {
+            let reserved = (rec.id, rec.last_generation);
+            self.memory.put(rec);
+            reserved
+        }) else {
             return Ok(None);
         };
+        drop(writing);
         // One insert at a time, not one batch: a sled batch (or
         // transaction) holds sled's process-wide write lock while it runs,
         // and every read waits, the searches' included; a 64x generation
@@ -150,6 +159,7 @@ impl Store {
         };
         // `Ok((pointer, replaced))`: switched, from the delta records
         // `replaced` (those a whole delta makes unused); `Err(())`: not.
+        let writing = self.memory.writing();
         let switched = self
             .collections
             .transaction(|colls| {
@@ -171,9 +181,14 @@ impl Store {
                 };
                 p.delta = Some(next.clone());
                 write_collection(colls, &rec)?;
-                Ok(Ok((next, replaced)))
+                Ok(Ok((next, replaced, rec)))
             })
             .map_err(from_tx)?;
+        let switched = switched.map(|(next, replaced, rec)| {
+            self.memory.put(rec);
+            (next, replaced)
+        });
+        drop(writing);
         self.flush().await?;
         // Only the generations this write made unused go: a scan of every
         // chunk key of the collection (a full generation of a large library

@@ -27,6 +27,7 @@ mod clips;
 pub mod format;
 mod generations;
 mod keys;
+mod memory;
 pub mod migrations;
 
 use serde::{Deserialize, Serialize};
@@ -305,6 +306,7 @@ pub struct Store {
     clip_pose: sled::Tree,
     clip_sha: sled::Tree,
     index: sled::Tree,
+    memory: std::sync::Arc<memory::Memory>,
 }
 
 /// Errors raised inside a transaction closure (aborts, not retries).
@@ -355,10 +357,14 @@ impl Store {
             .mode(sled::Mode::HighThroughput)
             .open()?;
         migrations::migrate(&db)?;
+        let collections = db.open_tree(TREE_COLLECTIONS)?;
+        let clips = db.open_tree(TREE_CLIPS)?;
+        let memory = std::sync::Arc::new(memory::Memory::load(&collections, &clips)?);
         Ok(Store {
             meta: db.open_tree(TREE_META)?,
-            collections: db.open_tree(TREE_COLLECTIONS)?,
-            clips: db.open_tree(TREE_CLIPS)?,
+            collections,
+            clips,
+            memory,
             clip_bvh: db.open_tree(TREE_CLIP_BVH)?,
             clip_pose: db.open_tree(TREE_CLIP_POSE)?,
             clip_sha: db.open_tree(TREE_CLIP_SHA)?,
@@ -405,22 +411,18 @@ impl Store {
 
     // ---- collections -------------------------------------------------
 
+    /// The collection's record as last committed (from memory: see
+    /// `memory.rs`).
     pub fn collection(
         &self,
         name: &CollectionName,
     ) -> Result<Option<CollectionRecord>, StoreError> {
-        match self.collections.get(name.as_bytes())? {
-            None => Ok(None),
-            Some(v) => Ok(Some(serde_json::from_slice(&v)?)),
-        }
+        Ok(self.memory.record(name))
     }
 
+    /// Every collection's record, by name.
     pub fn collections(&self) -> Result<Vec<CollectionRecord>, StoreError> {
-        self.collections
-            .iter()
-            .values()
-            .map(|v| Ok(serde_json::from_slice(&v?)?))
-            .collect()
+        Ok(self.memory.records())
     }
 
     /// Creates the collection, or replaces the settings of an existing one.
@@ -432,6 +434,7 @@ impl Store {
         name: &CollectionName,
         settings: Option<CollectionSettings>,
     ) -> Result<(CollectionRecord, bool), StoreError> {
+        let writing = self.memory.writing();
         let out = (&self.meta, &self.collections)
             .transaction(|(meta, colls)| {
                 let (mut rec, created) = match read_collection(colls, name)? {
@@ -448,6 +451,8 @@ impl Store {
                 Ok((rec, created))
             })
             .map_err(from_tx)?;
+        self.memory.put(out.0.clone());
+        drop(writing);
         self.flush().await?;
         Ok(out)
     }
@@ -479,6 +484,7 @@ impl Store {
                 .scan_prefix(prefix)
                 .keys()
                 .collect::<Result<_, _>>()?;
+            let writing = self.memory.writing();
             let deleted = (
                 &self.collections,
                 &self.clips,
@@ -508,8 +514,10 @@ impl Store {
                 })
                 .map_err(from_tx)?;
             if deleted {
+                self.memory.forget(name);
                 break;
             }
+            drop(writing);
         }
         self.flush().await?;
         Ok(true)

@@ -307,7 +307,7 @@ async fn a_delta_grows_by_records_and_a_whole_one_replaces_them_all() {
     };
     let mut last = write(None, 0).await.expect("write").expect("switched in");
     for fill in 1..4u8 {
-        last = write(Some(last.generation), fill)
+        last = write(Some(last.last.generation), fill)
             .await
             .expect("write")
             .expect("appended");
@@ -322,7 +322,7 @@ async fn a_delta_grows_by_records_and_a_whole_one_replaces_them_all() {
     // A record that follows another delta than the current one is not
     // switched in, and its chunks do not stay.
     assert!(
-        write(Some(last.generation + 1000), 9)
+        write(Some(last.last.generation + 1000), 9)
             .await
             .expect("write")
             .is_none()
@@ -333,7 +333,7 @@ async fn a_delta_grows_by_records_and_a_whole_one_replaces_them_all() {
     for round in 0..30u8 {
         let mut last = write(None, round).await.expect("write").expect("whole");
         for _ in 0..3 {
-            last = write(Some(last.generation), round)
+            last = write(Some(last.last.generation), round)
                 .await
                 .expect("write")
                 .expect("appended");

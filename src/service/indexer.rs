@@ -396,7 +396,7 @@ impl Indexer {
                             }) {
                             Ok(Some((ids, names, delta))) => {
                                 if let Some(d) = &p.delta {
-                                    served.generation = d.generation;
+                                    served.generation = d.last.generation;
                                     served.revision = d.revision;
                                     served.built_at = d.built_at.clone();
                                     served.build_seconds = d.build_seconds;
@@ -755,9 +755,9 @@ impl Indexer {
         let Ok(Some(rec)) = self.store.collection(name) else {
             return skipped;
         };
-        // Listing and reading clips are sled calls that take tens of
-        // milliseconds at 20,000 clips: off the runtime's threads, which
-        // serve searches meanwhile.
+        // The ids come from the store's memory; reading the added clips is
+        // sled work (their chunks): off the runtime's threads, which serve
+        // searches meanwhile.
         let store = self.store.clone();
         let on = Arc::clone(&served);
         let listed = tokio::task::spawn_blocking(move || {
@@ -906,7 +906,7 @@ impl Indexer {
         self.serve(
             name,
             Served {
-                generation: pointer.generation,
+                generation: pointer.last.generation,
                 base_generation: served.base_generation,
                 revision: pointer.revision,
                 base_revision: served.base_revision,
@@ -940,7 +940,7 @@ impl Indexer {
         }
         Outcome::Applied {
             collection: name.to_owned(),
-            generation: pointer.generation,
+            generation: pointer.last.generation,
             added: n_add,
             removed: n_remove,
             seconds: [read, seconds, written.elapsed().as_secs_f64()],

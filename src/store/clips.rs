@@ -196,16 +196,14 @@ impl Store {
         }
     }
 
-    /// The ids of the collection's clips, ascending (upload order), read
-    /// from the keys alone: an incremental step asks which clips came and
-    /// went, and decoding every clip's metadata for that costs tens of
-    /// milliseconds at 20,000 clips.
+    /// The ids of the collection's clips, ascending (upload order), from
+    /// memory: an incremental step asks which clips came and went.
     pub fn clip_ids(&self, rec: &CollectionRecord) -> Result<Vec<ClipId>, StoreError> {
         Ok(self.memory.clip_ids(rec))
     }
 
-    /// Whether the clip is stored (no decoding: a query asks this for every
-    /// clip it shows when the collection changed since its index was built).
+    /// Whether the clip is stored, from memory: a query asks this for every
+    /// clip it shows when the collection changed since its index was built.
     pub fn clip_exists(&self, rec: &CollectionRecord, id: ClipId) -> Result<bool, StoreError> {
         Ok(self.memory.has_clip(rec, id))
     }

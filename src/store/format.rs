@@ -189,6 +189,25 @@ mod tests {
     }
 
     #[test]
+    fn a_delta_pointer_stored_before_records_were_chained_reads_as_one_record() {
+        let sha = crate::domain::Digest::of(b"delta");
+        let old = format!(
+            r#"{{"generation":7,"revision":3,"bytes":5,"chunks":1,"sha256":"{sha}","built_at":"t","build_seconds":0.5}}"#
+        );
+        let p: super::super::DeltaPointer = serde_json::from_str(&old).unwrap();
+        let records: Vec<_> = p.records().collect();
+        assert_eq!(records.len(), 1);
+        assert_eq!(
+            (records[0].generation, records[0].bytes, records[0].sha256),
+            (7, 5, sha)
+        );
+        // Written back, the record's fields stay inline as before.
+        let again: serde_json::Value = serde_json::to_value(&p).unwrap();
+        assert_eq!(again["generation"], 7);
+        assert!(again.get("earlier").is_none());
+    }
+
+    #[test]
     fn a_header_stored_as_json_before_still_reads_with_or_without_frame_times() {
         let legacy_bytes = |json: &str| {
             let mut b = (json.len() as u64).to_le_bytes().to_vec();

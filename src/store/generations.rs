@@ -148,11 +148,13 @@ impl Store {
         };
         self.flush().await?;
         let pointer = DeltaPointer {
-            generation: w.generation,
+            last: DeltaRecord {
+                generation: w.generation,
+                bytes: w.bytes,
+                chunks: w.chunks,
+                sha256: w.sha256,
+            },
             revision,
-            bytes: w.bytes,
-            chunks: w.chunks,
-            sha256: w.sha256,
             built_at: now_rfc3339(),
             build_seconds,
             earlier: Vec::new(),
@@ -173,7 +175,7 @@ impl Store {
                 let replaced = match (extends, p.delta.as_ref()) {
                     (None, current) => current
                         .map_or_else(Vec::new, |d| d.records().map(|r| r.generation).collect()),
-                    (Some(g), Some(current)) if current.generation == g => {
+                    (Some(g), Some(current)) if current.last.generation == g => {
                         next.earlier = current.records().collect();
                         Vec::new()
                     }

@@ -131,12 +131,12 @@ pub struct IndexPointer {
 /// step writes what it changed, not the whole delta again.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct DeltaPointer {
-    pub generation: u64,
+    /// This pointer's own record, the last (its fields stored inline, as
+    /// before records were chained).
+    #[serde(flatten)]
+    pub last: DeltaRecord,
     /// The collection's clip revision the delta brings the index to.
     pub revision: u64,
-    pub bytes: u64,
-    pub chunks: u32,
-    pub sha256: Digest,
     pub built_at: String,
     pub build_seconds: f64,
     /// Absent in pointers written before records were chained (one
@@ -145,7 +145,7 @@ pub struct DeltaPointer {
     pub earlier: Vec<DeltaRecord>,
 }
 
-/// One earlier record of a delta: where its chunks are and their checksum.
+/// One record of a delta: where its chunks are and their checksum.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct DeltaRecord {
     pub generation: u64,
@@ -159,13 +159,8 @@ impl DeltaPointer {
     pub fn records(&self) -> impl Iterator<Item = DeltaRecord> + '_ {
         self.earlier
             .iter()
+            .chain(std::iter::once(&self.last))
             .cloned()
-            .chain(std::iter::once(DeltaRecord {
-                generation: self.generation,
-                bytes: self.bytes,
-                chunks: self.chunks,
-                sha256: self.sha256,
-            }))
     }
 }
 

@@ -712,6 +712,8 @@ components:
         origin: {type: boolean, description: "With `body: canonical`: the world origin as one more point in the body's heading-free frame"}
         bones: {type: boolean, description: "With `body: canonical`: the direction of each of the canonical body's 20 bones (a unit vector in the body's heading-free frame)"}
         bone_weight: {type: number, exclusiveMinimum: true, minimum: 0}
+        proportions: {type: boolean, description: "With `body: canonical`: every pose rebuilt on the canonical body's bone lengths and limb attachments (the shoulders and hips placed in the torso's frame), so a rig's proportions do not separate its clips from other rigs'"}
+        velocity_span: {type: number, nullable: true, exclusiveMinimum: true, minimum: 0, description: "Seconds each side of a frame that velocities are taken over (whole frames, at least one), so clips of every frame rate get the same smoothing; null: one frame"}
     SegmentAnswer:
       type: object
       required: [generation, query, segments]

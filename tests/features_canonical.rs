@@ -11,10 +11,13 @@
 mod data;
 
 use motiondb::core::bvh::{Clip, ParseLimits, parse};
-use motiondb::core::features::{Body, CANONICAL_REACH, FeatureError, FeatureParams, body_heading};
+use motiondb::core::features::{
+    BONES, Body, CANONICAL_BONE_LENGTHS, CANONICAL_REACH, FeatureError, FeatureParams, body_heading,
+};
 use motiondb::core::matrix::Rows;
 use motiondb::core::rig::{
-    CanonicalJoint as C, JOINT_COUNT, NameStyle, RetargetOptions, UpAxis, map_clip, retarget,
+    CanonicalJoint as C, JOINT_COUNT, NameStyle, RetargetOptions, UpAxis, canonical_positions,
+    map_clip, retarget,
 };
 
 fn load(folder: &str, file: &str) -> Clip {
@@ -218,6 +221,68 @@ fn canonical_positions_keep_the_skeleton_positions_magnitudes_on_the_bandai_rig(
     );
 }
 
+/// `CANONICAL_BONE_LENGTHS` are the Bandai rig's bones in its leg lengths,
+/// so rebuilding a Bandai pose on them (`proportions`) changes nothing; a
+/// rig of other proportions (the CMU walk) moves onto them.
+#[test]
+fn canonical_bone_lengths_are_the_bandai_rig_s_and_proportions_rebuild_other_rigs_on_them() {
+    let clip = bandai(FILES[0]);
+    let mapping = map_clip(&clip, None).unwrap();
+    let all = canonical_positions(&clip, &mapping).unwrap();
+    let len = |pose: &[[f64; 3]], (c, p): (C, C)| {
+        let (a, b) = (pose[p.index()], pose[c.index()]);
+        ((b[0] - a[0]).powi(2) + (b[1] - a[1]).powi(2) + (b[2] - a[2]).powi(2)).sqrt()
+    };
+    let first: Vec<f64> = BONES.iter().map(|b| len(&all[..JOINT_COUNT], *b)).collect();
+    println!("{first:.5?}");
+    for pose in all.chunks_exact(JOINT_COUNT).step_by(17) {
+        for (b, want) in BONES.iter().zip(CANONICAL_BONE_LENGTHS) {
+            let got = len(pose, *b);
+            assert!((got - want).abs() < 1e-4, "{b:?}: {got} against {want}");
+        }
+    }
+    let with = |proportions: bool, clip: &Clip| {
+        FeatureParams {
+            proportions,
+            ..FeatureParams::canonical()
+        }
+        .check()
+        .unwrap()
+        .extract(clip)
+        .unwrap()
+    };
+    // On its own rig a pose moves only where its clavicles and hips leave
+    // their mean attachment: under a degree anywhere.
+    let d = max_abs_diff(&with(false, &clip), &with(true, &clip));
+    assert!(d < 1.0, "a Bandai clip's features moved by {d}");
+    // The CMU rig's shoulders sit twice as wide against its legs as
+    // Bandai's: rebuilt, its upper arms sit where a Bandai body's do, and
+    // its forearms are the Bandai length from them.
+    let cmu = load("bvh-corpus", "pybvh__cmu_12_01_walk.bvh");
+    let mean_of = |rows: &Rows, f: &dyn Fn(&[f64]) -> f64| {
+        rows.iter().map(f).sum::<f64>() / rows.rows() as f64
+    };
+    let at = |r: &[f64], c: C| [r[3 * c.index()], r[3 * c.index() + 1], r[3 * c.index() + 2]];
+    let width = |r: &[f64]| at(r, C::LeftUpperArm)[0] - at(r, C::RightUpperArm)[0];
+    let upper_arm = |r: &[f64]| {
+        let (a, b) = (at(r, C::LeftUpperArm), at(r, C::LeftForearm));
+        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+    };
+    let bandai_width = mean_of(&with(false, &clip), &width);
+    let (own, rebuilt) = (
+        mean_of(&with(false, &cmu), &width),
+        mean_of(&with(true, &cmu), &width),
+    );
+    println!("shoulder width: bandai {bandai_width:.2}, cmu {own:.2}, rebuilt {rebuilt:.2}");
+    assert!(
+        (rebuilt - bandai_width).abs() < 0.1 * (own - bandai_width).abs(),
+        "bandai {bandai_width}, cmu {own}, rebuilt {rebuilt}"
+    );
+    let unit = 180.0 / std::f64::consts::PI / CANONICAL_REACH;
+    let arm = mean_of(&with(true, &cmu), &upper_arm) / unit;
+    assert!((arm - CANONICAL_BONE_LENGTHS[6]).abs() < 1e-6, "{arm}");
+}
+
 /// The bone block: one unit vector per canonical bone, times the weight in
 /// "degrees", after the 22 points.
 #[test]
@@ -318,4 +383,122 @@ fn a_collections_joint_overrides_reach_both_feature_blocks() {
         .unwrap();
     assert!(bad.features.extract(&clip).is_err());
     assert!(bad.rerank.unwrap().features.extract(&clip).is_err());
+}
+
+/// `velocity_span`: a 120 fps clip's velocities are taken over 4 frames
+/// each side, so at every 4th frame they equal those of the same clip kept
+/// at every 4th frame (30 fps, one frame each side); without a span they
+/// are taken over one frame and hold the capture's jitter.
+#[test]
+fn velocities_span_the_same_time_at_every_frame_rate() {
+    let fast = load("bvh-corpus", "pybvh__cmu_12_01_walk.bvh");
+    assert!((fast.frame_time - 1.0 / 120.0).abs() < 1e-6);
+    let n_ch = fast.skeleton.channel_count;
+    let kept: Vec<usize> = (0..fast.frames).step_by(4).collect();
+    let slow = Clip {
+        skeleton: fast.skeleton.clone(),
+        frame_time: fast.frame_time * 4.0,
+        motion: kept
+            .iter()
+            .flat_map(|&f| fast.motion[f * n_ch..(f + 1) * n_ch].iter().copied())
+            .collect(),
+        frames: kept.len(),
+    };
+    let features = |span: Option<f64>, clip: &Clip| {
+        FeatureParams {
+            velocity_span: span,
+            ..FeatureParams::canonical()
+        }
+        .check()
+        .unwrap()
+        .extract(clip)
+        .unwrap()
+    };
+    let span = Some(1.0 / 30.0);
+    let (a, b) = (features(span, &fast), features(span, &slow));
+    let half = a.cols() / 2;
+    let mut worst = 0.0_f64;
+    // Inside the clip (both ends are one-sided differences of other spans).
+    for (k, &f) in kept.iter().enumerate().skip(1).take(kept.len() - 2) {
+        for (x, y) in a.row(f).iter().zip(b.row(k)) {
+            worst = worst.max((x - y).abs());
+        }
+    }
+    assert!(worst < 1e-6, "velocities differ by {worst}");
+    // One frame each side: the same positions, louder velocities.
+    let one = features(None, &fast);
+    let energy = |r: &Rows| {
+        r.iter()
+            .map(|row| row[half..].iter().map(|v| v * v).sum::<f64>())
+            .sum::<f64>()
+    };
+    assert!(
+        energy(&one) > 1.2 * energy(&a),
+        "{} against {}",
+        energy(&one),
+        energy(&a)
+    );
+    assert!(
+        FeatureParams {
+            velocity_span: Some(0.0),
+            ..FeatureParams::canonical()
+        }
+        .check()
+        .is_err()
+    );
+}
+
+/// `trajectory`: where the pelvis was and will be, in the frame's own
+/// heading-free frame, so moving and turning the whole take in the room
+/// changes nothing (unlike the room's `origin`); at the clip's ends the
+/// points clamp to the end frame, where they sit on the pelvis.
+#[test]
+fn trajectory_points_follow_the_path_wherever_the_room_s_origin_is() {
+    let clip = bandai(FILES[1]);
+    let root = &clip.skeleton.joints[0];
+    let channel = |name: &str| {
+        root.channel_start + root.channels.iter().position(|c| c.name() == name).unwrap()
+    };
+    let mut moved = turned(&clip, 75.0);
+    for f in 0..clip.frames {
+        let row = f * clip.skeleton.channel_count;
+        moved.motion[row + channel("Xposition")] += 250.0;
+        moved.motion[row + channel("Zposition")] -= 120.0;
+    }
+    let with = |origin: bool, trajectory: Option<f64>| {
+        FeatureParams {
+            origin,
+            trajectory,
+            ..FeatureParams::canonical()
+        }
+        .check()
+        .unwrap()
+    };
+    let path = with(false, Some(1.0));
+    let (a, b) = (path.extract(&clip).unwrap(), path.extract(&moved).unwrap());
+    assert_eq!(a.cols(), 2 * 3 * (JOINT_COUNT + 2));
+    let d = max_abs_diff(&a, &b);
+    assert!(d < 1e-6 * max_abs(&a), "moved take: {d:e}");
+    let room = with(true, None);
+    let d = max_abs_diff(
+        &room.extract(&clip).unwrap(),
+        &room.extract(&moved).unwrap(),
+    );
+    assert!(d > 1.0, "the origin point did not see the move: {d}");
+    // Points 21 and 22: the pelvis 1 s before and after; clamped at the ends.
+    let point = |row: &[f64], k: usize| row[3 * k..3 * k + 3].to_vec();
+    assert_eq!(point(a.row(0), JOINT_COUNT), vec![0.0; 3]);
+    assert_eq!(point(a.row(a.rows() - 1), JOINT_COUNT + 1), vec![0.0; 3]);
+    let mid = a.row(a.rows() / 2);
+    assert!(
+        point(mid, JOINT_COUNT)
+            .iter()
+            .chain(&point(mid, JOINT_COUNT + 1))
+            .any(|v| v.abs() > 1.0)
+    );
+    let backwards = FeatureParams {
+        trajectory: Some(-1.0),
+        ..FeatureParams::canonical()
+    };
+    assert!(backwards.check().is_err());
 }

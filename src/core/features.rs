@@ -160,6 +160,29 @@ pub struct FeatureParams {
     /// from the pelvis it sits.
     pub bones: bool,
     pub bone_weight: f64,
+    /// With `Body::Canonical` only: rebuild the canonical joints from the
+    /// pelvis out along each bone's direction with the canonical body's bone
+    /// lengths ([`CANONICAL_BONE_LENGTHS`], the Bandai rig's in leg
+    /// lengths), so the position block carries the motion and not the rig's
+    /// proportions (shoulder width, arm and torso length against the leg):
+    /// dividing by the leg length alone leaves those, and they separate a
+    /// clip from every clip of another studio's rig more than its motion
+    /// does.
+    pub proportions: bool,
+    /// In seconds: the time each side of a frame that the velocity and
+    /// root-motion blocks take their differences over, in whole frames (the
+    /// nearest, at least one), so clips of every frame rate get the same
+    /// smoothing. `None`: one frame, whatever the rate (settings stored
+    /// before the option read as this). A difference over one frame of a
+    /// 120 fps capture holds four times the marker jitter of a 30 fps one:
+    /// it made a 120 fps CMU walk the farthest clip from every Bandai walk.
+    pub velocity_span: Option<f64>,
+    /// With `Body::Canonical` only, in seconds: where the pelvis was this
+    /// long before the frame and will be this long after it (clamped to
+    /// the clip), as two more points of the position block in the frame's
+    /// pelvis-relative, heading-free frame: the path's shape and the
+    /// turning around the frame, wherever the room's origin is.
+    pub trajectory: Option<f64>,
 }
 
 impl Default for FeatureParams {
@@ -185,11 +208,23 @@ impl Default for FeatureParams {
             origin: false,
             bones: false,
             bone_weight: 1.0,
+            proportions: false,
+            velocity_span: None,
+            trajectory: None,
         }
     }
 }
 
 impl FeatureParams {
+    /// Points (three dimensions each) of a canonical position block: the
+    /// joints, the origin and the two trajectory points (with positions),
+    /// the bones.
+    fn canonical_points(&self) -> usize {
+        let extra = usize::from(self.origin) + 2 * usize::from(self.trajectory.is_some());
+        (rig::JOINT_COUNT + extra) * usize::from(self.positions)
+            + BONES.len() * usize::from(self.bones)
+    }
+
     /// The paper's poses: raw rotation angles in degrees, nothing else.
     pub fn paper() -> Self {
         Self {
@@ -225,15 +260,23 @@ impl FeatureParams {
     /// same blocks and weights, the positions those of the 21 canonical
     /// joints and the world origin (`origin`), so clips of every rig that
     /// maps compare. On the Bandai sample (`motiondb eval`, default preset
-    /// with these as pose and re-ranking features) P@10 0.885, mAP 0.796,
-    /// cross-style P@10 0.816, against 0.881 / 0.799 / 0.816 for the
-    /// skeleton body. Without `origin` the figures fall to 0.744 / 0.620 /
+    /// with these as pose and re-ranking features) P@10 0.885, mAP 0.802,
+    /// cross-style P@10 0.819, against 0.881 / 0.799 / 0.816 for the
+    /// skeleton body (0.885 / 0.796 / 0.816 before `proportions`; the
+    /// `velocity_span` of one 30 fps frame changes nothing on that 30 fps
+    /// sample). Without `origin` the figures fall to 0.744 / 0.620 /
     /// 0.694 (the skeleton body without its `joint_Root` point: 0.752 /
     /// 0.624 / 0.696), and root motion gets only part of that back (weight
     /// 1 s: 0.839 / 0.691 / 0.790): the sample's takes of one cell start
     /// at about the same place and facing in the room. For a library whose
     /// files come from several studios (each with its own origin), `origin:
-    /// false` with `root_motion` is the rig- and room-free choice.
+    /// false` with `trajectory: 3` is the measured rig- and room-free
+    /// choice: 0.881 / 0.775 / 0.805 on the sample (cross-style mAP 0.751
+    /// against 0.779), and in a collection of the sample and CMU-rig walks
+    /// the Bandai walks rank a CMU walk behind 9 clips of other contents
+    /// (median) instead of 21 (docs/EVALUATION.md). With `bones` (weight
+    /// 0.5) as well: 0.889 / 0.792 / 0.842, cross-style mAP 0.774, but a
+    /// third more query CPU and 45 clips of other contents ahead.
     ///
     /// Bone directions (`bones`) are not on by default: with weight 0.5 as
     /// pose and re-ranking features (and a 16-D embedding) they raise P@10
@@ -245,6 +288,8 @@ impl FeatureParams {
         Self {
             body: Body::Canonical,
             origin: true,
+            proportions: true,
+            velocity_span: Some(1.0 / 30.0),
             ..Self::reranking()
         }
     }
@@ -269,6 +314,16 @@ impl FeatureParams {
                 return Err(FeatureError::InvalidWeight { name, value });
             }
         }
+        for (name, value) in [
+            ("velocity_span", self.velocity_span),
+            ("trajectory", self.trajectory),
+        ] {
+            if let Some(value) = value
+                && !(value.is_finite() && value > 0.0)
+            {
+                return Err(FeatureError::InvalidWeight { name, value });
+            }
+        }
         Ok(CheckedFeatureParams {
             params: self.clone(),
             overrides: None,
@@ -287,7 +342,7 @@ pub struct CheckedFeatureParams {
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum FeatureError {
-    #[error("feature weight {name} must be positive and finite, got {value}")]
+    #[error("feature option {name} must be positive and finite, got {value}")]
     InvalidWeight { name: &'static str, value: f64 },
     #[error("no angles (or no rotation channels) and no positions: no features")]
     NoDimensions,
@@ -490,8 +545,7 @@ impl CheckedFeatureParams {
     /// body without them); no angles (`check` refuses them).
     fn canonical_layout(&self) -> FeatureLayout {
         let p = &self.params;
-        let points = (rig::JOINT_COUNT + usize::from(p.origin)) * usize::from(p.positions)
-            + BONES.len() * usize::from(p.bones);
+        let points = p.canonical_points();
         let position_dims = 3 * points;
         FeatureLayout {
             body: Body::Canonical,
@@ -576,6 +630,7 @@ impl CheckedFeatureParams {
             (true, Some(track)) => Some(track),
             (true, None) => Some(root_track(clip)?),
         };
+        let step = velocity_step(clip.frame_time, p.velocity_span);
         let mut out = Vec::with_capacity(clip.frames * n_dims);
         for f in 0..clip.frames {
             out.extend_from_slice(&base[f * base_dims..(f + 1) * base_dims]);
@@ -587,11 +642,18 @@ impl CheckedFeatureParams {
                     f,
                     clip,
                     layout,
-                    p.velocity_weight,
+                    Difference {
+                        step,
+                        weight: p.velocity_weight,
+                    },
                 );
             }
             if let Some(track) = &root {
-                push_root_motion(&mut out, track, f, clip, p.root_motion_weight);
+                let diff = Difference {
+                    step,
+                    weight: p.root_motion_weight,
+                };
+                push_root_motion(&mut out, track, f, clip, diff);
             }
         }
         if let Some(bad) = out.iter().position(|v| !v.is_finite()) {
@@ -636,7 +698,23 @@ impl CheckedFeatureParams {
             position: Vec::with_capacity(clip.frames),
             heading: Vec::with_capacity(clip.frames),
         };
-        for pose in all.chunks_exact(rig::JOINT_COUNT) {
+        let mut rebuilt = [[0.0; 3]; rig::JOINT_COUNT];
+        let lag = self
+            .params
+            .trajectory
+            .map(|t| velocity_step(clip.frame_time, Some(t)));
+        let last = clip.frames.saturating_sub(1);
+        for (f, pose) in all.chunks_exact(rig::JOINT_COUNT).enumerate() {
+            let path = lag.map(|k| {
+                let at = |g: usize| all[g * rig::JOINT_COUNT + pelvis];
+                [at(f.saturating_sub(k)), at((f + k).min(last))]
+            });
+            let pose = if self.params.proportions {
+                with_canonical_lengths(pose, &mut rebuilt);
+                &rebuilt[..]
+            } else {
+                pose
+            };
             let origin = pose[pelvis];
             let h = body_heading(pose);
             let (s, c) = h.sin_cos();
@@ -645,6 +723,7 @@ impl CheckedFeatureParams {
             for q in joints
                 .iter()
                 .chain(room.iter().filter(|_| self.params.positions))
+                .chain(path.iter().flatten().filter(|_| self.params.positions))
             {
                 let d = [q[0] - origin[0], q[1] - origin[1], q[2] - origin[2]];
                 // Ry(-heading) * d, as in fk::positions_in_root_frame.
@@ -664,15 +743,13 @@ impl CheckedFeatureParams {
             track.position.push(origin.map(|v| v * unit));
             track.heading.push(h);
         }
-        let points = (rig::JOINT_COUNT + usize::from(self.params.origin))
-            * usize::from(self.params.positions)
-            + BONES.len() * usize::from(self.params.bones);
+        let points = self.params.canonical_points();
         Ok((Rows::new(pos, 3 * points)?, track))
     }
 }
 
 /// The canonical body's bones as `(joint, parent)`.
-const BONES: [(CanonicalJoint, CanonicalJoint); 20] = {
+pub const BONES: [(CanonicalJoint, CanonicalJoint); 20] = {
     use CanonicalJoint as C;
     [
         (C::Spine, C::Pelvis),
@@ -697,6 +774,121 @@ const BONES: [(CanonicalJoint, CanonicalJoint); 20] = {
         (C::RightToe, C::RightAnkle),
     ]
 };
+
+/// The length of each bone of [`BONES`] (same order) on the Bandai Namco
+/// rig, in its leg lengths: the body [`FeatureParams::proportions`] rebuilds
+/// every rig's poses on. Checked against the rig in the tests.
+#[rustfmt::skip]
+pub const CANONICAL_BONE_LENGTHS: [f64; 20] = [
+    // Spine, chest, neck, head.
+    0.19653, 0.11233, 0.20455, 0.08064,
+    // Clavicle, upper arm, forearm, hand (left, then right).
+    0.17383, 0.06680, 0.30385, 0.27841, 0.17383, 0.06680, 0.30385, 0.27841,
+    // Hip, knee, ankle, toe (left, then right).
+    0.08531, 0.48811, 0.51189, 0.14681, 0.08531, 0.48811, 0.51189, 0.14681,
+];
+
+/// Where the limbs attach to the torso on the canonical body: the
+/// clavicles and upper arms in the chest's frame, the hips in the pelvis'
+/// (see [`torso_frames`]), in leg lengths, the Bandai Namco rig's over the
+/// frames of its sample clips. Rigs place these joints differently (CMU's
+/// shoulders sit twice as wide against its legs as Bandai's): what a motion
+/// does is in the limbs, not in where a rig put the shoulder.
+#[rustfmt::skip]
+pub const CANONICAL_ATTACHMENTS: [[f64; 3]; 6] = [
+    // Clavicles and upper arms (left, right) in the chest's frame; the
+    // sides' means, mirrored.
+    [0.06215, 0.16220, -0.00303], [0.12495, 0.15945, -0.02364],
+    [-0.06215, 0.16220, -0.00303], [-0.12495, 0.15945, -0.02364],
+    // Hips (left, right) in the pelvis' frame.
+    [0.08080, -0.02738, 0.0], [-0.08080, -0.02738, 0.0],
+];
+
+/// The joints [`CANONICAL_ATTACHMENTS`] places, in its order.
+pub const ATTACHED: [CanonicalJoint; 6] = [
+    CanonicalJoint::LeftClavicle,
+    CanonicalJoint::LeftUpperArm,
+    CanonicalJoint::RightClavicle,
+    CanonicalJoint::RightUpperArm,
+    CanonicalJoint::LeftHip,
+    CanonicalJoint::RightHip,
+];
+
+/// The chest's and the pelvis' frames of a canonical pose, as rotations
+/// whose columns are (left, up, forward): left from the right upper arm to
+/// the left (the right hip to the left for the pelvis), up from the chest
+/// to the neck (the pelvis to the spine) made orthogonal to it, forward
+/// their cross product. `None` when a line has no length or the two are
+/// parallel.
+fn torso_frames(pose: &[[f64; 3]]) -> Option<(Matrix3<f64>, Matrix3<f64>)> {
+    use CanonicalJoint as C;
+    let at = |c: C| Vector3::from(pose[c.index()]);
+    let frame = |left: Vector3<f64>, up: Vector3<f64>| {
+        let x = left.try_normalize(1e-9)?;
+        let y = (up - x * x.dot(&up)).try_normalize(1e-9)?;
+        Some(Matrix3::from_columns(&[x, y, x.cross(&y)]))
+    };
+    let chest = frame(
+        at(C::LeftUpperArm) - at(C::RightUpperArm),
+        at(C::Neck) - at(C::Chest),
+    )?;
+    let pelvis = frame(
+        at(C::LeftHip) - at(C::RightHip),
+        at(C::Spine) - at(C::Pelvis),
+    )?;
+    Some((chest, pelvis))
+}
+
+/// The [`ATTACHED`] joints of `pose` in its own torso frames (what
+/// [`CANONICAL_ATTACHMENTS`] holds for the Bandai rig); `None` as
+/// [`torso_frames`].
+pub fn attachments(pose: &[[f64; 3]]) -> Option<[[f64; 3]; 6]> {
+    use CanonicalJoint as C;
+    let (chest, pelvis) = torso_frames(pose)?;
+    let mut out = [[0.0; 3]; 6];
+    for (o, j) in out.iter_mut().zip(ATTACHED) {
+        let (frame, from) = match j {
+            C::LeftHip | C::RightHip => (&pelvis, C::Pelvis),
+            _ => (&chest, C::Chest),
+        };
+        let d = Vector3::from(pose[j.index()]) - Vector3::from(pose[from.index()]);
+        *o = (frame.transpose() * d).into();
+    }
+    Some(out)
+}
+
+/// `pose` rebuilt into `out` on the canonical body's proportions: from the
+/// pelvis out, each joint of [`BONES`] (parents come first) at its parent
+/// plus the bone's direction in `pose` times its canonical length, except
+/// the [`ATTACHED`] joints, which sit at [`CANONICAL_ATTACHMENTS`] in
+/// `pose`'s torso frames; a bone of no length in `pose` (a stand-in toe at
+/// its ankle) stays of no length. Without torso frames (a degenerate pose)
+/// the attached joints follow their bones like the rest.
+fn with_canonical_lengths(pose: &[[f64; 3]], out: &mut [[f64; 3]; rig::JOINT_COUNT]) {
+    use CanonicalJoint as C;
+    let frames = torso_frames(pose);
+    let pelvis = C::Pelvis.index();
+    out[pelvis] = pose[pelvis];
+    for ((child, parent), len) in BONES.iter().zip(CANONICAL_BONE_LENGTHS) {
+        if let (Some((chest, hips)), Some(k)) = (&frames, ATTACHED.iter().position(|j| j == child))
+        {
+            let (frame, from) = match child {
+                C::LeftHip | C::RightHip => (hips, C::Pelvis),
+                _ => (chest, C::Chest),
+            };
+            let d = frame * Vector3::from(CANONICAL_ATTACHMENTS[k]);
+            let p = out[from.index()];
+            out[child.index()] = [p[0] + d[0], p[1] + d[1], p[2] + d[2]];
+            continue;
+        }
+        let (a, b) = (pose[parent.index()], pose[child.index()]);
+        let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+        let norm = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        let k = if norm > 1e-9 { len / norm } else { 0.0 };
+        let p = out[parent.index()];
+        out[child.index()] = [p[0] + k * d[0], p[1] + k * d[1], p[2] + k * d[2]];
+    }
+}
 
 /// The reach (`reach`: the longest bone chain from the body root) of the
 /// Bandai Namco rig in its leg lengths (hip to ankle): 98.65 cm over
@@ -757,13 +949,38 @@ fn root_track(clip: &Clip) -> Result<RootTrack, FeatureError> {
     Ok(RootTrack { position, heading })
 }
 
+/// A central difference's frames each side ([`velocity_step`]) and the
+/// block's weight.
+#[derive(Clone, Copy)]
+struct Difference {
+    step: usize,
+    weight: f64,
+}
+
+/// Frames each side of a frame for its velocity: `span` seconds in whole
+/// frames, at least one; one without a span.
+fn velocity_step(frame_time: f64, span: Option<f64>) -> usize {
+    let frames = span.map_or(1.0, |s| (s / frame_time).round());
+    if frames.is_finite() && frames >= 1.0 {
+        (frames as usize).min(1 << 16)
+    } else {
+        1
+    }
+}
+
 /// Appends frame `f`'s root-motion block: the central-difference velocity
 /// of the body root turned by minus the frame's heading (so it reads
 /// lateral, vertical, forward whatever way the actor faces), then the
 /// heading rate in degrees per second; zeros for a single frame.
-fn push_root_motion(out: &mut Vec<f64>, track: &RootTrack, f: usize, clip: &Clip, weight: f64) {
-    let lo = f.saturating_sub(1);
-    let hi = (f + 1).min(clip.frames.saturating_sub(1));
+fn push_root_motion(
+    out: &mut Vec<f64>,
+    track: &RootTrack,
+    f: usize,
+    clip: &Clip,
+    Difference { step, weight }: Difference,
+) {
+    let lo = f.saturating_sub(step);
+    let hi = (f + step).min(clip.frames.saturating_sub(1));
     let (Some(a), Some(b), Some(&ha), Some(&hb), Some(&h)) = (
         track.position.get(lo),
         track.position.get(hi),
@@ -788,8 +1005,8 @@ fn push_root_motion(out: &mut Vec<f64>, track: &RootTrack, f: usize, clip: &Clip
     ]);
 }
 
-/// Appends frame `f`'s velocity block: central differences inside the clip,
-/// one-sided at its ends, zero for a single frame; angle differences wrap in
+/// Appends frame `f`'s velocity block: central differences over `step`
+/// frames each side inside the clip, shorter at its ends, zero for a single frame; angle differences wrap in
 /// Degrees so a step across +-180 is small.
 fn push_velocity(
     out: &mut Vec<f64>,
@@ -798,10 +1015,10 @@ fn push_velocity(
     f: usize,
     clip: &Clip,
     layout: &FeatureLayout,
-    weight: f64,
+    Difference { step, weight }: Difference,
 ) {
-    let lo = f.saturating_sub(1);
-    let hi = (f + 1).min(clip.frames.saturating_sub(1));
+    let lo = f.saturating_sub(step);
+    let hi = (f + step).min(clip.frames.saturating_sub(1));
     if hi <= lo {
         out.extend(std::iter::repeat_n(0.0, dims));
         return;

@@ -96,10 +96,16 @@ fn main() {
         let target = bandai + k;
         let mut ranks = Vec::new();
         let mut ahead = Vec::new();
+        let mut kinds = std::collections::BTreeMap::<&str, usize>::new();
         for &q in &walks {
             let a = index.query(&clips[q], Some(q)).unwrap();
             let pos = a.clips.iter().position(|h| h.clip == target).unwrap();
             ranks.push(pos + 1);
+            for h in &a.clips[..pos] {
+                if h.clip < bandai && names[h.clip] != "walk" {
+                    *kinds.entry(names[h.clip].as_str()).or_default() += 1;
+                }
+            }
             ahead.push(
                 a.clips[..pos]
                     .iter()
@@ -117,6 +123,7 @@ fn main() {
             ahead[ahead.len() - 1],
             ranks.len()
         );
+        println!("  ahead, over all queries: {kinds:?}");
     }
 }
 

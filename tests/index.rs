@@ -340,7 +340,8 @@ fn a_collection_no_larger_than_the_candidate_limit_is_scanned_whole() {
 /// finds Bandai walks: 9 of its top 10 when measured (the tenth another
 /// CMU clip). The reverse is weaker: Bandai walks rank that CMU walk 57th
 /// of 353 (median; 99th before poses were rebuilt on the canonical
-/// proportions and velocities taken over 1/30 s; docs/EVALUATION.md).
+/// proportions and velocities taken over 1/30 s), behind the Bandai runs
+/// (docs/EVALUATION.md).
 #[test]
 fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
     let files = sample_files();
@@ -371,6 +372,29 @@ fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
         .collect();
     let walks = top.iter().filter(|c| **c == "walk").count();
     assert!(walks >= 8, "top 10 of the CMU walk: {top:?}");
+    // The reverse: how many Bandai clips of other contents each Bandai
+    // walk ranks before the CMU walk (median 22 when measured; 63 before
+    // the canonical proportions and the 1/30 s velocities, when every
+    // query put it behind all 35 runs).
+    let content = |i: usize| names[i].split('_').nth(1).unwrap_or("");
+    let mut ahead: Vec<usize> = (0..files.len())
+        .filter(|&q| content(q) == "walk")
+        .map(|q| {
+            let a = index.query(&clips[q], Some(q)).unwrap();
+            a.clips
+                .iter()
+                .take_while(|h| h.clip != walk)
+                .filter(|h| h.clip < files.len() && content(h.clip) != "walk")
+                .count()
+        })
+        .collect();
+    ahead.sort_unstable();
+    let median = ahead[ahead.len() / 2];
+    println!("other contents before the CMU walk: median {median}, {ahead:?}");
+    assert!(
+        median <= 30,
+        "Bandai walks rank {median} other clips before the CMU walk"
+    );
 }
 
 /// `clusters.dims`: pose clusters drawn from the leading coordinates of a

@@ -12,7 +12,8 @@ mod data;
 
 use motiondb::core::bvh::{Clip, ParseLimits, parse};
 use motiondb::core::features::{
-    BONES, Body, CANONICAL_BONE_LENGTHS, CANONICAL_REACH, FeatureError, FeatureParams, body_heading,
+    BONES, Body, CANONICAL_ATTACHMENTS, CANONICAL_BONE_LENGTHS, CANONICAL_REACH, FeatureError,
+    FeatureParams, attachments, body_heading,
 };
 use motiondb::core::matrix::Rows;
 use motiondb::core::rig::{
@@ -235,6 +236,22 @@ fn canonical_bone_lengths_are_the_bandai_rig_s_and_proportions_rebuild_other_rig
     };
     let first: Vec<f64> = BONES.iter().map(|b| len(&all[..JOINT_COUNT], *b)).collect();
     println!("{first:.5?}");
+    // The attachments are the sample's means (examples/rig_probe,
+    // PROBE_ATTACHMENTS=1); one clip's mean is within a hundredth of them.
+    let poses: Vec<[[f64; 3]; 6]> = all
+        .chunks_exact(JOINT_COUNT)
+        .filter_map(attachments)
+        .collect();
+    for (k, want) in CANONICAL_ATTACHMENTS.iter().enumerate() {
+        for a in 0..3 {
+            let mean = poses.iter().map(|p| p[k][a]).sum::<f64>() / poses.len() as f64;
+            assert!(
+                (mean - want[a]).abs() < 0.01,
+                "attachment {k} axis {a}: {mean} against {}",
+                want[a]
+            );
+        }
+    }
     for pose in all.chunks_exact(JOINT_COUNT).step_by(17) {
         for (b, want) in BONES.iter().zip(CANONICAL_BONE_LENGTHS) {
             let got = len(pose, *b);

@@ -37,9 +37,12 @@
 //!   skeleton's reach (longest bone chain from the body root; 98.6 cm for
 //!   Bandai) and multiplied by 180/pi, so a joint moving by a small angle
 //!   `d` at the end of the reach moves by about `d` "degrees".
-//! - **Velocities**: central differences over time (one-sided at the ends),
+//! - **Velocities**: central differences over time (shorter at the ends),
 //!   per second, of every other block; Degrees differences wrap. They are
 //!   plain linear dimensions: only the angle block wraps in the distance.
+//!   `velocity_span` takes them over a fixed time each side (1/30 s in the
+//!   default preset) instead of one frame, so a 120 fps clip's are not four
+//!   times as noisy as a 30 fps clip's.
 //! - **Root motion** (`root_motion`): how the body travels and turns, the
 //!   part of a motion that root-relative poses cannot see (walk against
 //!   run, turn left against right): the body root's velocity in its own
@@ -66,6 +69,12 @@
 //!   refuses them with `canonical`. `origin` adds the world origin as a
 //!   22nd point (what a dummy ROOT at the origin, Bandai's `joint_Root`,
 //!   gives the skeleton body; see [`FeatureParams::canonical`]).
+//!   `proportions` rebuilds every pose on the Bandai rig's bone lengths and
+//!   limb attachments ([`CANONICAL_BONE_LENGTHS`],
+//!   [`CANONICAL_ATTACHMENTS`]), so a rig's shape (CMU's shoulders sit
+//!   twice as wide against its legs) does not set its clips apart;
+//!   `trajectory` adds where the pelvis was and will be around each frame,
+//!   a room-free stand-in for `origin`.
 //!
 //! Row layout: `[angles | positions | velocities | root motion]`, see
 //! [`FeatureLayout`]. Root motion measured no gain on the Bandai sample at
@@ -630,7 +639,7 @@ impl CheckedFeatureParams {
             (true, Some(track)) => Some(track),
             (true, None) => Some(root_track(clip)?),
         };
-        let step = velocity_step(clip.frame_time, p.velocity_span);
+        let step = span_frames(clip.frame_time, p.velocity_span);
         let mut out = Vec::with_capacity(clip.frames * n_dims);
         for f in 0..clip.frames {
             out.extend_from_slice(&base[f * base_dims..(f + 1) * base_dims]);
@@ -702,7 +711,7 @@ impl CheckedFeatureParams {
         let lag = self
             .params
             .trajectory
-            .map(|t| velocity_step(clip.frame_time, Some(t)));
+            .map(|t| span_frames(clip.frame_time, Some(t)));
         let last = clip.frames.saturating_sub(1);
         for (f, pose) in all.chunks_exact(rig::JOINT_COUNT).enumerate() {
             let path = lag.map(|k| {
@@ -949,7 +958,7 @@ fn root_track(clip: &Clip) -> Result<RootTrack, FeatureError> {
     Ok(RootTrack { position, heading })
 }
 
-/// A central difference's frames each side ([`velocity_step`]) and the
+/// A central difference's frames each side ([`span_frames`]) and the
 /// block's weight.
 #[derive(Clone, Copy)]
 struct Difference {
@@ -957,9 +966,10 @@ struct Difference {
     weight: f64,
 }
 
-/// Frames each side of a frame for its velocity: `span` seconds in whole
-/// frames, at least one; one without a span.
-fn velocity_step(frame_time: f64, span: Option<f64>) -> usize {
+/// `span` seconds in whole frames (the nearest), at least one; one without
+/// a span: the frames each side of a frame that a velocity or a trajectory
+/// point reaches.
+fn span_frames(frame_time: f64, span: Option<f64>) -> usize {
     let frames = span.map_or(1.0, |s| (s / frame_time).round());
     if frames.is_finite() && frames >= 1.0 {
         (frames as usize).min(1 << 16)
@@ -1006,8 +1016,9 @@ fn push_root_motion(
 }
 
 /// Appends frame `f`'s velocity block: central differences over `step`
-/// frames each side inside the clip, shorter at its ends, zero for a single frame; angle differences wrap in
-/// Degrees so a step across +-180 is small.
+/// frames each side inside the clip, shorter at its ends, zero for a single
+/// frame; angle differences wrap in Degrees so a step across +-180 is
+/// small.
 fn push_velocity(
     out: &mut Vec<f64>,
     base: &[f64],

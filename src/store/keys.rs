@@ -24,6 +24,8 @@ pub const TREE_INDEX: &str = "index_chunks";
 pub const KEY_SCHEMA_VERSION: &[u8] = b"schema_version";
 pub const KEY_NEXT_COLLECTION_ID: &[u8] = b"next_collection_id";
 pub const KEY_NEXT_CLIP_ID: &[u8] = b"next_clip_id";
+/// When the folder was last opened (RFC 3339), written by `Store::open`.
+pub const KEY_LAST_OPEN: &[u8] = b"last_open";
 
 /// `collection id (8) ++ clip id (8)`: the key of a clip in `clips`, and
 /// the prefix of its chunks in `clip_bvh` and `clip_pose`.

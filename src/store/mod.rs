@@ -355,8 +355,18 @@ impl Store {
         let collections = db.open_tree(TREE_COLLECTIONS)?;
         let clips = db.open_tree(TREE_CLIPS)?;
         let memory = std::sync::Arc::new(memory::Memory::load(&collections, &clips)?);
+        let meta = db.open_tree(TREE_META)?;
+        // One small write and flush before the store serves anything.
+        // Without it, on the 64x bench folder (10 GB) the first
+        // incremental step after a start spent 1.7-2.3 s in one flush
+        // (sled's `SegmentAccountant::stabilize` in the profile) in 6 runs
+        // of 6; with it 2-22 ms in 4 of 4 (docs/PERFORMANCE.md). Why an
+        // early write prevents that is not understood; what is written
+        // (when the folder was last opened) is for operators.
+        meta.insert(KEY_LAST_OPEN, now_rfc3339().as_bytes())?;
+        db.flush()?;
         Ok(Store {
-            meta: db.open_tree(TREE_META)?,
+            meta,
             collections,
             clips,
             memory,
@@ -574,4 +584,32 @@ fn next_id(meta: &TransactionalTree, key: &[u8]) -> TxResult<u64> {
     };
     meta.insert(key, &(current + 1).to_be_bytes())?;
     Ok(current)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `Store::open` writes (and flushes) the time it opened the folder
+    /// before it serves anything: the warm-up write of the comment there.
+    #[test]
+    fn opening_a_folder_records_when_it_was_opened() {
+        let tmp = tempfile::tempdir().unwrap();
+        let read = |s: &Store| {
+            let v = s
+                .meta
+                .get(KEY_LAST_OPEN)
+                .unwrap()
+                .expect("last_open written");
+            String::from_utf8(v.to_vec()).unwrap()
+        };
+        // Every open writes it again (an RFC 3339 time in UTC).
+        for _ in 0..2 {
+            let at = read(&Store::open(tmp.path()).unwrap());
+            assert!(
+                at.len() >= 20 && at.contains('T') && at.ends_with('Z'),
+                "{at}"
+            );
+        }
+    }
 }

@@ -220,7 +220,7 @@ paths:
         - {name: name, in: query, schema: {type: string, maxLength: 255}, description: The clip's name}
       requestBody:
         required: true
-        description: One BVH file, or several as multipart file fields. A BVH file's grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`), and a clip whose skeleton does not map onto the canonical body 422 (with skeleton-bound settings, the paper preset: a clip whose skeleton differs from the collection's).
+        description: "One BVH file, or several as multipart file fields. A BVH file's grammar is more than a schema can say, so bytes that fit the schema but are not a BVH file answer 400 `invalid_bvh` (with line, column and `reason`), and a clip whose skeleton does not map onto the canonical body 422 (with skeleton-bound settings, the paper preset: a clip whose skeleton differs from the collection's)."
         content:
           application/octet-stream:
             schema: {type: string, format: binary}
@@ -713,6 +713,7 @@ components:
         bones: {type: boolean, description: "With `body: canonical`: the direction of each of the canonical body's 20 bones (a unit vector in the body's heading-free frame)"}
         bone_weight: {type: number, exclusiveMinimum: true, minimum: 0}
         proportions: {type: boolean, description: "With `body: canonical`: every pose rebuilt on the canonical body's bone lengths and limb attachments (the shoulders and hips placed in the torso's frame), so a rig's proportions do not separate its clips from other rigs'"}
+        trajectory: {type: number, nullable: true, exclusiveMinimum: true, minimum: 0, description: "With `body: canonical`, in seconds: where the pelvis was this long before each frame and will be after it, as two more points in the frame's heading-free frame (a room-free alternative to `origin`); null: none"}
         velocity_span: {type: number, nullable: true, exclusiveMinimum: true, minimum: 0, description: "Seconds each side of a frame that velocities are taken over (whole frames, at least one), so clips of every frame rate get the same smoothing; null: one frame"}
     SegmentAnswer:
       type: object

@@ -2,35 +2,51 @@
 
 use std::collections::BTreeSet;
 
-/// `(METHOD, path)` pairs under `paths:`; the file keeps paths at two
-/// spaces of indentation and methods at four, which this reader relies on.
-fn documented() -> BTreeSet<(String, String)> {
+use yaml_rust2::{Yaml, YamlLoader};
+
+/// `openapi.yaml`, parsed: a file that is not valid YAML fails here
+/// (clients and contract tools read it with a YAML parser).
+fn spec() -> Yaml {
     let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml"))
         .expect("openapi.yaml");
+    let mut docs = YamlLoader::load_from_str(&text).expect("openapi.yaml is valid YAML");
+    assert_eq!(docs.len(), 1, "one YAML document");
+    docs.remove(0)
+}
+
+fn keys(map: &Yaml) -> BTreeSet<String> {
+    map.as_hash()
+        .expect("a mapping")
+        .keys()
+        .map(|k| k.as_str().expect("string keys").to_owned())
+        .collect()
+}
+
+/// `(METHOD, path)` pairs under `paths:`.
+fn documented() -> BTreeSet<(String, String)> {
+    let spec = spec();
     let mut out = BTreeSet::new();
-    let mut in_paths = false;
-    let mut path = None::<String>;
-    for line in text.lines() {
-        if !line.starts_with(' ') && !line.is_empty() {
-            in_paths = line.trim_end() == "paths:";
-            continue;
-        }
-        if !in_paths {
-            continue;
-        }
-        if let Some(p) = line.strip_prefix("  /") {
-            path = Some(format!("/{}", p.trim_end().trim_end_matches(':')));
-        } else if let Some(m) = line.strip_prefix("    ") {
-            let m = m.trim_end().trim_end_matches(':');
-            if ["get", "put", "post", "delete", "patch"].contains(&m) {
-                out.insert((
-                    m.to_ascii_uppercase(),
-                    path.clone().expect("method before path"),
-                ));
+    for path in keys(&spec["paths"]) {
+        for m in keys(&spec["paths"][path.as_str()]) {
+            if ["get", "put", "post", "delete", "patch"].contains(&m.as_str()) {
+                out.insert((m.to_ascii_uppercase(), path.clone()));
             }
         }
     }
     out
+}
+
+/// The feature settings' schema names exactly the fields the server reads
+/// (it refuses unknown ones, and so does the schema).
+#[test]
+fn the_feature_settings_schema_lists_every_feature_option() {
+    let spec = spec();
+    let schema = &spec["components"]["schemas"]["FeatureSettings"];
+    assert_eq!(schema["additionalProperties"].as_bool(), Some(false));
+    let documented = keys(&schema["properties"]);
+    let json = serde_json::to_value(motiondb::core::features::FeatureParams::canonical()).unwrap();
+    let fields: BTreeSet<String> = json.as_object().unwrap().keys().cloned().collect();
+    assert_eq!(documented, fields);
 }
 
 #[test]

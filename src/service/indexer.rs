@@ -151,6 +151,7 @@ pub struct BuildTotals {
 /// A served index and what maps its clip positions to stored clips: a full
 /// generation (`base`, with an empty delta) or an incremental one on top
 /// of it.
+#[derive(Clone)]
 pub struct Served {
     /// The generation answers name: the delta's when there is one.
     pub generation: u64,
@@ -185,20 +186,8 @@ impl Served {
     /// The same index, current at clip `revision`.
     fn at_revision(&self, revision: u64) -> Served {
         Served {
-            generation: self.generation,
-            base_generation: self.base_generation,
             revision,
-            base_revision: self.base_revision,
-            built_at: self.built_at.clone(),
-            base_built_at: self.base_built_at.clone(),
-            build_seconds: self.build_seconds,
-            peak_bytes: self.peak_bytes,
-            clip_ids: self.clip_ids.clone(),
-            names: self.names.clone(),
-            frame_times: Arc::clone(&self.frame_times),
-            index: Arc::clone(&self.index),
-            delta: Arc::clone(&self.delta),
-            delta_records: self.delta_records,
+            ..self.clone()
         }
     }
 

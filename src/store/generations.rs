@@ -8,6 +8,36 @@ use super::*;
 impl Store {
     // ---- index generations -------------------------------------------
 
+    /// Changes the collection's record in one transaction and in memory
+    /// (under the memory's write lock, so in commit order): `change` edits
+    /// the record read in the transaction and answers `Some` to commit it,
+    /// `None` to leave it as it is. `None` too when there is no such
+    /// collection.
+    fn update_record<T>(
+        &self,
+        collection: &CollectionName,
+        change: impl Fn(&mut CollectionRecord) -> Option<T>,
+    ) -> Result<Option<T>, StoreError> {
+        let _writing = self.memory.writing();
+        let changed = self
+            .collections
+            .transaction(|colls| {
+                let Some(mut rec) = read_collection(colls, collection)? else {
+                    return Ok(None);
+                };
+                let Some(out) = change(&mut rec) else {
+                    return Ok(None);
+                };
+                write_collection(colls, &rec)?;
+                Ok(Some((out, rec)))
+            })
+            .map_err(from_tx)?;
+        Ok(changed.map(|(out, rec)| {
+            self.memory.put(rec);
+            out
+        }))
+    }
+
     /// Stores `data` as a new index generation of the collection, built from
     /// clip `revision`, and makes it current. The chunks are written and
     /// flushed before one transaction moves the pointer, so a crash at any
@@ -44,20 +74,12 @@ impl Store {
             build_seconds,
             delta: None,
         };
-        let writing = self.memory.writing();
         let switched = self
-            .collections
-            .transaction(|colls| {
-                let Some(mut rec) = read_collection(colls, collection)? else {
-                    return Ok(None);
-                };
+            .update_record(collection, |rec| {
                 rec.index = Some(pointer.clone());
-                write_collection(colls, &rec)?;
-                Ok(Some(rec))
-            })
-            .map_err(from_tx)?;
-        let switched = switched.map(|rec| self.memory.put(rec)).is_some();
-        drop(writing);
+                Some(())
+            })?
+            .is_some();
         self.flush().await?;
         let rec = self.collection(collection)?.filter(|r| r.id == id);
         // Tens of thousands of keys at 64x: off the runtime's threads.
@@ -73,26 +95,13 @@ impl Store {
         data: Vec<u8>,
     ) -> Result<Option<WrittenChunks>, StoreError> {
         // Hand out the generation number first, so two builds never share one.
-        let writing = self.memory.writing();
-        let reserved = self
-            .collections
-            .transaction(|colls| {
-                let Some(mut rec) = read_collection(colls, collection)? else {
-                    return Ok(None);
-                };
-                rec.last_generation += 1;
-                write_collection(colls, &rec)?;
-                Ok(Some(rec))
-            })
-            .map_err(from_tx)?;
-        let Some((id, generation)) = reserved.map(|rec| {
-            let reserved = (rec.id, rec.last_generation);
-            self.memory.put(rec);
-            reserved
-        }) else {
+        let Some((id, generation)) = self.update_record(collection, |rec| {
+            rec.last_generation += 1;
+            Some((rec.id, rec.last_generation))
+        })?
+        else {
             return Ok(None);
         };
-        drop(writing);
         // One insert at a time, not one batch: a sled batch (or
         // transaction) holds sled's process-wide write lock while it runs,
         // and every read waits, the searches' included; a 64x generation
@@ -159,38 +168,24 @@ impl Store {
             build_seconds,
             earlier: Vec::new(),
         };
-        // `Ok((pointer, replaced))`: switched, from the delta records
-        // `replaced` (those a whole delta makes unused); `Err(())`: not.
-        let writing = self.memory.writing();
-        let switched = self
-            .collections
-            .transaction(|colls| {
-                let Some(mut rec) = read_collection(colls, collection)? else {
-                    return Ok(Err(()));
-                };
-                let Some(p) = rec.index.as_mut().filter(|p| p.generation == base) else {
-                    return Ok(Err(()));
-                };
-                let mut next = pointer.clone();
-                let replaced = match (extends, p.delta.as_ref()) {
-                    (None, current) => current
-                        .map_or_else(Vec::new, |d| d.records().map(|r| r.generation).collect()),
-                    (Some(g), Some(current)) if current.last.generation == g => {
-                        next.earlier = current.records().collect();
-                        Vec::new()
-                    }
-                    (Some(_), _) => return Ok(Err(())),
-                };
-                p.delta = Some(next.clone());
-                write_collection(colls, &rec)?;
-                Ok(Ok((next, replaced, rec)))
-            })
-            .map_err(from_tx)?;
-        let switched = switched.map(|(next, replaced, rec)| {
-            self.memory.put(rec);
-            (next, replaced)
-        });
-        drop(writing);
+        // `Some((pointer, replaced))`: switched, from the delta records
+        // `replaced` (those a whole delta makes unused); `None`: not.
+        let switched = self.update_record(collection, |rec| {
+            let p = rec.index.as_mut().filter(|p| p.generation == base)?;
+            let mut next = pointer.clone();
+            let replaced = match (extends, p.delta.as_ref()) {
+                (None, current) => {
+                    current.map_or_else(Vec::new, |d| d.records().map(|r| r.generation).collect())
+                }
+                (Some(g), Some(current)) if current.last.generation == g => {
+                    next.earlier = current.records().collect();
+                    Vec::new()
+                }
+                (Some(_), _) => return None,
+            };
+            p.delta = Some(next.clone());
+            Some((next, replaced))
+        })?;
         self.flush().await?;
         // Only the generations this write made unused go: a scan of every
         // chunk key of the collection (a full generation of a large library
@@ -198,8 +193,8 @@ impl Store {
         // itself. What a crash leaves behind goes at the next start
         // (`remove_orphan_generations`) or the next full build.
         let (pointer, unused) = match switched {
-            Ok((next, replaced)) => (Some(next), replaced),
-            Err(()) => (None, vec![w.generation]),
+            Some((next, replaced)) => (Some(next), replaced),
+            None => (None, vec![w.generation]),
         };
         if !unused.is_empty() {
             self.blocking(move |s| {

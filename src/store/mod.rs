@@ -360,9 +360,9 @@ impl Store {
         // Without it, on the 64x bench folder (10 GB) the first
         // incremental step after a start spent 1.7-2.3 s in one flush
         // (sled's `SegmentAccountant::stabilize` in the profile) in 6 runs
-        // of 6; with it 2-22 ms in 4 of 4 (docs/PERFORMANCE.md). Why an
-        // early write prevents that is not understood; what is written
-        // (when the folder was last opened) is for operators.
+        // of 6; with it 1.6-22 ms in 5 of 5 (docs/PERFORMANCE.md). Why an
+        // early write prevents that is not understood. What it writes, the
+        // time the folder was last opened, nothing reads yet.
         meta.insert(KEY_LAST_OPEN, now_rfc3339().as_bytes())?;
         db.flush()?;
         Ok(Store {

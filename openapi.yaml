@@ -715,6 +715,7 @@ components:
         proportions: {type: boolean, description: "With `body: canonical`: every pose rebuilt on the canonical body's bone lengths and limb attachments (the shoulders and hips placed in the torso's frame), so a rig's proportions do not separate its clips from other rigs'"}
         trajectory: {type: number, nullable: true, exclusiveMinimum: true, minimum: 0, description: "With `body: canonical`, in seconds: where the pelvis was this long before each frame and will be after it, as two more points in the frame's heading-free frame (a room-free alternative to `origin`); null: none"}
         velocity_span: {type: number, nullable: true, exclusiveMinimum: true, minimum: 0, description: "Seconds each side of a frame that velocities are taken over (whole frames, at least one), so clips of every frame rate get the same smoothing; null: one frame"}
+        jump_ratio: {type: number, nullable: true, exclusiveMinimum: true, minimum: 1, description: "Where the pose differences before and after a frame disagree by more than this ratio (a jump: two takes joined, a dropped frame), its velocity is the smaller one-sided difference; null: central differences everywhere"}
     SegmentAnswer:
       type: object
       required: [generation, query, segments]

@@ -42,7 +42,9 @@
 //!   plain linear dimensions: only the angle block wraps in the distance.
 //!   `velocity_span` takes them over a fixed time each side (1/30 s in the
 //!   default preset) instead of one frame, so a 120 fps clip's are not four
-//!   times as noisy as a 30 fps clip's.
+//!   times as noisy as a 30 fps clip's. `jump_ratio` takes the smaller
+//!   one-sided difference where the two sides disagree (a jump in the
+//!   poses, not a movement).
 //! - **Root motion** (`root_motion`): how the body travels and turns, the
 //!   part of a motion that root-relative poses cannot see (walk against
 //!   run, turn left against right): the body root's velocity in its own
@@ -192,6 +194,15 @@ pub struct FeatureParams {
     /// pelvis-relative, heading-free frame: the path's shape and the
     /// turning around the frame, wherever the room's origin is.
     pub trajectory: Option<f64>,
+    /// Where the differences before and after a frame disagree by more
+    /// than this ratio (their norms over the whole velocity block), the
+    /// velocity is the smaller one-sided difference alone: a jump in the
+    /// poses (two takes joined, a dropped frame, a marker swap) is not a
+    /// movement, and a central difference across it gave the frames at
+    /// the jump a velocity no frame of a recorded motion has. `None`: the
+    /// central difference everywhere (settings stored before the option
+    /// read as this).
+    pub jump_ratio: Option<f64>,
 }
 
 impl Default for FeatureParams {
@@ -220,6 +231,7 @@ impl Default for FeatureParams {
             proportions: false,
             velocity_span: None,
             trajectory: None,
+            jump_ratio: None,
         }
     }
 }
@@ -299,6 +311,7 @@ impl FeatureParams {
             origin: true,
             proportions: true,
             velocity_span: Some(1.0 / 30.0),
+            jump_ratio: Some(JUMP_RATIO),
             ..Self::reranking()
         }
     }
@@ -333,6 +346,11 @@ impl FeatureParams {
                 return Err(FeatureError::InvalidWeight { name, value });
             }
         }
+        if let Some(value) = self.jump_ratio
+            && !(value.is_finite() && value > 1.0)
+        {
+            return Err(FeatureError::InvalidJumpRatio(value));
+        }
         Ok(CheckedFeatureParams {
             params: self.clone(),
             overrides: None,
@@ -353,6 +371,8 @@ pub struct CheckedFeatureParams {
 pub enum FeatureError {
     #[error("feature option {name} must be positive and finite, got {value}")]
     InvalidWeight { name: &'static str, value: f64 },
+    #[error("feature option jump_ratio must be finite and above 1, got {0}")]
+    InvalidJumpRatio(f64),
     #[error("no angles (or no rotation channels) and no positions: no features")]
     NoDimensions,
     #[error("the skeleton has no joints")]
@@ -654,13 +674,16 @@ impl CheckedFeatureParams {
                     Difference {
                         step,
                         weight: p.velocity_weight,
+                        jump_ratio: p.jump_ratio,
                     },
                 );
             }
             if let Some(track) = &root {
+                // Measured: the jump rule on this block changed no figure.
                 let diff = Difference {
                     step,
                     weight: p.root_motion_weight,
+                    jump_ratio: None,
                 };
                 push_root_motion(&mut out, track, f, clip, diff);
             }
@@ -964,7 +987,16 @@ fn root_track(clip: &Clip) -> Result<RootTrack, FeatureError> {
 struct Difference {
     step: usize,
     weight: f64,
+    /// [`FeatureParams::jump_ratio`], for the velocity block.
+    jump_ratio: Option<f64>,
 }
+
+/// The default [`FeatureParams::jump_ratio`]. On the sample's synthetic
+/// takes (clips joined end to end, so the poses jump at every join) 2, 3
+/// and 5 gave the same segment figures (top-hit IoU 0.954 -> 0.959, P@10
+/// 0.904 -> 0.913, mAP 0.682 -> 0.710-0.717) and left the clip figures
+/// as they were.
+pub const JUMP_RATIO: f64 = 3.0;
 
 /// `span` seconds in whole frames (the nearest), at least one; one without
 /// a span: the frames each side of a frame that a velocity or a trajectory
@@ -987,7 +1019,7 @@ fn push_root_motion(
     track: &RootTrack,
     f: usize,
     clip: &Clip,
-    Difference { step, weight }: Difference,
+    Difference { step, weight, .. }: Difference,
 ) {
     let lo = f.saturating_sub(step);
     let hi = (f + step).min(clip.frames.saturating_sub(1));
@@ -1026,24 +1058,46 @@ fn push_velocity(
     f: usize,
     clip: &Clip,
     layout: &FeatureLayout,
-    Difference { step, weight }: Difference,
+    Difference {
+        step,
+        weight,
+        jump_ratio,
+    }: Difference,
 ) {
-    let lo = f.saturating_sub(step);
-    let hi = (f + step).min(clip.frames.saturating_sub(1));
+    let mut lo = f.saturating_sub(step);
+    let mut hi = (f + step).min(clip.frames.saturating_sub(1));
     if hi <= lo {
         out.extend(std::iter::repeat_n(0.0, dims));
         return;
     }
-    let dt = (hi - lo) as f64 * clip.frame_time;
-    let a = &base[lo * dims..(lo + 1) * dims];
-    let b = &base[hi * dims..(hi + 1) * dims];
+    let row = |g: usize| &base[g * dims..(g + 1) * dims];
     let period = layout.period();
-    for (k, (x, y)) in b.iter().zip(a).enumerate() {
-        let d = match period {
-            Some(p) if k < layout.angle_dims => wrap_diff(x - y, p),
-            _ => x - y,
+    let diff = |k: usize, x: f64, y: f64| match period {
+        Some(p) if k < layout.angle_dims => wrap_diff(x - y, p),
+        _ => x - y,
+    };
+    if let Some(ratio) = jump_ratio
+        && lo < f
+        && f < hi
+    {
+        // Squared norms per squared frame of the two one-sided differences.
+        let norm = |a: usize, b: usize| {
+            let (x, y) = (row(b), row(a));
+            let sum: f64 = (0..dims).map(|k| sq(diff(k, x[k], y[k]))).sum();
+            sum / sq((b - a) as f64)
         };
-        out.push(weight * d / dt);
+        let (back, ahead) = (norm(lo, f), norm(f, hi));
+        let r2 = ratio * ratio;
+        if back > r2 * ahead {
+            lo = f;
+        } else if ahead > r2 * back {
+            hi = f;
+        }
+    }
+    let dt = (hi - lo) as f64 * clip.frame_time;
+    let (a, b) = (row(lo), row(hi));
+    for (k, (x, y)) in b.iter().zip(a).enumerate() {
+        out.push(weight * diff(k, *x, *y) / dt);
     }
 }
 
@@ -1512,6 +1566,54 @@ pub(crate) mod tests {
         let k = layout.angle_dims() + 6;
         assert!((a.row(1)[k] - 0.1 * 300.0).abs() < 1e-3);
         assert!((a.row(1)[k] - b.row(1)[k]).abs() < 1e-3);
+    }
+
+    #[test]
+    fn a_jump_in_the_poses_gives_its_frames_the_velocity_of_the_smooth_side() {
+        let sk = bandai_like_skeleton();
+        let mut clip = random_clip(&sk, 10, 12);
+        clip.motion.fill(0.0);
+        let c = sk.joints[2].channel_start + 3;
+        // One degree a frame, with a jump of 90 degrees between frames 4 and 5.
+        for f in 0..10 {
+            let jump = if f >= 5 { 90.0 } else { 0.0 };
+            clip.motion[f * sk.channel_count + c] = f as f32 + jump;
+        }
+        let velocity = |jump_ratio: Option<f64>| {
+            let checked = FeatureParams {
+                velocities: true,
+                drop_heading: false,
+                jump_ratio,
+                ..FeatureParams::paper()
+            }
+            .check()
+            .unwrap();
+            let k = checked.layout(&sk).unwrap().angle_dims() + 6;
+            let f = checked.extract(&clip).unwrap();
+            (0..10).map(|g| f.row(g)[k]).collect::<Vec<_>>()
+        };
+        // Weight 0.1 times degrees per second.
+        let per_frame = |d: f64| 0.1 * d / clip.frame_time;
+        let limited = velocity(Some(JUMP_RATIO));
+        for g in 1..9 {
+            assert!(
+                (limited[g] - per_frame(1.0)).abs() < 1e-9,
+                "frame {g}: {limited:?}"
+            );
+        }
+        let central = velocity(None);
+        assert!((central[4] - per_frame(46.0)).abs() < 1e-9, "{central:?}");
+        assert!((central[5] - per_frame(46.0)).abs() < 1e-9, "{central:?}");
+        assert!((central[2] - limited[2]).abs() < 1e-12);
+        for bad in [1.0, 0.5, f64::NAN] {
+            let e = FeatureParams {
+                jump_ratio: Some(bad),
+                ..FeatureParams::canonical()
+            }
+            .check()
+            .unwrap_err();
+            assert!(e.to_string().contains("jump_ratio"), "{e}");
+        }
     }
 
     #[test]

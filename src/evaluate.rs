@@ -356,12 +356,20 @@ pub fn run_segments(
                     "default: index of the takes built in {:.1} s",
                     started.elapsed().as_secs_f64()
                 );
+                // Where a query's time goes, summed over the queries.
+                let mut stages: Vec<(&'static str, f64)> = Vec::new();
                 for &q in &takes.queries {
                     let t = Instant::now();
                     let a = index
                         .segments(&clips[q], None, DEPTH)
                         .map_err(|e| EvaluateError::Settings(format!("segment search: {e}")))?;
                     ms.push(t.elapsed().as_secs_f64() * 1e3);
+                    for &(stage, secs) in &a.seconds {
+                        match stages.iter_mut().find(|(s, _)| *s == stage) {
+                            Some((_, total)) => *total += secs,
+                            None => stages.push((stage, secs)),
+                        }
+                    }
                     hits.push(
                         a.hits
                             .iter()
@@ -378,6 +386,12 @@ pub fn run_segments(
                             .collect(),
                     );
                 }
+                let per_query = 1e3 / takes.queries.len().max(1) as f64;
+                let laps: Vec<String> = stages
+                    .iter()
+                    .map(|(s, secs)| format!("{s} {:.2}", secs * per_query))
+                    .collect();
+                let _ = writeln!(out, "default: query stages (ms, mean): {}", laps.join(", "));
             }
             _ => {
                 let dtw = SubsequenceDtw::new(&takes.takes, 15.0);

@@ -34,6 +34,8 @@
 //! first, skipping one that overlaps an already taken match by more than
 //! half of the shorter of the two.
 
+use nalgebra::{DMatrixView, DMatrixViewMut};
+
 use crate::core::matrix::{Rows, sq_dist};
 
 /// One stretch of the target: rows `start..end` and its mean alignment cost.
@@ -59,6 +61,117 @@ pub fn overlap_too_much(a: (usize, usize), b: (usize, usize)) -> bool {
     2 * common > shorter
 }
 
+/// Query rows whose costs against the target are computed by one gemm.
+const COST_BLOCK: usize = 32;
+
+/// A gemm cost at most this share of the two squared norms is recomputed
+/// directly: far above the trick's relative rounding error (about
+/// `cols * 1e-16`); pairs that close are rare (a range found in itself, a
+/// pose held still), so the direct distances cost nothing measurable.
+const NEAR: f64 = 1e-9;
+
+/// The local costs `c(i, j)` (squared Euclidean distances) of a query
+/// against a target, a block of query rows at a time, by
+/// `|q|^2 + |t|^2 - 2 q.t` with nalgebra's gemm: the hot loop of segment
+/// search, about four times as fast as a distance per pair. Both sides are
+/// centred on the query's mean first (distances do not change, and the
+/// cancellation error shrinks with the norms); a cost that rounding took
+/// below zero is zero.
+struct Costs<'a> {
+    query: &'a Rows,
+    /// The target as given, row-major `(m, cols)`.
+    raw: &'a [f64],
+    /// The centred target, column-major `(m, cols)`.
+    target: Vec<f64>,
+    /// `(m)`: squared norms of the centred target rows.
+    norms: Vec<f64>,
+    mean: Vec<f64>,
+    /// Row-major `(rows, m)`: the costs of query rows `from..from + rows`.
+    block: Vec<f64>,
+    from: usize,
+    rows: usize,
+}
+
+impl<'a> Costs<'a> {
+    fn new(query: &'a Rows, target: &'a [f64], cols: usize) -> Costs<'a> {
+        let (n, m) = (query.rows(), target.len() / cols);
+        let mut mean = vec![0.0; cols];
+        for i in 0..n {
+            for (a, v) in mean.iter_mut().zip(query.row(i)) {
+                *a += v;
+            }
+        }
+        mean.iter_mut().for_each(|a| *a /= n as f64);
+        let mut centred = vec![0.0; m * cols];
+        let mut norms = vec![0.0; m];
+        for (j, row) in target.chunks_exact(cols).enumerate() {
+            for (k, (v, mu)) in row.iter().zip(&mean).enumerate() {
+                let x = v - mu;
+                centred[k * m + j] = x;
+                norms[j] += x * x;
+            }
+        }
+        Costs {
+            query,
+            raw: target,
+            target: centred,
+            norms,
+            mean,
+            block: Vec::new(),
+            from: 0,
+            rows: 0,
+        }
+    }
+
+    /// The costs of query row `i` against every target row.
+    fn row(&mut self, i: usize) -> &[f64] {
+        let m = self.norms.len();
+        if i < self.from || i >= self.from + self.rows {
+            let (cols, n) = (self.mean.len(), self.query.rows());
+            self.from = i;
+            self.rows = COST_BLOCK.min(n - i);
+            let mut q = Vec::with_capacity(self.rows * cols);
+            let mut qn = Vec::with_capacity(self.rows);
+            for r in i..i + self.rows {
+                let start = q.len();
+                q.extend(
+                    self.query
+                        .row(r)
+                        .iter()
+                        .zip(&self.mean)
+                        .map(|(v, mu)| v - mu),
+                );
+                qn.push(q[start..].iter().map(|v| v * v).sum::<f64>());
+            }
+            // Row-major (rows, m) is column-major T Q^T (m, rows): the
+            // target column-major (m, cols), the row-major query block
+            // column-major (cols, rows). All contiguous, as matrixmultiply
+            // wants.
+            self.block.clear();
+            self.block.resize(self.rows * m, 0.0);
+            let t = DMatrixView::from_slice(&self.target, m, cols);
+            let qt = DMatrixView::from_slice(&q, cols, self.rows);
+            let mut g = DMatrixViewMut::from_slice(&mut self.block, m, self.rows);
+            g.gemm(-2.0, &t, &qt, 0.0);
+            for (r, (row, &a)) in self.block.chunks_exact_mut(m).zip(&qn).enumerate() {
+                for (j, (v, &b)) in row.iter_mut().zip(&self.norms).enumerate() {
+                    *v += a + b;
+                    // Where the distance is tiny against the norms the
+                    // trick's rounding is largest relatively: such pairs
+                    // (a range found in itself) get the direct distance,
+                    // so identical rows cost exactly 0.
+                    if *v <= NEAR * (a + b) {
+                        let q = self.query.row(i + r);
+                        *v = sq_dist(q, &self.raw[j * cols..(j + 1) * cols]);
+                    }
+                }
+            }
+        }
+        let r = i - self.from;
+        &self.block[r * m..(r + 1) * m]
+    }
+}
+
 /// For every target row `j`, the best match of the query ending there:
 /// `Some((start, cost))` with `cost = D(n-1, j) / n`, or
 /// `None` where no path of the allowed slopes ends (the target before `j`
@@ -81,42 +194,54 @@ pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize
     let mut d0 = vec![inf; m];
     let mut s0 = vec![0usize; m];
     let mut c0 = vec![0.0; m];
+    let mut costs = Costs::new(query, target, cols);
     for i in 0..n {
-        let q = query.row(i);
-        for (j, c) in c0.iter_mut().enumerate() {
-            *c = sq_dist(q, &target[j * cols..(j + 1) * cols]);
-        }
-        for j in 0..m {
-            let c = c0[j];
-            // Candidates (cost, start); on equal costs the earlier start
-            // wins, so a hit's range never depends on the order of steps.
-            let mut best = (inf, 0usize);
-            let mut offer = |v: f64, s: usize| {
-                if v < best.0 || (v == best.0 && s < best.1) {
-                    best = (v, s);
-                }
-            };
-            if first {
-                // From the virtual row: the match starts here.
-                offer(c, j);
-            } else {
+        c0.copy_from_slice(costs.row(i));
+        if first {
+            // From the virtual row: every match starts where it is.
+            d0.copy_from_slice(&c0);
+            s0.iter_mut().enumerate().for_each(|(j, s)| *s = j);
+        } else {
+            // Candidates (cost, start) of cell j; on equal costs the
+            // earlier start wins, so a hit's range never depends on the
+            // order of steps. From (i - 2, j - 1) through (i - 1, j); row
+            // i - 2 is the virtual row when i == 1 (the match starts at j).
+            let cell = |j: usize| -> (f64, usize) {
+                let c = c0[j];
+                let mut best = (inf, 0usize);
                 if j >= 1 {
-                    offer(d1[j - 1] + c, s1[j - 1]);
+                    offer(&mut best, d1[j - 1] + c, s1[j - 1]);
                 }
                 if j >= 2 {
-                    offer(d1[j - 2] + c, s1[j - 2]);
+                    offer(&mut best, d1[j - 2] + c, s1[j - 2]);
                 }
-                // From (i - 2, j - 1) through (i - 1, j); row i - 2 is the
-                // virtual row when i == 1 (the match starts at j).
                 if i == 1 {
-                    offer(c1[j] + c, j);
+                    offer(&mut best, c1[j] + c, j);
                 } else if j >= 1 {
-                    offer(d2[j - 1] + c1[j] + c, s2[j - 1]);
+                    offer(&mut best, d2[j - 1] + c1[j] + c, s2[j - 1]);
                 }
+                best
+            };
+            for j in 0..m.min(2) {
+                (d0[j], s0[j]) = cell(j);
             }
-            let (best, start) = best;
-            d0[j] = best;
-            s0[j] = start;
+            // The same for j >= 2, where every step exists: the hot loop.
+            // Selects, not branches: which step wins is data-dependent
+            // and unpredictable.
+            let pick = |(v, s): (f64, usize), (w, t): (f64, usize)| {
+                let take = w < v || (w == v && t < s);
+                (if take { w } else { v }, if take { t } else { s })
+            };
+            for j in 2..m {
+                let c = c0[j];
+                let best = pick((d1[j - 1] + c, s1[j - 1]), (d1[j - 2] + c, s1[j - 2]));
+                let third = if i == 1 {
+                    (c1[j] + c, j)
+                } else {
+                    (d2[j - 1] + c1[j] + c, s2[j - 1])
+                };
+                (d0[j], s0[j]) = pick(best, third);
+            }
         }
         std::mem::swap(&mut d2, &mut d1);
         std::mem::swap(&mut s2, &mut s1);
@@ -131,6 +256,15 @@ pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize
             d.is_finite().then(|| (s, d / n as f64))
         })
         .collect()
+}
+
+/// Takes `(v, s)` for `best` if it costs less, or as much with an earlier
+/// start.
+#[inline(always)]
+fn offer(best: &mut (f64, usize), v: f64, s: usize) {
+    if v < best.0 || (v == best.0 && s < best.1) {
+        *best = (v, s);
+    }
 }
 
 /// Up to `k` matches of `query` in `target`, best first, no two
@@ -228,6 +362,39 @@ mod tests {
                 other => panic!("end {j}: {other:?}"),
             }
         }
+    }
+
+    /// The gemm costs are the pairwise squared distances, also for rows
+    /// far from the origin (where `|q|^2 + |t|^2 - 2 q.t` would cancel
+    /// without the centring) and across a block boundary.
+    #[test]
+    fn gemm_costs_equal_the_pairwise_distances_far_from_the_origin() {
+        let cols = 7;
+        let mut seed = 0x9e37_79b9_7f4a_7c15_u64;
+        let mut next = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let n = COST_BLOCK + 5;
+        let q: Vec<f64> = (0..n * cols).map(|_| 1e4 + next()).collect();
+        let mut t: Vec<f64> = (0..40 * cols).map(|_| 1e4 + next()).collect();
+        // Target row 5 is query row 3: their cost is exactly 0.
+        t[5 * cols..6 * cols].copy_from_slice(&q[3 * cols..4 * cols]);
+        let query = Rows::new(q, cols).unwrap();
+        let mut costs = Costs::new(&query, &t, cols);
+        for i in [0, 1, COST_BLOCK - 1, COST_BLOCK, n - 1, 3] {
+            let row = costs.row(i).to_vec();
+            for (j, got) in row.iter().enumerate() {
+                let want = sq_dist(query.row(i), &t[j * cols..(j + 1) * cols]);
+                assert!(
+                    (got - want).abs() <= 1e-9 * want.max(1.0),
+                    "({i}, {j}): {got} vs {want}"
+                );
+            }
+        }
+        assert_eq!(costs.row(3)[5], 0.0);
     }
 
     #[test]

@@ -22,7 +22,7 @@
 //!   log-likelihood per observation says how well the range fits the
 //!   query's motion model, on the same scale as a clip search's set scores.
 
-use std::collections::HashSet;
+use std::collections::{HashMap, HashSet};
 
 use rayon::prelude::*;
 
@@ -287,7 +287,11 @@ impl Index {
 
         // Where to align: short clips whole; in long clips, the places
         // richest in the query's words, the best `windows` of them.
-        let words = query_words(front.string.symbols());
+        let words: HashMap<(u32, Option<u32>), usize> = query_words(front.string.symbols())
+            .into_iter()
+            .enumerate()
+            .map(|(k, w)| (w, k))
+            .collect();
         let windows = WINDOWS_PER_HIT * limit + MIN_WINDOWS;
         let mut places: Vec<(usize, usize, usize)> = Vec::new(); // (words, clip, row)
         for &clip in &clips {
@@ -454,40 +458,51 @@ impl Index {
     /// rows) where its motion string has one of `words`, each with how
     /// many different query words occur within a query length (`n` rows)
     /// of it: a moment like the query shares most of its words, a chance
-    /// match one.
+    /// match one. `words` numbers the query's words `0..words.len()`.
     fn word_places(
         &self,
         clip: usize,
-        words: &HashSet<(u32, Option<u32>)>,
+        words: &HashMap<(u32, Option<u32>), usize>,
         n: usize,
         rows: usize,
     ) -> Vec<(usize, usize)> {
         let string = &self.strings[clip];
         let symbols = string.symbols();
         let pose_rows: usize = string.frames().iter().map(|&f| f as usize).sum();
-        let single = words.iter().any(|w| w.1.is_none());
+        let single = words.keys().any(|w| w.1.is_none());
         let mut at = 0usize;
-        let mut found: Vec<(usize, (u32, Option<u32>))> = Vec::new();
+        // (row, word) in row order.
+        let mut found: Vec<(usize, usize)> = Vec::new();
         for (k, &f) in string.frames().iter().enumerate() {
             let word = if single {
                 Some((symbols[k], None))
             } else {
                 symbols.get(k + 1).map(|&next| (symbols[k], Some(next)))
             };
-            if let Some(w) = word.filter(|w| words.contains(w)) {
+            if let Some(&w) = word.and_then(|w| words.get(&w)) {
                 found.push((at * rows / pose_rows.max(1), w));
             }
             at += f as usize;
         }
+        // The different words within `n` rows of each place: a window that
+        // slides over the places (linear, where a scan of all places per
+        // place was quadratic in a take's matching moments).
+        let mut count = vec![0usize; words.len()];
+        let (mut lo, mut hi, mut distinct) = (0, 0, 0);
         found
             .iter()
             .map(|&(row, _)| {
-                let near: HashSet<(u32, Option<u32>)> = found
-                    .iter()
-                    .filter(|(r, _)| r.abs_diff(row) <= n)
-                    .map(|&(_, w)| w)
-                    .collect();
-                (row, near.len())
+                while hi < found.len() && found[hi].0 <= row + n {
+                    distinct += usize::from(count[found[hi].1] == 0);
+                    count[found[hi].1] += 1;
+                    hi += 1;
+                }
+                while found[lo].0 + n < row {
+                    count[found[lo].1] -= 1;
+                    distinct -= usize::from(count[found[lo].1] == 0);
+                    lo += 1;
+                }
+                (row, distinct)
             })
             .collect()
     }

@@ -215,7 +215,7 @@ impl IndexSettings {
             // 20-44 % of a coordinate's mean square), which cost
             // recognition 0.2. The rates and sizes below (8-D, poses at
             // 15 Hz, HMMs at 7.5 Hz, re-ranking 100 clips at 10 Hz) cut a
-            // query's CPU from 7.5 to 3 ms at the same P@10 (README, "What
+            // query's CPU from 7.5 to 3 ms at the same P@10 (docs/EVALUATION.md, "What
             // each change bought"). The positions are the canonical body's
             // (`features.body = canonical`), so a collection takes clips of
             // every rig that maps onto it.

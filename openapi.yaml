@@ -733,7 +733,7 @@ components:
             end: {type: integer}
         segments:
           type: array
-          description: "Best first (the first 20 by `dtw`, the rest by `distance`); in one clip no two overlap by more than half of the shorter; a range that covers most of a short clip is the whole clip"
+          description: "Best first (the first 20 by `dtw`, the rest by `distance`); in one clip no two overlap by more than half of the shorter; a range that covers most of a short clip is the whole clip; an end within a tenth of the range's length of a splice (a frame where two recordings were joined: the joints jump) is moved onto it"
           items:
             type: object
             required: [id, name, start, end, start_s, end_s, score, distance]

@@ -363,25 +363,28 @@ pub fn run_segments(
                     let a = index
                         .segments(&clips[q], None, DEPTH)
                         .map_err(|e| EvaluateError::Settings(format!("segment search: {e}")))?;
-                    ms.push(t.elapsed().as_secs_f64() * 1e3);
                     for &(stage, secs) in &a.seconds {
                         match stages.iter_mut().find(|(s, _)| *s == stage) {
                             Some((_, total)) => *total += secs,
                             None => stages.push((stage, secs)),
                         }
                     }
+                    // Inside the timing: a search's answer is in frames.
+                    let ranges = index.hit_ranges(&a.hits, None, |k| {
+                        let take = &takes.takes[a.hits[k].clip];
+                        Some((take.frame_time, take.frames))
+                    });
+                    ms.push(t.elapsed().as_secs_f64() * 1e3);
                     hits.push(
                         a.hits
                             .iter()
-                            .map(|h| {
-                                let take = &takes.takes[h.clip];
-                                let (start, end) =
-                                    index.hit_frames(h, take.frame_time, take.frames);
-                                RangeHit {
+                            .zip(ranges)
+                            .filter_map(|(h, r)| {
+                                r.map(|(start, end)| RangeHit {
                                     take: h.clip,
                                     start,
                                     end,
-                                }
+                                })
                             })
                             .collect(),
                     );

@@ -166,6 +166,18 @@ fn the_same_clips_and_settings_give_the_same_index_and_a_stored_index_answers_th
         );
         assert!(x == y && x == z, "query {q} answers differ");
     }
+    // An index stored before the splice frames (version 1, which ends
+    // where their section begins) still loads and answers the same.
+    let section = 8 + clips
+        .iter()
+        .map(|c| 8 + 4 * motiondb::core::index::splice_frames(c).len())
+        .sum::<usize>();
+    let mut v1 = bytes[..bytes.len() - section].to_vec();
+    v1[4] = 1;
+    let old = Index::from_bytes(&v1).expect("a version 1 index loads");
+    assert!(old.query(&clips[57], Some(57)).unwrap() == a.query(&clips[57], Some(57)).unwrap());
+    v1[4] = 3;
+    assert!(Index::from_bytes(&v1).is_err(), "an unknown version loads");
     // A damaged index is an error, never a panic.
     for cut in [0, 3, 5, 100, bytes.len() / 2, bytes.len() - 1] {
         assert!(

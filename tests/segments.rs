@@ -6,7 +6,7 @@
 mod data;
 
 use motiondb::core::bvh::Clip;
-use motiondb::core::index::{Exclude, Index, IndexSettings, SegmentHit, build};
+use motiondb::core::index::{Exclude, Index, IndexSettings, SegmentHit, build, splice_frames};
 
 struct Fixture {
     index: Index,
@@ -201,4 +201,33 @@ fn hits_in_one_clip_overlap_by_at_most_half_and_a_range_query_leaves_its_own_ran
             "the query's own range is out"
         );
     }
+}
+
+/// The joins of a take made of clips are splices, to the frame, and the
+/// recorded clips of the sample hold almost none: where segment hits end.
+#[test]
+fn the_joins_of_a_take_are_splices_and_recorded_clips_have_few() {
+    let sample = data::bandai_clips();
+    let frames: usize = sample.iter().map(|c| c.frames).sum();
+    let found: usize = sample.iter().map(|c| splice_frames(c).len()).sum();
+    println!("{found} splices in {frames} frames of the sample's clips");
+    assert!(
+        found * 10_000 <= frames,
+        "{found} splices in {frames} frames"
+    );
+    let (mut joins, mut hit) = (0, 0);
+    for t in 0..20 {
+        let parts: Vec<&Clip> = (0..4)
+            .map(|k| &sample[(t * 3 + k * 87) % sample.len()])
+            .collect();
+        let (take, starts) = data::back_to_back(&parts);
+        let s = splice_frames(&take);
+        assert!(s.is_sorted() && s.iter().all(|&f| (f as usize) < take.frames));
+        for &at in &starts[1..] {
+            joins += 1;
+            hit += usize::from(s.iter().any(|&f| (f as usize).abs_diff(at) <= 1));
+        }
+    }
+    println!("{hit} of {joins} joins found");
+    assert!(hit * 20 >= joins * 19, "{hit} of {joins} joins found");
 }

@@ -258,6 +258,47 @@ pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize
         .collect()
 }
 
+/// The rows of `rows` (`(n, cols)` row-major, one per frame) where a
+/// sequence was spliced: row `j` starts a new piece when the step into it
+/// (`|r_j - r_(j-1)|^2`) is more than `ratio^2` times both the step before
+/// and the step after. A recorded motion changes smoothly from frame to
+/// frame, so a step that stands out from both of its neighbours is a
+/// join of two recordings (or a dropped stretch), not a movement; the
+/// rows are ascending.
+pub fn splices(rows: &[f64], cols: usize, ratio: f64) -> Vec<usize> {
+    let n = rows.len().checked_div(cols).unwrap_or(0);
+    if n < 4 {
+        return Vec::new();
+    }
+    let row = |j: usize| &rows[j * cols..(j + 1) * cols];
+    let steps: Vec<f64> = (1..n).map(|j| sq_dist(row(j), row(j - 1))).collect();
+    let r2 = ratio * ratio;
+    // steps[k] is the step into row k + 1.
+    (1..steps.len() - 1)
+        .filter(|&k| steps[k] > r2 * steps[k - 1] && steps[k] > r2 * steps[k + 1])
+        .map(|k| k + 1)
+        .collect()
+}
+
+/// `range` (half-open frames) with each end moved to the nearest splice
+/// (`splices`, ascending) within `share` of the range's length, when the
+/// range keeps at least one frame: a hit found next to a splice ends on
+/// it, as the moment it matched does.
+pub fn snap_to_splices(range: (usize, usize), splices: &[usize], share: f64) -> (usize, usize) {
+    let reach = ((range.1 - range.0) as f64 * share).floor() as usize;
+    let nearest = |x: usize| {
+        let from = splices.partition_point(|&s| s + reach < x);
+        splices[from..]
+            .iter()
+            .take_while(|&&s| s <= x + reach)
+            .min_by_key(|&&s| s.abs_diff(x))
+            .copied()
+    };
+    let start = nearest(range.0).unwrap_or(range.0);
+    let end = nearest(range.1).unwrap_or(range.1);
+    if end > start { (start, end) } else { range }
+}
+
 /// Takes `(v, s)` for `best` if it costs less, or as much with an earlier
 /// start.
 #[inline(always)]
@@ -460,6 +501,31 @@ mod tests {
         let t = [0.0, 3.0, 5.0];
         let m = best_matches(&rows(&q), &t, 1, 3);
         assert!(m.iter().all(|m| 2 * (m.end - m.start) >= q.len()));
+    }
+
+    #[test]
+    fn a_step_that_stands_out_from_both_neighbours_is_a_splice() {
+        // A ramp of steps 1 with a jump of 10 into row 6, and a fast but
+        // steady stretch (steps 3) that is not one.
+        let mut v = vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0];
+        v.extend([15.0, 16.0, 17.0, 20.0, 23.0, 26.0, 29.0, 30.0]);
+        assert_eq!(splices(&v, 1, 3.0), vec![6]);
+        // Two columns: the same jump in one of them.
+        let two: Vec<f64> = v.iter().flat_map(|&x| [x, 0.5]).collect();
+        assert_eq!(splices(&two, 2, 3.0), vec![6]);
+        assert!(splices(&v[..3], 1, 3.0).is_empty());
+    }
+
+    #[test]
+    fn a_range_snaps_to_the_nearest_splice_within_its_share() {
+        let s = [10, 95, 104, 300];
+        // Length 100, a tenth (10 frames) each way: 10 is 2 from 12, 104
+        // is 8 from 112, 95 out of reach.
+        assert_eq!(snap_to_splices((12, 112), &s, 0.1), (10, 104));
+        assert_eq!(snap_to_splices((12, 112), &s, 0.01), (12, 112));
+        assert_eq!(snap_to_splices((40, 60), &s, 0.5), (40, 60));
+        // A range that would collapse stays as it was.
+        assert_eq!(snap_to_splices((100, 103), &[101], 1.0), (100, 103));
     }
 
     #[test]

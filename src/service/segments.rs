@@ -119,6 +119,17 @@ async fn answer(
     // incrementally are not in its rows yet).
     let unchanged = rec.revision == served.base_revision;
     let asked = if unchanged { limit } else { limit * 2 };
+    // A range query that leaves its own range out: no hit may end up
+    // overlapping it by more than half when its ends move to splices.
+    let excluded = match &query {
+        QueryOf::Indexed {
+            clip,
+            range,
+            exclude_self: true,
+            ..
+        } => Some((*clip, *range)),
+        _ => None,
+    };
     let result = state
         .queries
         .run_query(move || match query {
@@ -138,18 +149,28 @@ async fn answer(
             }
         })
         .await?;
-    let mut segments = Vec::with_capacity(limit);
+    // Frames and frame time from the stored clip: the index keeps rows.
+    let mut metas = Vec::with_capacity(result.hits.len());
     for h in &result.hits {
+        metas.push(state.store.clip_meta(rec, served.clip_ids[h.clip])?);
+    }
+    let ranges = served.index.hit_ranges(&result.hits, excluded, |k| {
+        metas[k].as_ref().map(|m| {
+            (
+                m.frame_time,
+                usize::try_from(m.frames).unwrap_or(usize::MAX),
+            )
+        })
+    });
+    let mut segments = Vec::with_capacity(limit);
+    for ((h, meta), range) in result.hits.iter().zip(&metas).zip(ranges) {
         if segments.len() == limit {
             break;
         }
         let id = served.clip_ids[h.clip];
-        // Frames and frame time from the stored clip: the index keeps rows.
-        let Some(meta) = state.store.clip_meta(rec, id)? else {
+        let (Some(meta), Some((start, end))) = (meta, range) else {
             continue;
         };
-        let frames = usize::try_from(meta.frames).unwrap_or(usize::MAX);
-        let (start, end) = served.index.hit_frames(h, meta.frame_time, frames);
         let (start, end) = (
             u64::try_from(start).unwrap_or(meta.frames),
             u64::try_from(end).unwrap_or(meta.frames),

@@ -12,7 +12,9 @@ use crate::core::sets::MotionSet;
 use crate::core::strings::{CostModel, MotionString};
 
 const MAGIC: &[u8; 4] = b"MDBI";
-const VERSION: u8 = 1;
+/// 2 added each clip's splice frames after the build statistics; a
+/// version 1 index reads as one without splices.
+const VERSION: u8 = 2;
 
 pub(super) fn corrupt(what: &str) -> IndexError {
     IndexError::Corrupt(what.to_owned())
@@ -83,13 +85,21 @@ pub fn encode(ix: &Index) -> Vec<u8> {
         w.bytes(stage.name().as_bytes());
         w.f64(*s);
     }
+    w.usize(ix.splices.len());
+    for clip in &ix.splices {
+        w.usize(clip.len());
+        for &f in clip {
+            w.u32(f);
+        }
+    }
     w.into_bytes()
 }
 
 pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     let mut r = Reader::new(bytes);
     r.magic(MAGIC, "an index")?;
-    if r.u8()? != VERSION {
+    let version = r.u8()?;
+    if !(1..=VERSION).contains(&version) {
         return Err(corrupt("unknown index version"));
     }
     let settings: IndexSettings =
@@ -158,6 +168,21 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         let known = Stage::from_name(name).ok_or_else(|| corrupt("stage name"))?;
         seconds.push((known, s));
     }
+    let splices = if version >= 2 {
+        let n = r.count(8)?;
+        let mut all = Vec::with_capacity(n);
+        for _ in 0..n {
+            let k = r.count(4)?;
+            let frames = (0..k).map(|_| r.u32()).collect::<Result<Vec<_>, _>>()?;
+            if !frames.is_sorted() {
+                return Err(corrupt("splice frames out of order"));
+            }
+            all.push(frames);
+        }
+        all
+    } else {
+        vec![Vec::new(); n_clips]
+    };
     // Cross-checks, so a query never indexes out of bounds.
     let consistent = clip_start.len() == n_clips + 1
         && clip_start.windows(2).all(|w| w[0] <= w[1])
@@ -172,7 +197,8 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         && centres.cols() >= 1
         && centres.cols() <= coords.cols()
         && embedding.dims() == coords.cols()
-        && hmms.iter().all(|h| h.dims() == coords.cols());
+        && hmms.iter().all(|h| h.dims() == coords.cols())
+        && splices.len() == n_clips;
     if !consistent {
         return Err(corrupt("sections disagree"));
     }
@@ -211,5 +237,6 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         rerank,
         lookup,
         stats,
+        splices,
     })
 }

@@ -40,7 +40,7 @@ use crate::core::strings::{self, CostModel, MotionString, StringError};
 use crate::core::words::{WordError, WordIndex};
 
 pub use delta::Delta;
-pub use segments::{Exclude, SegmentAnswer, SegmentHit};
+pub use segments::{Exclude, SegmentAnswer, SegmentHit, splice_frames};
 pub use settings::{CheckedSettings, CollectionSettings, IndexSettings, Preset, SettingsError};
 
 #[derive(Debug, thiserror::Error)]
@@ -165,6 +165,10 @@ pub struct Index {
     /// Derived from `strings` and `sets` (not stored): the candidate stage.
     lookup: Lookup,
     stats: BuildStats,
+    /// Per clip, the frames where it was spliced (`segments::splice_frames`),
+    /// ascending: where segment hits end. Empty for an index stored before
+    /// they were (index version 1).
+    splices: Vec<Vec<u32>>,
 }
 
 /// What the candidate stage reads: the motion-word index of the strings,
@@ -606,6 +610,10 @@ pub fn build(
         (Some(r), Some(c)) => Some(rerank::Rerank::build(clips, r, c)?),
         _ => None,
     };
+    let splices: Vec<Vec<u32>> = clips
+        .par_iter()
+        .map(|c| segments::splice_frames(c))
+        .collect();
     clock.lap(Stage::Rerank);
     progress(Stage::Hmms, 1.0);
 
@@ -642,6 +650,7 @@ pub fn build(
         rerank,
         lookup,
         stats,
+        splices,
     })
 }
 

@@ -16,7 +16,11 @@
 //!   query's ranking sequence (the re-ranking features, or the pose
 //!   embedding without re-ranking) against each stretch places each hit
 //!   and gives its `distance`; hits are ranked by it. A hit that covers
-//!   most of its clip (`WHOLE_SHARE`) is the whole clip.
+//!   most of its clip (`WHOLE_SHARE`) is the whole clip. In frames
+//!   (`Index::hit_ranges`), an end near a splice of its clip (a frame
+//!   where two recordings were joined, found at build time by
+//!   `splice_frames` and stored with the index) moves onto it: the rows
+//!   are 10 Hz, a join is a frame.
 //! - **Score**: the HMM of the motion set that best explains the query
 //!   (among the candidate clips' sets) scores each hit's range: its
 //!   log-likelihood per observation says how well the range fits the
@@ -48,6 +52,18 @@ const RERANKED: usize = 20;
 const RERANK_BAND: f64 = 0.1;
 /// A hit covering at least this share of its clip is the whole clip.
 const WHOLE_SHARE: f64 = 0.8;
+/// A frame is a splice when the joints' step into it is this many times
+/// the steps before and after (`segments::splices`, on the joint positions
+/// in the body root's heading-free frame, every frame).
+const SPLICE_RATIO: f64 = 3.0;
+/// A hit's ends move to a splice at most this share of its length away.
+/// On the sample's synthetic takes (joins of clips): top-hit IoU 0.959 ->
+/// 0.980 (an oracle snapping to the true joins: 0.984). Measured first on
+/// the canonical positions: ratios 2, 3, 5 gave 0.982, 0.980, 0.978, and
+/// a fifth of the length 0.988; a tenth is kept as the smaller move of a
+/// boundary that the alignment placed. The sample's 55,617 recorded frames
+/// hold no splice (`tests/segments.rs`).
+const SNAP_SHARE: f64 = 0.1;
 
 /// What a segment search aligns and scores.
 struct SegmentQuery {
@@ -136,6 +152,41 @@ impl Index {
             at(hit.end)
         };
         (start, end.max(start + usize::from(start < frames)))
+    }
+
+    /// The frames of each hit (as [`Index::hit_frames`]), with each end
+    /// moved to a splice of its clip (a frame where two recordings were
+    /// joined) within a tenth of its length, unless that would make it
+    /// overlap another hit of the clip, or `exclude` (a clip and its
+    /// frames), by more than half of the shorter. `clip_of(k)` gives
+    /// the frame time and frames of `hits[k]`'s clip, `None` to leave the
+    /// hit out (`None` in the answer: a clip deleted since the build).
+    pub fn hit_ranges(
+        &self,
+        hits: &[SegmentHit],
+        exclude: Option<(usize, (usize, usize))>,
+        clip_of: impl Fn(usize) -> Option<(f64, usize)>,
+    ) -> Vec<Option<(usize, usize)>> {
+        let mut out: Vec<Option<(usize, usize)>> = hits
+            .iter()
+            .enumerate()
+            .map(|(k, h)| clip_of(k).map(|(ft, frames)| self.hit_frames(h, ft, frames)))
+            .collect();
+        for (k, h) in hits.iter().enumerate() {
+            let (Some(range), Some(splices)) = (out[k], self.splices.get(h.clip)) else {
+                continue;
+            };
+            let splices: Vec<usize> = splices.iter().map(|&f| f as usize).collect();
+            let snapped = segments::snap_to_splices(range, &splices, SNAP_SHARE);
+            let clash = out.iter().zip(hits).enumerate().any(|(j, (r, other))| {
+                j != k && other.clip == h.clip && r.is_some_and(|r| overlap_too_much(r, snapped))
+            }) || exclude
+                .is_some_and(|(c, e)| c == h.clip && overlap_too_much(e, snapped));
+            if !clash {
+                out[k] = Some(snapped);
+            }
+        }
+        out
     }
 
     /// Rows of clip `clip`'s ranking sequence.
@@ -506,6 +557,21 @@ impl Index {
             })
             .collect()
     }
+}
+
+/// The frames where `clip` was spliced: [`segments::splices`] of its
+/// joint positions in the body root's heading-free frame (any rig: the
+/// clip's own skeleton), every frame.
+pub fn splice_frames(clip: &Clip) -> Vec<u32> {
+    let positions = crate::core::bvh::fk::positions_in_root_frame(clip);
+    let cols = positions.len().checked_div(clip.frames).unwrap_or(0);
+    if cols == 0 {
+        return Vec::new();
+    }
+    segments::splices(&positions, cols, SPLICE_RATIO)
+        .into_iter()
+        .filter_map(|f| u32::try_from(f).ok())
+        .collect()
 }
 
 /// The query's motion words for finding stretches: its 2-grams, or its one

@@ -137,6 +137,80 @@ pub fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
+/// The mean of the rows of `points` (`(n, d)` row-major, `n > 0`).
+pub fn row_mean(points: &[f64], d: usize) -> Vec<f64> {
+    let mut mean = vec![0.0; d];
+    let n = points.len() / d;
+    for row in points.chunks_exact(d) {
+        for (s, &v) in mean.iter_mut().zip(row) {
+            *s += v;
+        }
+    }
+    let inv = 1.0 / n.max(1) as f64;
+    mean.iter_mut().for_each(|s| *s *= inv);
+    mean
+}
+
+/// `points` (`(m, d)` row-major) centred on `mean`, column-major, and the
+/// squared norms of the centred rows: what [`sq_dists_by_gemm`] reads.
+pub fn centred_columns(points: &[f64], d: usize, mean: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let m = points.len() / d;
+    let mut centred = vec![0.0; m * d];
+    let mut norms = Vec::with_capacity(m);
+    for (i, row) in points.chunks_exact(d).enumerate() {
+        let mut nrm = 0.0;
+        for (k, (v, mu)) in row.iter().zip(mean).enumerate() {
+            let c = v - mu;
+            centred[i + k * m] = c;
+            nrm += c * c;
+        }
+        norms.push(nrm);
+    }
+    (centred, norms)
+}
+
+/// Squared Euclidean distances from `queries` (`(rows, d)` row-major, as
+/// given) to the points of [`centred_columns`] (`centred`, `norms`, centred
+/// on `mean`), into `out` (`(rows, m)` row-major), as
+/// `|q|^2 + |p|^2 - 2 q.p` with one gemm; the queries are centred on the
+/// same mean first (distances do not change, and the cancellation error
+/// shrinks with the norms). `finish(r, j, value, |q_r|^2 + |p_j|^2)` is
+/// what is stored: where rounding took a value below zero, the caller
+/// says what it is.
+pub fn sq_dists_by_gemm(
+    centred: &[f64],
+    norms: &[f64],
+    mean: &[f64],
+    queries: &[f64],
+    out: &mut [f64],
+    finish: impl Fn(usize, usize, f64, f64) -> f64,
+) {
+    let (m, d) = (norms.len(), mean.len());
+    let rows = queries.len() / d;
+    let mut q = queries.to_vec();
+    let mut qn = Vec::with_capacity(rows);
+    for row in q.chunks_exact_mut(d) {
+        for (v, mu) in row.iter_mut().zip(mean) {
+            *v -= mu;
+        }
+        qn.push(row.iter().map(|v| v * v).sum::<f64>());
+    }
+    // Row-major (rows, m) output is column-major G^T = P Q^T (m, rows):
+    // `centred` holds P column-major (m, d) and the row-major query block
+    // is Q^T column-major (d, rows). All three are contiguous, which
+    // matrixmultiply wants (and which avoids nalgebra's strided
+    // small-matrix path).
+    let p = nalgebra::DMatrixView::from_slice(centred, m, d);
+    let qt = nalgebra::DMatrixView::from_slice(&q, d, rows);
+    let mut g = nalgebra::DMatrixViewMut::from_slice(&mut out[..rows * m], m, rows);
+    g.gemm(-2.0, &p, &qt, 0.0);
+    for (r, (row, &a)) in out.chunks_exact_mut(m).zip(&qn).enumerate() {
+        for (j, (v, &b)) in row.iter_mut().zip(norms).enumerate() {
+            *v = finish(r, j, *v + a + b, a + b);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

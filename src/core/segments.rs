@@ -34,9 +34,7 @@
 //! first, skipping one that overlaps an already taken match by more than
 //! half of the shorter of the two.
 
-use nalgebra::{DMatrixView, DMatrixViewMut};
-
-use crate::core::matrix::{Rows, sq_dist};
+use crate::core::matrix::{Rows, centred_columns, row_mean, sq_dist, sq_dists_by_gemm};
 
 /// One stretch of the target: rows `start..end` and its mean alignment cost.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,18 +70,17 @@ const NEAR: f64 = 1e-9;
 
 /// The local costs `c(i, j)` (squared Euclidean distances) of a query
 /// against a target, a block of query rows at a time, by
-/// `|q|^2 + |t|^2 - 2 q.t` with nalgebra's gemm: the hot loop of segment
-/// search, about four times as fast as a distance per pair. Both sides are
-/// centred on the query's mean first (distances do not change, and the
-/// cancellation error shrinks with the norms); a cost that rounding took
-/// below zero is zero.
+/// `matrix::sq_dists_by_gemm` with both sides centred on the query's mean:
+/// the hot loop of segment search, about four times as fast as a distance
+/// per pair. A cost near zero against the norms is recomputed directly
+/// (`NEAR`), so identical rows cost exactly 0.
 struct Costs<'a> {
     query: &'a Rows,
     /// The target as given, row-major `(m, cols)`.
     raw: &'a [f64],
-    /// The centred target, column-major `(m, cols)`.
-    target: Vec<f64>,
-    /// `(m)`: squared norms of the centred target rows.
+    /// The target centred on `mean`, column-major `(m, cols)`, and the
+    /// squared norms of its rows.
+    centred: Vec<f64>,
     norms: Vec<f64>,
     mean: Vec<f64>,
     /// Row-major `(rows, m)`: the costs of query rows `from..from + rows`.
@@ -94,27 +91,12 @@ struct Costs<'a> {
 
 impl<'a> Costs<'a> {
     fn new(query: &'a Rows, target: &'a [f64], cols: usize) -> Costs<'a> {
-        let (n, m) = (query.rows(), target.len() / cols);
-        let mut mean = vec![0.0; cols];
-        for i in 0..n {
-            for (a, v) in mean.iter_mut().zip(query.row(i)) {
-                *a += v;
-            }
-        }
-        mean.iter_mut().for_each(|a| *a /= n as f64);
-        let mut centred = vec![0.0; m * cols];
-        let mut norms = vec![0.0; m];
-        for (j, row) in target.chunks_exact(cols).enumerate() {
-            for (k, (v, mu)) in row.iter().zip(&mean).enumerate() {
-                let x = v - mu;
-                centred[k * m + j] = x;
-                norms[j] += x * x;
-            }
-        }
+        let mean = row_mean(query.as_slice(), cols);
+        let (centred, norms) = centred_columns(target, cols, &mean);
         Costs {
             query,
             raw: target,
-            target: centred,
+            centred,
             norms,
             mean,
             block: Vec::new(),
@@ -130,42 +112,27 @@ impl<'a> Costs<'a> {
             let (cols, n) = (self.mean.len(), self.query.rows());
             self.from = i;
             self.rows = COST_BLOCK.min(n - i);
-            let mut q = Vec::with_capacity(self.rows * cols);
-            let mut qn = Vec::with_capacity(self.rows);
-            for r in i..i + self.rows {
-                let start = q.len();
-                q.extend(
-                    self.query
-                        .row(r)
-                        .iter()
-                        .zip(&self.mean)
-                        .map(|(v, mu)| v - mu),
-                );
-                qn.push(q[start..].iter().map(|v| v * v).sum::<f64>());
-            }
-            // Row-major (rows, m) is column-major T Q^T (m, rows): the
-            // target column-major (m, cols), the row-major query block
-            // column-major (cols, rows). All contiguous, as matrixmultiply
-            // wants.
             self.block.clear();
             self.block.resize(self.rows * m, 0.0);
-            let t = DMatrixView::from_slice(&self.target, m, cols);
-            let qt = DMatrixView::from_slice(&q, cols, self.rows);
-            let mut g = DMatrixViewMut::from_slice(&mut self.block, m, self.rows);
-            g.gemm(-2.0, &t, &qt, 0.0);
-            for (r, (row, &a)) in self.block.chunks_exact_mut(m).zip(&qn).enumerate() {
-                for (j, (v, &b)) in row.iter_mut().zip(&self.norms).enumerate() {
-                    *v += a + b;
-                    // Where the distance is tiny against the norms the
-                    // trick's rounding is largest relatively: such pairs
-                    // (a range found in itself) get the direct distance,
-                    // so identical rows cost exactly 0.
-                    if *v <= NEAR * (a + b) {
-                        let q = self.query.row(i + r);
-                        *v = sq_dist(q, &self.raw[j * cols..(j + 1) * cols]);
+            let (query, raw) = (self.query, self.raw);
+            let queries = &query.as_slice()[i * cols..(i + self.rows) * cols];
+            sq_dists_by_gemm(
+                &self.centred,
+                &self.norms,
+                &self.mean,
+                queries,
+                &mut self.block,
+                // Where the distance is tiny against the norms the trick's
+                // rounding is largest relatively: such pairs (a range found
+                // in itself) get the direct distance.
+                |r, j, v, scale| {
+                    if v <= NEAR * scale {
+                        sq_dist(query.row(i + r), &raw[j * cols..(j + 1) * cols])
+                    } else {
+                        v
                     }
-                }
-            }
+                },
+            );
         }
         let r = i - self.from;
         &self.block[r * m..(r + 1) * m]
@@ -204,43 +171,36 @@ pub fn end_costs(query: &Rows, target: &[f64], cols: usize) -> Vec<Option<(usize
         } else {
             // Candidates (cost, start) of cell j; on equal costs the
             // earlier start wins, so a hit's range never depends on the
-            // order of steps. From (i - 2, j - 1) through (i - 1, j); row
-            // i - 2 is the virtual row when i == 1 (the match starts at j).
-            let cell = |j: usize| -> (f64, usize) {
-                let c = c0[j];
-                let mut best = (inf, 0usize);
-                if j >= 1 {
-                    offer(&mut best, d1[j - 1] + c, s1[j - 1]);
-                }
-                if j >= 2 {
-                    offer(&mut best, d1[j - 2] + c, s1[j - 2]);
-                }
-                if i == 1 {
-                    offer(&mut best, c1[j] + c, j);
-                } else if j >= 1 {
-                    offer(&mut best, d2[j - 1] + c1[j] + c, s2[j - 1]);
-                }
-                best
-            };
-            for j in 0..m.min(2) {
-                (d0[j], s0[j]) = cell(j);
-            }
-            // The same for j >= 2, where every step exists: the hot loop.
-            // Selects, not branches: which step wins is data-dependent
-            // and unpredictable.
+            // order of steps. Selects, not branches: which step wins is
+            // data-dependent and unpredictable.
             let pick = |(v, s): (f64, usize), (w, t): (f64, usize)| {
                 let take = w < v || (w == v && t < s);
                 (if take { w } else { v }, if take { t } else { s })
             };
-            for j in 2..m {
-                let c = c0[j];
-                let best = pick((d1[j - 1] + c, s1[j - 1]), (d1[j - 2] + c, s1[j - 2]));
-                let third = if i == 1 {
+            // The step from (i - 2, j - 1) through (i - 1, j); row i - 2 is
+            // the virtual row when i == 1 (the match starts at j).
+            let third = |j: usize, c: f64| {
+                if i == 1 {
                     (c1[j] + c, j)
                 } else {
                     (d2[j - 1] + c1[j] + c, s2[j - 1])
-                };
-                (d0[j], s0[j]) = pick(best, third);
+                }
+            };
+            // Cells 0 and 1, where steps leave the grid: such a step costs
+            // infinity, which never wins.
+            let none = (inf, 0usize);
+            if m > 0 {
+                (d0[0], s0[0]) = if i == 1 { (c1[0] + c0[0], 0) } else { none };
+            }
+            if m > 1 {
+                let c = c0[1];
+                (d0[1], s0[1]) = pick((d1[0] + c, s1[0]), third(1, c));
+            }
+            // Every step exists from j = 2 on: the hot loop.
+            for j in 2..m {
+                let c = c0[j];
+                let best = pick((d1[j - 1] + c, s1[j - 1]), (d1[j - 2] + c, s1[j - 2]));
+                (d0[j], s0[j]) = pick(best, third(j, c));
             }
         }
         std::mem::swap(&mut d2, &mut d1);
@@ -284,28 +244,19 @@ pub fn splices(rows: &[f64], cols: usize, ratio: f64) -> Vec<usize> {
 /// (`splices`, ascending) within `share` of the range's length, when the
 /// range keeps at least one frame: a hit found next to a splice ends on
 /// it, as the moment it matched does.
-pub fn snap_to_splices(range: (usize, usize), splices: &[usize], share: f64) -> (usize, usize) {
+pub fn snap_to_splices(range: (usize, usize), splices: &[u32], share: f64) -> (usize, usize) {
     let reach = ((range.1 - range.0) as f64 * share).floor() as usize;
     let nearest = |x: usize| {
-        let from = splices.partition_point(|&s| s + reach < x);
+        let from = splices.partition_point(|&s| s as usize + reach < x);
         splices[from..]
             .iter()
-            .take_while(|&&s| s <= x + reach)
-            .min_by_key(|&&s| s.abs_diff(x))
-            .copied()
+            .map(|&s| s as usize)
+            .take_while(|&s| s <= x + reach)
+            .min_by_key(|&s| s.abs_diff(x))
     };
     let start = nearest(range.0).unwrap_or(range.0);
     let end = nearest(range.1).unwrap_or(range.1);
     if end > start { (start, end) } else { range }
-}
-
-/// Takes `(v, s)` for `best` if it costs less, or as much with an earlier
-/// start.
-#[inline(always)]
-fn offer(best: &mut (f64, usize), v: f64, s: usize) {
-    if v < best.0 || (v == best.0 && s < best.1) {
-        *best = (v, s);
-    }
 }
 
 /// Up to `k` matches of `query` in `target`, best first, no two

@@ -33,7 +33,7 @@ use nalgebra::{DMatrixView, DMatrixViewMut, SymmetricEigen};
 use rayon::prelude::*;
 
 use super::params::Metric;
-use crate::core::matrix::{Rows, sq_dist};
+use crate::core::matrix::{Rows, centred_columns, row_mean, sq_dist, sq_dists_by_gemm};
 
 /// Query rows per gemm call: large enough to amortise matrixmultiply's
 /// packing of the landmark matrix, small enough that the `(BLOCK, m)`
@@ -228,23 +228,9 @@ impl LandmarkIndex {
         let mut norms = Vec::new();
         let prepared = match metric {
             Metric::SqEuclidean => {
-                for row in points.iter() {
-                    for (s, &v) in mean.iter_mut().zip(row) {
-                        *s += v;
-                    }
-                }
-                let inv = 1.0 / m.max(1) as f64;
-                mean.iter_mut().for_each(|s| *s *= inv);
-                let mut prep = vec![0.0; m * d];
-                for (i, row) in points.iter().enumerate() {
-                    let mut nrm = 0.0;
-                    for (k, (v, mu)) in row.iter().zip(&mean).enumerate() {
-                        let c = v - mu;
-                        prep[i + k * m] = c;
-                        nrm += c * c;
-                    }
-                    norms.push(nrm);
-                }
+                mean = row_mean(points.as_slice(), d);
+                let prep;
+                (prep, norms) = centred_columns(points.as_slice(), d, &mean);
                 prep
             }
             Metric::WrappedDegrees => {
@@ -338,33 +324,17 @@ impl LandmarkIndex {
     /// `(rows, m)` row-major distances from `block` (`(rows, n_dims)` raw
     /// query rows) to every landmark.
     fn distance_block(&self, block: &[f64], rows: usize) -> Vec<f64> {
-        let (m, d) = (self.len(), self.n_dims());
+        let m = self.len();
         let mut out = vec![0.0; rows * m];
         match self.metric {
-            Metric::SqEuclidean => {
-                let mut q = block.to_vec();
-                let mut qn = Vec::with_capacity(rows);
-                for row in q.chunks_exact_mut(d) {
-                    for (v, mu) in row.iter_mut().zip(&self.mean) {
-                        *v -= mu;
-                    }
-                    qn.push(row.iter().map(|v| v * v).sum::<f64>());
-                }
-                // Row-major (rows, m) output is column-major G^T = L Q^T
-                // (m, rows): `prepared` holds L column-major (m, d) and the
-                // row-major query block is Q^T column-major (d, rows). All
-                // three are contiguous, which matrixmultiply wants (and which
-                // avoids nalgebra's strided small-matrix path).
-                let l = DMatrixView::from_slice(&self.prepared, m, d);
-                let qt = DMatrixView::from_slice(&q, d, rows);
-                let mut g = DMatrixViewMut::from_slice(&mut out, m, rows);
-                g.gemm(-2.0, &l, &qt, 0.0);
-                for (row, &a) in out.chunks_exact_mut(m).zip(&qn) {
-                    for (v, &b) in row.iter_mut().zip(&self.norms) {
-                        *v = (*v + a + b).max(0.0);
-                    }
-                }
-            }
+            Metric::SqEuclidean => sq_dists_by_gemm(
+                &self.prepared,
+                &self.norms,
+                &self.mean,
+                block,
+                &mut out,
+                |_, _, v, _| v.max(0.0),
+            ),
             Metric::WrappedDegrees => {
                 let q: Vec<f64> = block.iter().map(|&v| reduce_degrees(v)).collect();
                 wrapped_block(&self.prepared, m, &q, &mut out);

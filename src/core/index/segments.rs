@@ -176,8 +176,7 @@ impl Index {
             let (Some(range), Some(splices)) = (out[k], self.splices.get(h.clip)) else {
                 continue;
             };
-            let splices: Vec<usize> = splices.iter().map(|&f| f as usize).collect();
-            let snapped = segments::snap_to_splices(range, &splices, SNAP_SHARE);
+            let snapped = segments::snap_to_splices(range, splices, SNAP_SHARE);
             let clash = out.iter().zip(hits).enumerate().any(|(j, (r, other))| {
                 j != k && other.clip == h.clip && r.is_some_and(|r| overlap_too_much(r, snapped))
             }) || exclude

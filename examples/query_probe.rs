@@ -47,6 +47,14 @@ fn main() {
         }
     };
 
+    // `MOTIONDB_PROBE_CANDIDATES=clips,nearest,sets`: other query-time
+    // counts of the candidate stage on the cached index.
+    let mut index = index;
+    if let Ok(v) = std::env::var("MOTIONDB_PROBE_CANDIDATES") {
+        let c: Vec<usize> = v.split(',').map(|x| x.parse().unwrap()).collect();
+        index.probe_candidates(c[0], c[1], c[2]);
+    }
+
     let full_file = cache.join(format!("full-top10-{times}x.txt"));
     let full: Vec<Vec<usize>> = match std::fs::read_to_string(&full_file) {
         Ok(text) => text
@@ -84,8 +92,15 @@ fn main() {
     let mut differ = 0usize;
     for round in 0..rounds {
         for (q, c) in sample.iter().enumerate() {
+            // Timed at a served search's depth (`limit` 10, `members` 10).
+            let depth = Depth::Top {
+                sets: 10,
+                clips: 100,
+            };
             let t = Instant::now();
-            let a = index.query(c, Some(q)).unwrap();
+            let a = index
+                .query_ranked(c, Some(q), Scan::Candidates, depth)
+                .unwrap();
             ms.push(t.elapsed().as_secs_f64() * 1e3);
             per_query.push((
                 *ms.last().unwrap(),
@@ -98,19 +113,13 @@ fn main() {
                 }
             }
             if round == 0 {
-                // A served search's depth answers the same first clips.
-                let depth = Depth::Top {
-                    sets: 10,
-                    clips: 100,
-                };
-                let b = index
-                    .query_ranked(c, Some(q), Scan::Candidates, depth)
-                    .unwrap();
+                // The whole answer agrees with the served depth's first 100.
+                let b = index.query(c, Some(q)).unwrap();
                 let ids = |x: &motiondb::core::index::Answer| -> Vec<usize> {
                     x.clips.iter().take(100).map(|h| h.clip).collect()
                 };
                 differ += usize::from(ids(&a) != ids(&b));
-                scored += a.sets.len();
+                scored += b.sets.len();
                 let top: Vec<usize> = a.clips.iter().take(10).map(|h| h.clip).collect();
                 for h in &full[q] {
                     total += 1;

@@ -267,6 +267,63 @@ mod tests {
         Rows::new((0..n * d).map(|_| rng.gen_range(-5.0..5.0)).collect(), d).unwrap()
     }
 
+    /// The textbook recurrence over the whole `(n, m)` matrix, cells
+    /// outside the window left infinite.
+    fn full_matrix(
+        window: &[(usize, usize)],
+        m: usize,
+        p: f64,
+        cost: impl Fn(usize, usize) -> f64,
+    ) -> f64 {
+        let n = window.len();
+        let mut acc = vec![vec![f64::INFINITY; m]; n];
+        for (i, &(lo, hi)) in window.iter().enumerate() {
+            for j in lo..=hi {
+                let c = cost(i, j);
+                acc[i][j] = if i == 0 && j == 0 {
+                    2.0 * c
+                } else {
+                    let diag = if i > 0 && j > 0 {
+                        acc[i - 1][j - 1] + 2.0 * c
+                    } else {
+                        f64::INFINITY
+                    };
+                    let up = if i > 0 {
+                        acc[i - 1][j] + c + p
+                    } else {
+                        f64::INFINITY
+                    };
+                    let left = if j > 0 {
+                        acc[i][j - 1] + c + p
+                    } else {
+                        f64::INFINITY
+                    };
+                    diag.min(up).min(left)
+                };
+            }
+        }
+        acc[n - 1][m - 1]
+    }
+
+    #[test]
+    fn the_two_row_recurrence_gives_the_full_matrix_bits() {
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..200 {
+            let n = rng.gen_range(1..30);
+            let m = rng.gen_range(n..60);
+            let (a, b) = (random_seq(&mut rng, n, 3), random_seq(&mut rng, m, 3));
+            let band = [0.0, 0.05, 0.1, 0.3, 1.0][rng.gen_range(0..5)];
+            let p = [0.0, 0.0, 0.37][rng.gen_range(0..3)];
+            let w = band_windows(n, m, band);
+            let cost = |i: usize, j: usize| sq_dist(a.row(i), b.row(j));
+            assert_eq!(
+                banded_symmetric2(&w, m, p, cost).to_bits(),
+                full_matrix(&w, m, p, cost).to_bits(),
+                "n {n} m {m} band {band} p {p}"
+            );
+        }
+    }
+
     #[test]
     fn the_plain_setting_matches_a_hand_computed_alignment() {
         // a = [0, 1], b = [0, 2, 1]: path (0,0) (1,1) (1,2) costs

@@ -451,27 +451,51 @@ impl LandmarkIndex {
         // `orow` is full: the first pass checked at least `k` landmarks.
         let k = orow.len();
         let mut limit = orow[k - 1].1 + slack;
+        // The same test in f32, rounded up, first on runs of 8 bounds at a
+        // time without a branch (it vectorises): on pose features the
+        // pass runs for about a third of the rows, and testing a bound at
+        // a time, converted to f64, cost about a tenth of the embedding's
+        // time (single-thread, alternating runs). A NaN bound (an
+        // overflow) is looked at, as before.
+        let mut limit32 = f32_at_least(limit);
         checked.iter().for_each(|&j| seen[j] = true);
-        for (j, &b) in bounds.iter().enumerate() {
-            if f64::from(b) > limit || seen[j] || j == skip {
+        for (c, run) in bounds.chunks(8).enumerate() {
+            if !run
+                .iter()
+                .fold(false, |any, &b| any | (b <= limit32) | b.is_nan())
+            {
                 continue;
             }
-            let dj = distance(self.metric, qrow, self.points.row(j));
-            let (last_j, last_d) = orow[k - 1];
-            if dj < last_d || (dj == last_d && j < last_j) {
-                let mut pos = k - 1;
-                while pos > 0
-                    && (dj < orow[pos - 1].1 || (dj == orow[pos - 1].1 && j < orow[pos - 1].0))
-                {
-                    orow[pos] = orow[pos - 1];
-                    pos -= 1;
+            for (t, &b) in run.iter().enumerate() {
+                let j = c * 8 + t;
+                if f64::from(b) > limit || seen[j] || j == skip {
+                    continue;
                 }
-                orow[pos] = (j, dj);
-                limit = orow[k - 1].1 + slack;
+                let dj = distance(self.metric, qrow, self.points.row(j));
+                let (last_j, last_d) = orow[k - 1];
+                if dj < last_d || (dj == last_d && j < last_j) {
+                    let mut pos = k - 1;
+                    while pos > 0
+                        && (dj < orow[pos - 1].1 || (dj == orow[pos - 1].1 && j < orow[pos - 1].0))
+                    {
+                        orow[pos] = orow[pos - 1];
+                        pos -= 1;
+                    }
+                    orow[pos] = (j, dj);
+                    limit = orow[k - 1].1 + slack;
+                    limit32 = f32_at_least(limit);
+                }
             }
         }
         checked.iter().for_each(|&j| seen[j] = false);
     }
+}
+
+/// The least f32 not below `x`, so that `b > f32_at_least(x)` implies
+/// `f64::from(b) > x`.
+fn f32_at_least(x: f64) -> f32 {
+    let y = x as f32;
+    if f64::from(y) < x { y.next_up() } else { y }
 }
 
 /// Wrapped-degree distances `(rows, m)` row-major from reduced query rows
@@ -688,6 +712,20 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn the_f32_limit_never_rounds_below_the_f64_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..10_000 {
+            let x = 10f64.powf(rng.r#gen::<f64>() * 12.0 - 6.0);
+            let y = f32_at_least(x);
+            assert!(f64::from(y) >= x, "{x} -> {y}");
+            // The least such f32: one step down is below x.
+            assert!(f64::from(y.next_down()) < x, "{x} -> {y}");
+        }
+        assert_eq!(f32_at_least(f64::INFINITY), f32::INFINITY);
+        assert_eq!(f32_at_least(0.0), 0.0);
     }
 
     #[test]

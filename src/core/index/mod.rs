@@ -810,6 +810,16 @@ fn global_variance(x: &Rows) -> f64 {
 }
 
 impl Index {
+    /// Changes the query-time counts of the candidate stage (`clips`,
+    /// `nearest`, `sets`) of a built index, to measure them without a
+    /// build (`examples/query_probe`); `neighbours` shaped the sets at the
+    /// build and stays.
+    #[doc(hidden)]
+    pub fn probe_candidates(&mut self, clips: usize, nearest: usize, sets: usize) {
+        let c = &mut self.settings.candidates;
+        (c.clips, c.nearest, c.sets) = (clips, nearest, sets);
+    }
+
     pub fn settings(&self) -> &IndexSettings {
         &self.settings
     }

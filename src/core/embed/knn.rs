@@ -224,31 +224,29 @@ impl LandmarkIndex {
     /// `points`: (m, n_dims), m > 0, all finite (checked by the caller).
     pub fn new(points: Rows, metric: Metric) -> Self {
         let (m, d) = (points.rows(), points.cols());
-        let mut mean = vec![0.0; d];
-        let mut norms = Vec::new();
-        let prepared = match metric {
+        let (prepared, norms, mean, prepared32, screen) = match metric {
             Metric::SqEuclidean => {
-                mean = row_mean(points.as_slice(), d);
-                let prep;
-                (prep, norms) = centred_columns(points.as_slice(), d, &mean);
-                prep
+                let mean = row_mean(points.as_slice(), d);
+                let (prepared, norms) = centred_columns(points.as_slice(), d, &mean);
+                let screen = Screen::new(&prepared, &norms, m, d);
+                (prepared, norms, mean, Vec::new(), screen)
             }
             Metric::WrappedDegrees => {
-                let mut prep = vec![0.0; m * d];
+                let mut prepared = vec![0.0; m * d];
                 for (i, row) in points.iter().enumerate() {
                     for (k, &v) in row.iter().enumerate() {
-                        prep[i + k * m] = reduce_degrees(v);
+                        prepared[i + k * m] = reduce_degrees(v);
                     }
                 }
-                prep
+                let prepared32 = prepared.iter().map(|&v| v as f32).collect();
+                (
+                    prepared,
+                    Vec::new(),
+                    vec![0.0; d],
+                    prepared32,
+                    Screen::default(),
+                )
             }
-        };
-        let (prepared32, screen) = match metric {
-            Metric::SqEuclidean => (Vec::new(), Screen::new(&prepared, &norms, m, d)),
-            Metric::WrappedDegrees => (
-                prepared.iter().map(|&v| v as f32).collect(),
-                Screen::default(),
-            ),
         };
         Self {
             metric,

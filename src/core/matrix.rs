@@ -101,12 +101,59 @@ impl Rows {
         }
     }
 
+    /// The whole matrix, borrowed.
+    pub fn view(&self) -> RowsView<'_> {
+        RowsView {
+            data: &self.data,
+            cols: self.cols,
+        }
+    }
+
+    /// Rows `start..end`, borrowed; panics like slice indexing when out of
+    /// range.
+    pub fn view_rows(&self, start: usize, end: usize) -> RowsView<'_> {
+        RowsView {
+            data: &self.data[start * self.cols..end * self.cols],
+            cols: self.cols,
+        }
+    }
+
     /// Rows `start..end` as a new matrix.
     pub fn slice_rows(&self, start: usize, end: usize) -> Rows {
         Rows {
             data: self.data[start * self.cols..end * self.cols].to_vec(),
             cols: self.cols,
         }
+    }
+}
+
+/// Consecutive rows of a [`Rows`], borrowed (same invariant: `cols > 0`,
+/// `data.len()` a whole number of rows): what a distance between two
+/// sequences reads, so a stored clip's rows are compared in place.
+#[derive(Clone, Copy)]
+pub struct RowsView<'a> {
+    data: &'a [f64],
+    cols: usize,
+}
+
+impl<'a> RowsView<'a> {
+    pub fn rows(&self) -> usize {
+        self.data.len() / self.cols
+    }
+
+    pub fn cols(&self) -> usize {
+        self.cols
+    }
+
+    /// Row `i`; panics when `i >= rows()` like slice indexing does.
+    pub fn row(&self, i: usize) -> &'a [f64] {
+        &self.data[i * self.cols..(i + 1) * self.cols]
+    }
+}
+
+impl<'a> From<&'a Rows> for RowsView<'a> {
+    fn from(rows: &'a Rows) -> RowsView<'a> {
+        rows.view()
     }
 }
 
@@ -122,8 +169,25 @@ impl fmt::Debug for Rows {
 /// latency of one chain of adds: a 130-dim pose distance was a 130-add
 /// chain, and the exact re-rank of nearest landmarks and the DTW's inner
 /// loop are this function.
+#[inline]
 pub fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     debug_assert_eq!(a.len(), b.len());
+    // The widths the pipeline uses most (the re-ranking's 16 PCA axes)
+    // unrolled at compile time: the same sums in the same order, so the
+    // same bits, at about 60 % of the time of the loop over chunks (the
+    // re-ranking DTW's cells are most of a query's distance work).
+    match (a.len(), b.len()) {
+        (8, 8) => sq_dist_fixed::<8>(a, b),
+        (12, 12) => sq_dist_fixed::<12>(a, b),
+        (16, 16) => sq_dist_fixed::<16>(a, b),
+        (24, 24) => sq_dist_fixed::<24>(a, b),
+        (32, 32) => sq_dist_fixed::<32>(a, b),
+        _ => sq_dist_chunks(a, b),
+    }
+}
+
+/// [`sq_dist`] for any width.
+fn sq_dist_chunks(a: &[f64], b: &[f64]) -> f64 {
     let mut acc = [0.0; 4];
     let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -135,6 +199,25 @@ pub fn sq_dist(a: &[f64], b: &[f64]) -> f64 {
     }
     let tail: f64 = ra.iter().zip(rb).map(|(x, y)| (x - y) * (x - y)).sum();
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// [`sq_dist`] for slices of length `N`, a multiple of 4: four lanes
+/// over the chunks of four, then `(l0 + l1) + (l2 + l3)`, as there (the
+/// empty tail adds 0, which changes no sum of squares).
+#[inline(always)]
+fn sq_dist_fixed<const N: usize>(a: &[f64], b: &[f64]) -> f64 {
+    let (a, b): (&[f64; N], &[f64; N]) = match (a.try_into(), b.try_into()) {
+        (Ok(a), Ok(b)) => (a, b),
+        _ => unreachable!("the caller matched the length"),
+    };
+    let mut acc = [0.0; 4];
+    for c in 0..N / 4 {
+        for l in 0..4 {
+            let d = a[4 * c + l] - b[4 * c + l];
+            acc[l] += d * d;
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3])
 }
 
 /// The mean of the rows of `points` (`(n, d)` row-major, `n > 0`).
@@ -214,6 +297,30 @@ pub fn sq_dists_by_gemm(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_unrolled_widths_give_the_bits_of_the_loop_over_chunks() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for n in [8, 12, 16, 24, 32] {
+            for _ in 0..200 {
+                let a: Vec<f64> = (0..n).map(|_| rng.gen_range(-50.0..50.0)).collect();
+                let b: Vec<f64> = (0..n).map(|_| rng.gen_range(-50.0..50.0)).collect();
+                assert_eq!(
+                    sq_dist(&a, &b).to_bits(),
+                    sq_dist_chunks(&a, &b).to_bits(),
+                    "width {n}"
+                );
+            }
+        }
+        // Other widths, and views, read the same rows.
+        let m = Rows::new((0..12).map(f64::from).collect(), 3).unwrap();
+        assert_eq!(sq_dist(m.row(0), m.row(3)), 3.0 * 81.0);
+        let v = m.view_rows(1, 3);
+        assert_eq!((v.rows(), v.cols()), (2, 3));
+        assert_eq!(v.row(1), m.row(2));
+        assert_eq!(m.view().rows(), 4);
+    }
 
     #[test]
     fn a_buffer_that_is_not_whole_rows_is_rejected() {

@@ -36,7 +36,9 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::core::matrix::{Rows, sq_dist};
+#[cfg(test)]
+use crate::core::matrix::Rows;
+use crate::core::matrix::{RowsView, sq_dist};
 
 /// Unchecked sequence-distance options.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -110,7 +112,14 @@ impl CheckedSeqDistParams {
 /// The distance between `a` `(n, d)` and `b` `(m, d)`. Symmetric, zero for
 /// identical inputs, finite for non-empty inputs of one width; `+inf` when
 /// either is empty or the widths differ (no alignment exists).
-pub fn distance(a: &Rows, b: &Rows, params: &CheckedSeqDistParams) -> f64 {
+/// Either argument is a [`Rows`](crate::core::matrix::Rows) or a view of
+/// some of its rows (a stored clip's, compared in place).
+pub fn distance<'a, 'b>(
+    a: impl Into<RowsView<'a>>,
+    b: impl Into<RowsView<'b>>,
+    params: &CheckedSeqDistParams,
+) -> f64 {
+    let (a, b) = (a.into(), b.into());
     let p = &params.params;
     let warp = dtw(a, b, p.band, p.step_penalty, p.charge_length);
     if p.tempo_weight == 0.0 || !warp.is_finite() {
@@ -126,7 +135,8 @@ const SPEED_FLOOR: f64 = 1e-9;
 
 /// Mean Euclidean length of the steps between consecutive rows (0 for one
 /// row): the sequence's speed in feature units per frame.
-pub fn mean_speed(x: &Rows) -> f64 {
+pub fn mean_speed<'a>(x: impl Into<RowsView<'a>>) -> f64 {
+    let x = x.into();
     let n = x.rows();
     if n < 2 {
         return 0.0;
@@ -137,13 +147,13 @@ pub fn mean_speed(x: &Rows) -> f64 {
 
 /// Plain banded DTW (no penalty, no tempo term): the practitioner's
 /// baseline of `core::eval`, and this module's default.
-pub fn plain_dtw(a: &Rows, b: &Rows, band: f64) -> f64 {
-    dtw(a, b, band, 0.0, false)
+pub fn plain_dtw<'a, 'b>(a: impl Into<RowsView<'a>>, b: impl Into<RowsView<'b>>, band: f64) -> f64 {
+    dtw(a.into(), b.into(), band, 0.0, false)
 }
 
 /// Banded symmetric2 DTW with an additive cost per non-diagonal step,
 /// divided by `n + m`.
-fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 {
+fn dtw(a: RowsView<'_>, b: RowsView<'_>, band: f64, penalty: f64, charge_length: bool) -> f64 {
     // The band is measured along the longer sequence, so `b` is the longer
     // one (or either when equal): d(a, b) = d(b, a) exactly.
     let (a, b) = if a.rows() > b.rows() { (b, a) } else { (a, b) };
@@ -151,8 +161,11 @@ fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 
     if n == 0 || a.cols() != b.cols() {
         return f64::INFINITY;
     }
-    let total = banded_symmetric2(&band_windows(n, m, band), m, penalty, |i, j| {
-        sq_dist(a.row(i), b.row(j))
+    let total = banded_symmetric2(&band_windows(n, m, band), m, penalty, |i, lo, out| {
+        let q = a.row(i);
+        for (o, j) in out.iter_mut().zip(lo..) {
+            *o = sq_dist(q, b.row(j));
+        }
     });
     // Every path has at least m - n non-diagonal steps; their penalty is
     // paid back unless the length difference is to count. Clamped at 0
@@ -167,53 +180,63 @@ fn dtw(a: &Rows, b: &Rows, band: f64, penalty: f64, charge_length: bool) -> f64 
 
 /// The accumulated symmetric2 cost of the best path from `(0, 0)` to
 /// `(n - 1, m - 1)` through `window` (row `i`'s columns `lo..=hi`, the
-/// windows of consecutive rows touching), `cost(i, j)` the local cost;
-/// a diagonal step pays it twice, a horizontal or vertical one once plus
-/// `penalty`. Not normalised.
+/// windows of consecutive rows touching); `row_costs(i, lo, out)` writes
+/// the local costs of row `i`'s columns `lo..lo + out.len()` into `out`.
+/// A diagonal step pays the local cost twice, a horizontal or vertical one
+/// once plus `penalty`. Not normalised.
+///
+/// A row's costs are computed before its recurrence: the recurrence is a
+/// chain through the row (each cell needs its left neighbour), and with
+/// the distances outside it they no longer wait on it (about a quarter
+/// less time for the re-ranking's sequences).
 pub(crate) fn banded_symmetric2(
     window: &[(usize, usize)],
     m: usize,
     penalty: f64,
-    cost: impl Fn(usize, usize) -> f64,
+    mut row_costs: impl FnMut(usize, usize, &mut [f64]),
 ) -> f64 {
     if window.is_empty() || m == 0 {
         return f64::INFINITY;
     }
-    // Two rows of the accumulated cost `(m,)`, `+inf` outside the band.
-    let mut prev = vec![f64::INFINITY; m];
-    let mut cur = vec![f64::INFINITY; m];
+    // Two rows of the accumulated cost, shifted by one: slot `j + 1` is
+    // column `j`, slot 0 a column -1 that stays `+inf`, as does every
+    // slot outside the row's window.
+    let mut prev = vec![f64::INFINITY; m + 1];
+    let mut cur = vec![f64::INFINITY; m + 1];
+    let mut costs = vec![0.0; m];
     for (i, &(lo, hi)) in window.iter().enumerate() {
         // `cur` holds row i - 2, finite only inside that row's window.
         if i >= 2 {
             let (lo2, hi2) = window[i - 2];
-            cur[lo2..=hi2].fill(f64::INFINITY);
+            cur[lo2 + 1..=hi2 + 1].fill(f64::INFINITY);
         }
-        for j in lo..=hi {
-            let c = cost(i, j);
-            cur[j] = if i == 0 && j == 0 {
-                2.0 * c
-            } else {
-                let diag = if i > 0 && j > 0 {
-                    prev[j - 1] + 2.0 * c
+        let c = &mut costs[lo..=hi];
+        row_costs(i, lo, c);
+        let out = &mut cur[lo + 1..=hi + 1];
+        // The left neighbour of column `lo` is outside the window.
+        let mut left = f64::INFINITY;
+        if i == 0 {
+            // Row 0 starts at column 0: no diagonal or vertical step.
+            for (k, (o, &c)) in out.iter_mut().zip(c.iter()).enumerate() {
+                let v = if k == 0 && lo == 0 {
+                    2.0 * c
                 } else {
-                    f64::INFINITY
+                    left + c + penalty
                 };
-                let up = if i > 0 {
-                    prev[j] + c + penalty
-                } else {
-                    f64::INFINITY
-                };
-                let left = if j > 0 {
-                    cur[j - 1] + c + penalty
-                } else {
-                    f64::INFINITY
-                };
-                diag.min(up).min(left)
-            };
+                *o = v;
+                left = v;
+            }
+        } else {
+            let (diag, up) = (&prev[lo..=hi], &prev[lo + 1..=hi + 1]);
+            for (((o, &c), &d), &u) in out.iter_mut().zip(c.iter()).zip(diag).zip(up) {
+                let v = (d + 2.0 * c).min(u + c + penalty).min(left + c + penalty);
+                *o = v;
+                left = v;
+            }
         }
         std::mem::swap(&mut prev, &mut cur);
     }
-    prev[m - 1]
+    prev[m]
 }
 
 /// The band of each row `i < n` over columns `0..m` (`1 <= n <= m`): the
@@ -311,13 +334,19 @@ mod tests {
         for _ in 0..200 {
             let n = rng.gen_range(1..30);
             let m = rng.gen_range(n..60);
-            let (a, b) = (random_seq(&mut rng, n, 3), random_seq(&mut rng, m, 3));
+            let d = [3, 16][rng.gen_range(0..2)];
+            let (a, b) = (random_seq(&mut rng, n, d), random_seq(&mut rng, m, d));
             let band = [0.0, 0.05, 0.1, 0.3, 1.0][rng.gen_range(0..5)];
             let p = [0.0, 0.0, 0.37][rng.gen_range(0..3)];
             let w = band_windows(n, m, band);
             let cost = |i: usize, j: usize| sq_dist(a.row(i), b.row(j));
+            let row_costs = |i: usize, lo: usize, out: &mut [f64]| {
+                for (o, j) in out.iter_mut().zip(lo..) {
+                    *o = cost(i, j);
+                }
+            };
             assert_eq!(
-                banded_symmetric2(&w, m, p, cost).to_bits(),
+                banded_symmetric2(&w, m, p, row_costs).to_bits(),
                 full_matrix(&w, m, p, cost).to_bits(),
                 "n {n} m {m} band {band} p {p}"
             );

@@ -119,8 +119,11 @@ fn distance(a: &Angles, b: &Angles) -> f64 {
     if n == 0 || a.cols != b.cols {
         return f64::INFINITY;
     }
-    let total = banded_symmetric2(&windows(n, m), m, 0.0, |i, j| {
-        wrapped_sq(a.row(i), b.row(j))
+    let total = banded_symmetric2(&windows(n, m), m, 0.0, |i, lo, out| {
+        let q = a.row(i);
+        for (o, j) in out.iter_mut().zip(lo..) {
+            *o = wrapped_sq(q, b.row(j));
+        }
     });
     total / (n + m) as f64
 }

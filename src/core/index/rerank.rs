@@ -125,8 +125,8 @@ impl Rerank {
     pub fn distance(&self, query: &Rows, clip: usize) -> f64 {
         let c = self
             .coords
-            .slice_rows(self.starts[clip], self.starts[clip + 1]);
-        seqdist::distance(query, &c, &self.checked.distance)
+            .view_rows(self.starts[clip], self.starts[clip + 1]);
+        seqdist::distance(query, c, &self.checked.distance)
     }
 
     pub fn distances(&self, query: &Rows, clips: &[usize]) -> Vec<f64> {

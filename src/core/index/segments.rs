@@ -410,7 +410,7 @@ impl Index {
                 found.push(SegmentMatch {
                     start: 0,
                     end: rows,
-                    distance: crate::core::seqdist::plain_dtw(sequence, &all.slice_rows(a, b), 1.0),
+                    distance: crate::core::seqdist::plain_dtw(sequence, all.view_rows(a, b), 1.0),
                 });
             }
             found.sort_by(|x, y| {
@@ -467,7 +467,7 @@ impl Index {
             let a = starts[h.clip];
             h.dtw = Some(crate::core::seqdist::plain_dtw(
                 sequence,
-                &all.slice_rows(a + h.start, a + h.end),
+                all.view_rows(a + h.start, a + h.end),
                 RERANK_BAND,
             ));
         }

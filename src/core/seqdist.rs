@@ -226,6 +226,17 @@ pub(crate) fn banded_symmetric2(
                 *o = v;
                 left = v;
             }
+        } else if penalty == 0.0 {
+            // The default. `x + 0.0 == x` for every cost and sum here (none
+            // is -0 or NaN), so dropping the penalty's add keeps the bits
+            // and shortens the chain through the row (about a tenth of the
+            // DTW's time).
+            let (diag, up) = (&prev[lo..=hi], &prev[lo + 1..=hi + 1]);
+            for (((o, &c), &d), &u) in out.iter_mut().zip(c.iter()).zip(diag).zip(up) {
+                let v = (d + 2.0 * c).min(u + c).min(left + c);
+                *o = v;
+                left = v;
+            }
         } else {
             let (diag, up) = (&prev[lo..=hi], &prev[lo + 1..=hi + 1]);
             for (((o, &c), &d), &u) in out.iter_mut().zip(c.iter()).zip(diag).zip(up) {

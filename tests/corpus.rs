@@ -7,7 +7,7 @@
 use std::path::{Path, PathBuf};
 
 use motiondb::core::bvh::{
-    Channel, Clip, ParseLimits, all_end_site_positions, all_positions, body_root,
+    Channel, Clip, ParseLimits, PartialPoser, all_end_site_positions, all_positions, body_root,
     end_site_positions, headings, parse, positions_in_root_frame, world_positions, write,
 };
 use rand::{Rng, SeedableRng};
@@ -310,6 +310,71 @@ fn check_bone_lengths(name: &str, clip: &Clip) {
             }
         }
     }
+}
+
+/// `PartialPoser` on random sets of joints and End Site owners gives the
+/// full pass's positions bit for bit, on every corpus rig (fingers, end
+/// joints, odd channel orders) and a few Bandai clips.
+#[test]
+fn posing_some_joints_gives_the_full_passes_bits() {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+    let clips = corpus()
+        .into_iter()
+        .chain(bandai().into_iter().step_by(50))
+        .map(|(name, bytes)| (name.clone(), parse_ok(&name, &bytes)));
+    let mut checked = 0;
+    for (name, clip) in clips {
+        let n = clip.skeleton.joints.len();
+        let all = all_positions(&clip);
+        let all_sites = all_end_site_positions(&clip);
+        let n_sites: usize = clip.skeleton.joints.iter().map(|j| j.end_sites.len()).sum();
+        let first_site: Vec<usize> = clip
+            .skeleton
+            .joints
+            .iter()
+            .scan(0, |s, j| {
+                let at = *s;
+                *s += j.end_sites.len();
+                Some(at)
+            })
+            .collect();
+        for _ in 0..4 {
+            let joints: Vec<usize> = (0..n).filter(|_| rng.gen_bool(0.3)).collect();
+            let sites: Vec<usize> = (0..n).filter(|_| rng.gen_bool(0.2)).collect();
+            let mut poser = PartialPoser::new(&clip.skeleton, &joints, &sites);
+            for f in (0..clip.frames).step_by(clip.frames.div_ceil(7).max(1)) {
+                poser.pose(&clip, f);
+                for &j in &joints {
+                    let want = &all[(f * n + j) * 3..(f * n + j) * 3 + 3];
+                    let got = poser.position(j);
+                    assert!(
+                        got.iter()
+                            .zip(want)
+                            .all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "{name}: joint {j} frame {f}: {got:?} against {want:?}"
+                    );
+                }
+                for &j in &sites {
+                    let got = poser.site(j);
+                    if clip.skeleton.joints[j].end_sites.is_empty() {
+                        assert_eq!(got, None, "{name}: joint {j} has no End Site");
+                        continue;
+                    }
+                    let k = f * n_sites + first_site[j];
+                    let want = &all_sites[k * 3..k * 3 + 3];
+                    let got = got.expect("a wanted site");
+                    assert!(
+                        got.iter()
+                            .zip(want)
+                            .all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "{name}: site of joint {j} frame {f}"
+                    );
+                }
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked > 40, "{checked} clip subsets checked");
 }
 
 #[test]

@@ -112,6 +112,90 @@ pub fn positions_of_frames(
     (joints, sites)
 }
 
+/// Forward kinematics of some joints only: those listed as wanted, and the
+/// first End Site of those listed as wanted with their site, frame by frame
+/// with one scratch pose. A joint that nothing wanted descends from is
+/// skipped, and so is the rotation of a joint whose rotation nothing reads
+/// (a leaf whose site is not wanted): a rig with fingers and face joints
+/// (Mixamo's 65, iClone's) poses little more than its canonical joints,
+/// and no `(frames, joints * 3)` array of every joint is ever held. The
+/// positions are those of `all_positions`, bit for bit (the same
+/// arithmetic in the same order on the joints it poses).
+pub struct PartialPoser {
+    rig: Rig,
+    /// Per joint: its position is read (itself or a descendant wanted).
+    position: Vec<bool>,
+    /// Per joint: its world rotation is read (a wanted child or site).
+    rotation: Vec<bool>,
+    /// Per joint, its first End Site's offset, when that site is wanted.
+    site: Vec<Option<[f64; 3]>>,
+    pose: Pose,
+}
+
+impl PartialPoser {
+    /// For `skeleton`, posing the joints of `joints` and the first End Site
+    /// of each joint in `sites` (a joint without End Sites has none).
+    /// Indices past the skeleton are ignored.
+    pub fn new(skeleton: &Skeleton, joints: &[usize], sites: &[usize]) -> PartialPoser {
+        let rig = Rig::new(skeleton);
+        let n = rig.joints.len();
+        let mut position = vec![false; n];
+        let mut rotation = vec![false; n];
+        let mut site = vec![None; n];
+        for &j in sites {
+            if let Some(offset) = skeleton.joints.get(j).and_then(|x| x.end_sites.first()) {
+                site[j] = Some(*offset);
+                rotation[j] = true;
+            }
+        }
+        // Wanted joints and the owners of wanted sites, then their
+        // ancestors: a joint's parent precedes it (`RigJoint::parent`), so
+        // one pass from the last joint to the first closes the set.
+        for &j in joints.iter().chain(sites) {
+            if let Some(p) = position.get_mut(j) {
+                *p = true;
+            }
+        }
+        for i in (0..n).rev() {
+            if position[i]
+                && let Some(p) = rig.joints[i].parent
+            {
+                position[p] = true;
+                rotation[p] = true;
+            }
+        }
+        PartialPoser {
+            pose: Pose::new(n),
+            rig,
+            position,
+            rotation,
+            site,
+        }
+    }
+
+    /// Poses frame `f` of `clip` (the clip of the skeleton given to `new`).
+    pub fn pose(&mut self, clip: &Clip, f: usize) {
+        let frame = frame_values(clip, f);
+        self.rig
+            .pose_some(frame, &mut self.pose, &self.position, &self.rotation);
+    }
+
+    /// Joint `j`'s world position in the last posed frame; meaningful for
+    /// the joints `new` was given (and their ancestors).
+    pub fn position(&self, j: usize) -> [f64; 3] {
+        self.pose.pos.get(j).copied().unwrap_or([0.0; 3])
+    }
+
+    /// The world position of joint `j`'s first End Site in the last posed
+    /// frame, when `new` was given it and it has one.
+    pub fn site(&self, j: usize) -> Option<[f64; 3]> {
+        let offset = (*self.site.get(j)?)?;
+        let (rot, base) = (&self.pose.rot[j], self.pose.pos[j]);
+        let d = mul_vec(rot, offset);
+        Some([base[0] + d[0], base[1] + d[1], base[2] + d[2]])
+    }
+}
+
 /// The joint whose position and heading `positions_in_root_frame` measures
 /// from: the first joint, going down from the first ROOT through joints with
 /// a single child joint, that has two or more child joints (the pelvis). The
@@ -273,29 +357,57 @@ impl Rig {
     fn pose(&self, frame: &[f32], pose: &mut Pose) {
         let value = |column: usize| f64::from(frame.get(column).copied().unwrap_or(0.0));
         for (i, j) in self.joints.iter().enumerate() {
-            // `parent < i` (see RigJoint), so its entry is already this frame's.
-            let (parent_rot, parent_pos) = match j.parent {
-                Some(p) => (pose.rot[p], pose.pos[p]),
-                None => (IDENTITY, [0.0; 3]),
-            };
-            let mut t = j.offset;
-            for (axis, column) in j.position.iter().enumerate() {
-                if let Some(c) = column {
-                    t[axis] = value(*c);
-                }
-            }
-            let d = mul_vec(&parent_rot, t);
-            pose.pos[i] = [
-                parent_pos[0] + d[0],
-                parent_pos[1] + d[1],
-                parent_pos[2] + d[2],
-            ];
-            let mut r = parent_rot;
-            for &(axis, column) in &j.rotations {
-                rotate_columns(&mut r, axis, value(column).to_radians());
-            }
-            pose.rot[i] = r;
+            Self::pose_joint(j, i, pose, value, true);
         }
+    }
+
+    /// `pose` for the joints whose `position` is set, their rotations only
+    /// where `rotation` is set (both per joint; a parent of a posed joint
+    /// has both). The others keep what they held.
+    fn pose_some(&self, frame: &[f32], pose: &mut Pose, position: &[bool], rotation: &[bool]) {
+        let value = |column: usize| f64::from(frame.get(column).copied().unwrap_or(0.0));
+        for (i, j) in self.joints.iter().enumerate() {
+            if position[i] {
+                Self::pose_joint(j, i, pose, value, rotation[i]);
+            }
+        }
+    }
+
+    /// Joint `i`'s world position, and its world rotation when `rotate`,
+    /// from its parent's (already posed).
+    #[inline(always)]
+    fn pose_joint(
+        j: &RigJoint,
+        i: usize,
+        pose: &mut Pose,
+        value: impl Fn(usize) -> f64,
+        rotate: bool,
+    ) {
+        // `parent < i` (see RigJoint), so its entry is already this frame's.
+        let (parent_rot, parent_pos) = match j.parent {
+            Some(p) => (pose.rot[p], pose.pos[p]),
+            None => (IDENTITY, [0.0; 3]),
+        };
+        let mut t = j.offset;
+        for (axis, column) in j.position.iter().enumerate() {
+            if let Some(c) = column {
+                t[axis] = value(*c);
+            }
+        }
+        let d = mul_vec(&parent_rot, t);
+        pose.pos[i] = [
+            parent_pos[0] + d[0],
+            parent_pos[1] + d[1],
+            parent_pos[2] + d[2],
+        ];
+        if !rotate {
+            return;
+        }
+        let mut r = parent_rot;
+        for &(axis, column) in &j.rotations {
+            rotate_columns(&mut r, axis, value(column).to_radians());
+        }
+        pose.rot[i] = r;
     }
 }
 

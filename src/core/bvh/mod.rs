@@ -11,7 +11,7 @@ mod write;
 
 pub use error::{Limit, ParseError, ParseErrorKind};
 pub use fk::{
-    all_end_site_positions, all_positions, body_root, end_site_positions, headings,
+    PartialPoser, all_end_site_positions, all_positions, body_root, end_site_positions, headings,
     positions_in_root_frame, positions_of_frames, world_positions,
 };
 pub use model::{Channel, Clip, Joint, Skeleton};

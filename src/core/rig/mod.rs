@@ -55,7 +55,7 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-use crate::core::bvh::{Clip, Skeleton, positions_of_frames};
+use crate::core::bvh::{Clip, PartialPoser, Skeleton, positions_of_frames};
 
 pub use retarget::{NameStyle, RetargetError, RetargetOptions, Retargeted, retarget};
 pub use rotation::{Mat3, euler_from_rotation, joint_rotation, rotation_from_euler};
@@ -447,32 +447,30 @@ pub fn canonical_positions(clip: &Clip, mapping: &RigMapping) -> Result<Vec<[f64
             actual: n,
         });
     }
-    // The first End Site of each ankle, as an index into the sites array.
-    let mut site_start = Vec::with_capacity(n);
-    let mut sites = 0usize;
-    for j in &skeleton.joints {
-        site_start.push(sites);
-        sites += j.end_sites.len();
-    }
-    let toe_site = |c: CanonicalJoint| {
-        let ankle = mapping.joint(c)?;
-        (!skeleton.joints[ankle].end_sites.is_empty()).then(|| site_start[ankle])
-    };
-    let left_toe_site = toe_site(CanonicalJoint::LeftAnkle);
-    let right_toe_site = toe_site(CanonicalJoint::RightAnkle);
-
-    let (joint_pos, site_pos) = positions_of_frames(clip, 0..clip.frames);
+    // Only the mapped joints and the ankles' first End Sites are read
+    // (the toes' stand-ins), so only they and their ancestors are posed.
+    let mapped: Vec<usize> = CanonicalJoint::ALL
+        .iter()
+        .filter_map(|&c| mapping.joint(c))
+        .collect();
+    let ankles: Vec<usize> = [CanonicalJoint::LeftAnkle, CanonicalJoint::RightAnkle]
+        .iter()
+        .filter_map(|&c| mapping.joint(c))
+        .collect();
+    let mut poser = PartialPoser::new(skeleton, &mapped, &ankles);
     let inv = 1.0 / mapping.scale;
     let mut out = Vec::with_capacity(clip.frames.saturating_mul(JOINT_COUNT));
     for f in 0..clip.frames {
-        let jp = &joint_pos[f * n * 3..(f + 1) * n * 3];
-        let sp = &site_pos[f * sites * 3..(f + 1) * sites * 3];
-        let at = |j: usize| [jp[3 * j], jp[3 * j + 1], jp[3 * j + 2]];
-        let site = |s: usize| [sp[3 * s], sp[3 * s + 1], sp[3 * s + 2]];
+        poser.pose(clip, f);
+        let toe_site = |c: CanonicalJoint| mapping.joint(c).and_then(|a| poser.site(a));
+        let (left_toe_site, right_toe_site) = (
+            toe_site(CanonicalJoint::LeftAnkle),
+            toe_site(CanonicalJoint::RightAnkle),
+        );
         let mut pose = [[0.0; 3]; JOINT_COUNT];
         for c in CanonicalJoint::ALL {
             if let Some(j) = mapping.joint(c) {
-                pose[c.index()] = at(j);
+                pose[c.index()] = poser.position(j);
             }
         }
         let mid = |a: CanonicalJoint, b: CanonicalJoint, pose: &[[f64; 3]; JOINT_COUNT]| {
@@ -500,7 +498,7 @@ pub fn canonical_positions(clip: &Clip, mapping: &RigMapping) -> Result<Vec<[f64
             (C::RightToe, C::RightAnkle, right_toe_site),
         ] {
             if mapping.joint(toe).is_none() {
-                pose[toe.index()] = s.map_or(pose[ankle.index()], site);
+                pose[toe.index()] = s.unwrap_or(pose[ankle.index()]);
             }
         }
         out.extend(pose.iter().map(|&p| {

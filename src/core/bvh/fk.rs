@@ -190,9 +190,7 @@ impl PartialPoser {
     /// frame, when `new` was given it and it has one.
     pub fn site(&self, j: usize) -> Option<[f64; 3]> {
         let offset = (*self.site.get(j)?)?;
-        let (rot, base) = (&self.pose.rot[j], self.pose.pos[j]);
-        let d = mul_vec(rot, offset);
-        Some([base[0] + d[0], base[1] + d[1], base[2] + d[2]])
+        Some(site_position(&self.pose.rot[j], self.pose.pos[j], offset))
     }
 }
 
@@ -302,10 +300,16 @@ fn push_end_sites(skeleton: &Skeleton, pose: &Pose, out: &mut Vec<f64>) {
             continue;
         };
         for &site in &joint.end_sites {
-            let d = mul_vec(rot, site);
-            out.extend([base[0] + d[0], base[1] + d[1], base[2] + d[2]]);
+            out.extend(site_position(rot, base, site));
         }
     }
+}
+
+/// The world position of an End Site at `offset` from a joint at `base`
+/// with world rotation `rot`.
+fn site_position(rot: &Mat, base: [f64; 3], offset: [f64; 3]) -> [f64; 3] {
+    let d = mul_vec(rot, offset);
+    [base[0] + d[0], base[1] + d[1], base[2] + d[2]]
 }
 
 /// The skeleton's channel layout resolved once, so the per-frame loop only

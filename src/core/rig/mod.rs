@@ -447,26 +447,23 @@ pub fn canonical_positions(clip: &Clip, mapping: &RigMapping) -> Result<Vec<[f64
             actual: n,
         });
     }
-    // Only the mapped joints and the ankles' first End Sites are read
-    // (the toes' stand-ins), so only they and their ancestors are posed.
-    let mapped: Vec<usize> = CanonicalJoint::ALL
-        .iter()
-        .filter_map(|&c| mapping.joint(c))
-        .collect();
-    let ankles: Vec<usize> = [CanonicalJoint::LeftAnkle, CanonicalJoint::RightAnkle]
-        .iter()
-        .filter_map(|&c| mapping.joint(c))
-        .collect();
+    use CanonicalJoint as C;
+    // Only the mapped joints are read, and for a toe the rig lacks, its
+    // ankle's first End Site (its stand-in): only they and their ancestors
+    // are posed.
+    let mapped: Vec<usize> = C::ALL.iter().filter_map(|&c| mapping.joint(c)).collect();
+    let toe_stand_ins: Vec<(C, C, usize)> =
+        [(C::LeftToe, C::LeftAnkle), (C::RightToe, C::RightAnkle)]
+            .into_iter()
+            .filter(|&(toe, _)| mapping.joint(toe).is_none())
+            .filter_map(|(toe, ankle)| Some((toe, ankle, mapping.joint(ankle)?)))
+            .collect();
+    let ankles: Vec<usize> = toe_stand_ins.iter().map(|&(_, _, a)| a).collect();
     let mut poser = PartialPoser::new(skeleton, &mapped, &ankles);
     let inv = 1.0 / mapping.scale;
     let mut out = Vec::with_capacity(clip.frames.saturating_mul(JOINT_COUNT));
     for f in 0..clip.frames {
         poser.pose(clip, f);
-        let toe_site = |c: CanonicalJoint| mapping.joint(c).and_then(|a| poser.site(a));
-        let (left_toe_site, right_toe_site) = (
-            toe_site(CanonicalJoint::LeftAnkle),
-            toe_site(CanonicalJoint::RightAnkle),
-        );
         let mut pose = [[0.0; 3]; JOINT_COUNT];
         for c in CanonicalJoint::ALL {
             if let Some(j) = mapping.joint(c) {
@@ -481,7 +478,6 @@ pub fn canonical_positions(clip: &Clip, mapping: &RigMapping) -> Result<Vec<[f64
                 0.5 * (p[2] + q[2]),
             ]
         };
-        use CanonicalJoint as C;
         let stand_ins = [
             (C::Spine, C::Pelvis, C::Chest),
             (C::Neck, C::Chest, C::Head),
@@ -493,13 +489,8 @@ pub fn canonical_positions(clip: &Clip, mapping: &RigMapping) -> Result<Vec<[f64
                 pose[c.index()] = mid(a, b, &pose);
             }
         }
-        for (toe, ankle, s) in [
-            (C::LeftToe, C::LeftAnkle, left_toe_site),
-            (C::RightToe, C::RightAnkle, right_toe_site),
-        ] {
-            if mapping.joint(toe).is_none() {
-                pose[toe.index()] = s.unwrap_or(pose[ankle.index()]);
-            }
+        for &(toe, ankle, a) in &toe_stand_ins {
+            pose[toe.index()] = poser.site(a).unwrap_or(pose[ankle.index()]);
         }
         out.extend(pose.iter().map(|&p| {
             let q = mapping.up_axis.to_y_up(p);

@@ -583,6 +583,58 @@ fn crlf_tabs_blank_lines_trailing_blanks_and_a_bom_are_accepted() {
 }
 
 #[test]
+fn frame_lines_read_by_the_fast_path_or_the_general_one_give_the_same_values() {
+    // Most lines plain, some with a value only the general loop reads
+    // (exponents, a plus sign, 25 digits, tabs, CRLF, a blank line before):
+    // every value as std's parser reads its token, lines in any mix.
+    let mut x: u64 = 0x2545_F491_4F6C_DD1D;
+    let mut next = || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let mut frames = String::new();
+    let mut want: Vec<f32> = Vec::new();
+    let n_frames = 300;
+    for _ in 0..n_frames {
+        let odd = next() % 4 == 0;
+        let mut line = Vec::new();
+        for c in 0..9 {
+            let r = next();
+            let v = (r % 2_000_000) as f64 / 10f64.powi((r >> 24) as i32 % 7) - 100.0;
+            let token = match (odd && c == (r >> 40) as usize % 9, (r >> 50) % 4) {
+                (true, 0) => format!("{v:e}"),
+                (true, 1) => format!("+{}", v.abs()),
+                (true, 2) => format!("{:.25}", v.abs() / 1e3),
+                _ => format!("{v:.6}"),
+            };
+            want.push(token.parse().unwrap());
+            line.push(token);
+        }
+        let sep = if odd && next() % 2 == 0 { "\t" } else { " " };
+        let end = if odd && next() % 2 == 0 {
+            " \r\n"
+        } else {
+            "\n"
+        };
+        if odd && next() % 3 == 0 {
+            frames.push_str("  \n");
+        }
+        frames.push_str(&line.join(sep));
+        frames.push_str(end);
+    }
+    let text = BASE
+        .replace("Frames: 2", &format!("Frames: {n_frames}"))
+        .replace("0 0 0 0 0 0 0 0 0\n1 2 3 4 5 6 7 8 9\n", &frames);
+    let clip = parse(text.as_bytes(), &ParseLimits::default()).unwrap();
+    assert_eq!(clip.frames, n_frames);
+    let got: Vec<u32> = clip.motion.iter().map(|v| v.to_bits()).collect();
+    let want: Vec<u32> = want.iter().map(|v| v.to_bits()).collect();
+    assert_eq!(got, want);
+}
+
+#[test]
 fn no_final_newline_exponents_and_a_bare_fraction_frame_time_are_accepted() {
     let text = BASE
         .trim_end()

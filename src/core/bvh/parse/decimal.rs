@@ -26,27 +26,29 @@ pub(super) fn plain_decimal(s: &[u8]) -> Option<(f32, usize)> {
     let negative = s.first() == Some(&b'-');
     let mut i = usize::from(negative);
     let mut mantissa: u64 = 0;
-    let mut digits = 0usize;
-    let mut scale = 0usize;
-    let mut seen_dot = false;
-    loop {
-        match s.get(i) {
-            Some(&b) if b.is_ascii_digit() => {
-                // 19 digits always fit in a u64; longer ones go to fast_float2.
-                if digits == 19 {
-                    return None;
-                }
-                mantissa = mantissa * 10 + u64::from(b - b'0');
-                digits += 1;
-                scale += usize::from(seen_dot);
-            }
-            Some(b'.') if !seen_dot => seen_dot = true,
-            None | Some(b' ' | b'\t' | b'\r' | b'\n') => break,
-            Some(_) => return None,
+    // Wraps past 19 digits, which are sent to fast_float2 below.
+    let mut digits_from = |i: &mut usize| {
+        let from = *i;
+        while let Some(&b) = s.get(*i)
+            && b.is_ascii_digit()
+        {
+            mantissa = mantissa.wrapping_mul(10).wrapping_add(u64::from(b - b'0'));
+            *i += 1;
         }
+        *i - from
+    };
+    let mut digits = digits_from(&mut i);
+    let mut scale = 0;
+    if s.get(i) == Some(&b'.') {
         i += 1;
+        scale = digits_from(&mut i);
+        digits += scale;
     }
-    if digits == 0 || mantissa > (1 << 53) {
+    if !matches!(s.get(i), None | Some(b' ' | b'\t' | b'\r' | b'\n')) {
+        return None;
+    }
+    // 19 digits always fit in a u64; longer ones go to fast_float2.
+    if digits == 0 || digits > 19 || mantissa > (1 << 53) {
         return None;
     }
     let q = mantissa as f64 / *POW10.get(scale)?;
@@ -99,6 +101,9 @@ mod tests {
             }
         }
         assert!(plain_decimal(b"1e-007").is_none());
+        // Past 19 digits the mantissa has wrapped: never a value.
+        assert!(plain_decimal(b"18446744073709551617").is_none());
+        assert!(plain_decimal(b"0.0000000000000000000001").is_none());
         assert!(plain_decimal(b"+1").is_none());
         assert!(plain_decimal(b"1.2.3").is_none());
         assert!(plain_decimal(b"-").is_none());

@@ -158,6 +158,19 @@ impl Parser<'_, '_> {
         let mut done = 0usize;
         let mut pos = start;
         while pos < n {
+            // Nearly every line is `width` plain decimals: read it without
+            // the checks of the general loop below, which takes any line
+            // this does not (blank lines, exponents, errors to report)
+            // from its start again.
+            if done < frames {
+                let before = motion.len();
+                if let Some(next) = plain_line(src, pos, width, &mut motion) {
+                    done += 1;
+                    pos = next;
+                    continue;
+                }
+                motion.truncate(before);
+            }
             let mut count = 0usize;
             let line_end = loop {
                 while pos < n && is_blank(src[pos]) {
@@ -244,6 +257,34 @@ impl Parser<'_, '_> {
         self.joints.iter().position(|j| {
             channel >= j.channel_start && channel - j.channel_start < j.channels.len()
         })
+    }
+}
+
+/// One frame line from `pos`: exactly `width` plain decimals (see
+/// `plain_decimal`), blanks between, then blanks and the line's end. The
+/// offset after the line, with the values pushed onto `out`; `None` for
+/// anything else (then `out` holds a part of the line).
+#[inline(always)]
+fn plain_line(src: &[u8], mut pos: usize, width: usize, out: &mut Vec<f32>) -> Option<usize> {
+    let skip_blanks = |mut at: usize| {
+        while src.get(at).is_some_and(|&b| is_blank(b)) {
+            at += 1;
+        }
+        at
+    };
+    for _ in 0..width {
+        pos = skip_blanks(pos);
+        // A plain decimal ends at a blank, a line end or the input's end,
+        // and is finite: the checks of the general loop hold.
+        let (value, len) = plain_decimal(src.get(pos..)?)?;
+        out.push(value);
+        pos += len;
+    }
+    pos = skip_blanks(pos);
+    match src.get(pos) {
+        None => Some(pos),
+        Some(b'\n') => Some(pos + 1),
+        Some(_) => None,
     }
 }
 

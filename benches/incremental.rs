@@ -241,7 +241,25 @@ async fn main() {
         args.scale
     );
     let started = Instant::now();
-    let s = wait_ready(&http, &base).await;
+    let mut s = wait_ready(&http, &base).await;
+    // A folder kept across runs gathers each run's uploads and deletes in
+    // the delta until a full build is due (`REBUILD_STEPS`, ten runs or
+    // so): that build would then run during the measurement, which is not
+    // what this measures. Build first, and say so.
+    if s["next_full_build"]["due"] == true {
+        println!("a full build is due; building first");
+        http.post(format!("{base}/collections/load/index/rebuild"))
+            .send()
+            .await
+            .unwrap();
+        loop {
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            s = status(&http, &base).await;
+            if s["kind"] == "full" && s["stale"] == false && s["state"] == "ready" {
+                break;
+            }
+        }
+    }
     println!(
         "{} clips ready ({} kind, {} frames, {} sets) after {:.0} s; {} clients searching",
         s["clips"],
@@ -372,6 +390,9 @@ async fn main() {
     lat.sort_by(f64::total_cmp);
     let q = |p: f64| lat[((lat.len() as f64 - 1.0) * p) as usize];
     let s = status(&http, &base).await;
+    if s["next_full_build"]["running"] == true || s["kind"] == "full" {
+        println!("note: a full build ran during the measurement");
+    }
     println!(
         "uploads: each new clip first in a search with its bytes after its upload's answer: {}; {} not first within {FIRST_BOUND:?}: {missed:?}",
         quantiles(visible),

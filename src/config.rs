@@ -37,6 +37,12 @@ pub struct ServeArgs {
     /// Milliseconds without a change before a stale collection is rebuilt (coalesces bursts of uploads).
     #[arg(long, env = "MOTIONDB_REBUILD_DEBOUNCE_MS", default_value_t = 1000)]
     pub rebuild_debounce_ms: u64,
+    /// Threads of full index builds; 0: one per core. Searches run on their own threads either way.
+    #[arg(long, env = "MOTIONDB_BUILD_THREADS", default_value_t = 0)]
+    pub build_threads: usize,
+    /// Nice value (0-19) of the full builds' threads on Linux: above 0, searches take the cores first while a build runs in the background, and an idle server builds at full speed.
+    #[arg(long, env = "MOTIONDB_BUILD_NICE", default_value_t = 10, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub build_nice: i32,
     /// Once listening, write the bound address (`127.0.0.1:41234`) to this file, so a supervisor or test that passes port 0 learns the port.
     #[arg(long, env = "MOTIONDB_ADDR_FILE")]
     pub addr_file: Option<PathBuf>,
@@ -98,6 +104,9 @@ pub struct Config {
     pub body_idle_timeout: Duration,
     pub request_timeout: Duration,
     pub rebuild_debounce: Duration,
+    /// Full builds' threads (0: one per core) and their nice value.
+    pub build_threads: usize,
+    pub build_nice: i32,
     pub addr_file: Option<PathBuf>,
     pub keys: Keys,
 }
@@ -200,6 +209,8 @@ impl ServeArgs {
             body_idle_timeout: Duration::from_secs(self.body_idle_timeout_s),
             request_timeout: Duration::from_secs(self.request_timeout_s),
             rebuild_debounce: Duration::from_millis(self.rebuild_debounce_ms),
+            build_threads: self.build_threads,
+            build_nice: self.build_nice,
             addr_file: self.addr_file,
             keys: Keys { write, read },
         })
@@ -218,6 +229,9 @@ impl Config {
             body_idle_timeout: Duration::from_secs(30),
             request_timeout: Duration::from_secs(60),
             rebuild_debounce: Duration::from_millis(200),
+            // A test's builds race the other tests', not searches.
+            build_threads: 0,
+            build_nice: 0,
             addr_file: None,
             keys: Keys::default(),
         }

@@ -1,6 +1,7 @@
 //! The pool that answers queries: one single-thread rayon pool per core,
-//! apart from the global pool that index builds use, and a FIFO queue in
-//! front of them.
+//! apart from the pool of full builds (`indexer::BuildPool`) and the
+//! global pool that incremental steps use, and a FIFO queue in front of
+//! them.
 //!
 //! A query is CPU-bound for a few milliseconds and uses rayon inside (the
 //! nearest-landmark blocks, the set scores). Run on tokio's blocking pool,

@@ -295,6 +295,76 @@ pub struct Indexer {
     /// One generation written at a time: a write removes the chunks no
     /// pointer names, which must not include another write's.
     writing: tokio::sync::Mutex<()>,
+    /// Where full builds run, from reading the clips to encoding the
+    /// generation.
+    builds: BuildPool,
+}
+
+/// The threads of full builds: a rayon pool of their own, apart from the
+/// query pools and from the global pool that incremental steps use, at a
+/// lower priority (a higher nice value) than searches. A full build at 64x
+/// the sample keeps both cores busy for a minute; at the same priority
+/// the searches meanwhile got half the machine (wrk, 8 clients: 221/s,
+/// p99 68 ms, against 437/s and 35 ms without a build), at nice 10 they
+/// keep most of it (324/s, p99 46 ms), and an idle server still builds at
+/// full speed. Under searches without pause a build then takes longer,
+/// while incremental steps (at normal priority: a new clip is searchable
+/// in well under a second) keep the served index current.
+pub struct BuildPool {
+    pool: rayon::ThreadPool,
+}
+
+impl BuildPool {
+    /// `threads` 0: one per core; `nice` is applied on Linux (elsewhere
+    /// the threads run at the process's priority).
+    pub fn new(threads: usize, nice: i32) -> BuildPool {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .thread_name(|i| format!("build-{i}"))
+            .start_handler(move |_| lower_priority(nice))
+            .build()
+            .expect("the build pool starts");
+        BuildPool { pool }
+    }
+
+    /// Runs `work` on the pool, off the async runtime, and waits for it.
+    async fn run<T, F>(&self, work: F) -> Result<T, String>
+    where
+        T: Send + 'static,
+        F: FnOnce() -> T + Send + 'static,
+    {
+        let (tx, rx) = tokio::sync::oneshot::channel();
+        self.pool.spawn(move || {
+            let result = std::panic::catch_unwind(AssertUnwindSafe(work));
+            let _ = tx.send(result);
+        });
+        match rx.await {
+            Ok(Ok(value)) => Ok(value),
+            Ok(Err(_)) => Err("panicked".into()),
+            Err(e) => Err(e.to_string()),
+        }
+    }
+}
+
+/// The whole delta of `served` grown by a step that added `ids` (named
+/// `names`), as one record.
+fn whole_delta_record(served: &Served, ids: &[ClipId], names: &[String], delta: &Delta) -> Vec<u8> {
+    let from = served.index.clips();
+    let all_ids: Vec<ClipId> = served.clip_ids[from..].iter().chain(ids).copied().collect();
+    let all_names: Vec<String> = served.names[from..].iter().chain(names).cloned().collect();
+    encode_delta_record(&all_ids, &all_names, &delta.to_bytes())
+}
+
+/// Sets the calling thread's nice value (Linux keeps one per thread).
+fn lower_priority(nice: i32) {
+    #[cfg(target_os = "linux")]
+    if nice != 0 {
+        // SAFETY: setpriority reads no memory of ours; `who` 0 is this
+        // thread. A failure (not permitted) leaves the priority as it was.
+        let _ = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) };
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = nice;
 }
 
 /// What one worker step did.
@@ -330,7 +400,7 @@ impl Indexer {
     /// Loads every collection's current generation and serves it at once;
     /// collections whose clips changed since (or that never got an index)
     /// are queued.
-    pub fn start(store: Store, debounce: Duration) -> Arc<Indexer> {
+    pub fn start(store: Store, debounce: Duration, builds: BuildPool) -> Arc<Indexer> {
         let ix = Arc::new(Indexer {
             store,
             queue: Mutex::new(VecDeque::new()),
@@ -343,6 +413,7 @@ impl Indexer {
             full_wanted: Mutex::new(Default::default()),
             full_running: Mutex::new(Default::default()),
             writing: tokio::sync::Mutex::new(()),
+            builds,
         });
         if let Err(e) = ix.store.remove_orphan_generations() {
             tracing::warn!(%e, "could not remove orphan index generations");
@@ -810,46 +881,41 @@ impl Indexer {
         let ids: Vec<ClipId> = adds.iter().map(|c| c.meta.id).collect();
         let added_names: Vec<String> = adds.iter().map(|c| c.meta.name.clone()).collect();
         let on = Arc::clone(&served);
+        let (step_ids, step_names) = (ids.clone(), added_names.clone());
         let applied = tokio::task::spawn_blocking(move || {
             let clips: Vec<&Clip> = adds.iter().map(|c| &c.clip).collect();
             let frame_time = |c: usize| on.frame_times.get(c).copied().unwrap_or(1.0 / 30.0);
             std::panic::catch_unwind(AssertUnwindSafe(|| {
-                on.delta.apply(&on.index, &clips, &removes, &frame_time)
+                let delta = on.delta.apply(&on.index, &clips, &removes, &frame_time)?;
+                // The step's own changes on top of the stored records, or
+                // the whole delta again every `DELTA_RECORDS` records (so
+                // reading it back never replays more than that) or when
+                // there are none to extend. Encoded here, off the runtime:
+                // the whole delta of a large library is megabytes.
+                let diff = (on.delta_records > 0 && on.delta_records < DELTA_RECORDS)
+                    .then(|| delta.diff_bytes(&on.delta).ok())
+                    .flatten();
+                let record = match diff {
+                    Some(body) => (
+                        encode_delta_record(&step_ids, &step_names, &body),
+                        Some(on.generation),
+                        on.delta_records + 1,
+                    ),
+                    None => (
+                        whole_delta_record(&on, &step_ids, &step_names, &delta),
+                        None,
+                        1,
+                    ),
+                };
+                Ok::<_, index::IndexError>((delta, record))
             }))
         })
         .await;
-        let delta = match applied {
+        let (delta, (bytes, extends, mut records)) = match applied {
             Ok(Ok(Ok(d))) => d,
             Ok(Ok(Err(e))) => return self.fail(name, e.to_string()),
             Ok(Err(_)) => return self.fail(name, "the incremental step panicked".into()),
             Err(e) => return self.fail(name, format!("the incremental step failed: {e}")),
-        };
-        // The step's own changes on top of the stored records, or the whole
-        // delta again every `DELTA_RECORDS` records (so reading it back
-        // never replays more than that) or when there are none to extend.
-        let diff = (served.delta_records > 0 && served.delta_records < DELTA_RECORDS)
-            .then(|| delta.diff_bytes(&served.delta).ok())
-            .flatten();
-        let whole = || {
-            let all_ids: Vec<ClipId> = served.clip_ids[served.index.clips()..]
-                .iter()
-                .copied()
-                .chain(ids.iter().copied())
-                .collect();
-            let all_names: Vec<String> = served.names[served.index.clips()..]
-                .iter()
-                .cloned()
-                .chain(added_names.iter().cloned())
-                .collect();
-            encode_delta_record(&all_ids, &all_names, &delta.to_bytes())
-        };
-        let (bytes, extends, mut records) = match diff {
-            Some(body) => (
-                encode_delta_record(&ids, &added_names, &body),
-                Some(served.generation),
-                served.delta_records + 1,
-            ),
-            None => (whole(), None, 1),
         };
         let seconds = started.elapsed().as_secs_f64();
         let written = Instant::now();
@@ -868,7 +934,14 @@ impl Indexer {
             records = 1;
             stored = self
                 .store
-                .write_delta(name, base, None, rec.revision, seconds, whole())
+                .write_delta(
+                    name,
+                    base,
+                    None,
+                    rec.revision,
+                    seconds,
+                    whole_delta_record(&served, &ids, &added_names, &delta),
+                )
                 .await;
         }
         let pointer = match stored {
@@ -945,9 +1018,14 @@ impl Indexer {
         };
         // From here to the stored generation: what the build needs.
         let watch = super::allocator::PeakWatch::start();
-        let clips = match self.store.all_clips(&rec) {
-            Ok(c) => c,
-            Err(e) => return self.fail(name, e.to_string()),
+        // Reading every clip is seconds of sled work at scale: on the
+        // build's threads too, not the runtime's.
+        let store = self.store.clone();
+        let record = rec.clone();
+        let clips = match self.builds.run(move || store.all_clips(&record)).await {
+            Ok(Ok(c)) => c,
+            Ok(Err(e)) => return self.fail(name, e.to_string()),
+            Err(e) => return self.fail(name, format!("reading the clips {e}")),
         };
         // sled has no snapshots: a read is consistent when the revision did
         // not move while it ran.
@@ -986,27 +1064,27 @@ impl Indexer {
         let this = Arc::clone(self);
         let coll = name.to_owned();
         let started = Instant::now();
-        let built = tokio::task::spawn_blocking(move || {
-            let refs: Vec<&Clip> = clips.iter().map(|c| &c.clip).collect();
-            let progress = |stage: Stage, p: f64| {
-                this.set_status(&coll, |s| {
-                    s.stage = Some(stage.name());
-                    s.progress = p;
-                })
-            };
-            std::panic::catch_unwind(AssertUnwindSafe(|| {
-                index::build(&refs, &settings, &progress)
-            }))
-        })
-        .await;
-        let index = match built {
-            Ok(Ok(Ok(index))) => index,
-            Ok(Ok(Err(e))) => return self.fail(name, e.to_string()),
-            Ok(Err(_)) => return self.fail(name, "the index build panicked".into()),
-            Err(e) => return self.fail(name, format!("the index build task failed: {e}")),
+        let built = self
+            .builds
+            .run(move || {
+                let refs: Vec<&Clip> = clips.iter().map(|c| &c.clip).collect();
+                let progress = |stage: Stage, p: f64| {
+                    this.set_status(&coll, |s| {
+                        s.stage = Some(stage.name());
+                        s.progress = p;
+                    })
+                };
+                let index = index::build(&refs, &settings, &progress)?;
+                let seconds = started.elapsed().as_secs_f64();
+                let bytes = encode_generation(&header, &index);
+                Ok::<_, index::IndexError>((header, index, seconds, bytes))
+            })
+            .await;
+        let (header, index, seconds, bytes) = match built {
+            Ok(Ok(done)) => done,
+            Ok(Err(e)) => return self.fail(name, e.to_string()),
+            Err(e) => return self.fail(name, format!("the index build {e}")),
         };
-        let seconds = started.elapsed().as_secs_f64();
-        let bytes = encode_generation(&header, &index);
         // Held until the generation is served (see `incremental`).
         let one = self.writing.lock().await;
         let pointer = match self
@@ -1074,4 +1152,42 @@ enum Plan {
     /// A full build is running and the changes are too many for a step:
     /// its end queues the collection again.
     Wait,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[cfg(target_os = "linux")]
+    fn own_nice() -> i32 {
+        // SAFETY: reads this thread's nice value; -1 is a valid answer,
+        // errno tells errors apart (none for `who` 0).
+        unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) }
+    }
+
+    #[cfg(target_os = "linux")]
+    #[tokio::test]
+    async fn builds_run_on_their_own_threads_at_the_nice_value_given() {
+        let before = own_nice();
+        let pool = BuildPool::new(2, 7);
+        let (nice, name) = pool
+            .run(|| {
+                // Also what a build's parallel sections run on.
+                use rayon::prelude::*;
+                let inner: Vec<i32> = (0..64).into_par_iter().map(|_| own_nice()).collect();
+                assert!(inner.iter().all(|&n| n == 7), "{inner:?}");
+                (own_nice(), std::thread::current().name().map(str::to_owned))
+            })
+            .await
+            .unwrap();
+        assert_eq!(nice, 7);
+        assert!(name.is_some_and(|n| n.starts_with("build-")));
+        // Nothing else changed priority.
+        assert_eq!(own_nice(), before);
+        // A panic is an error, not a lost answer.
+        assert_eq!(
+            pool.run(|| panic!("a test panic")).await.map(|()| ()),
+            Err("panicked".to_owned())
+        );
+    }
 }

@@ -328,7 +328,11 @@ impl Application {
                 source,
             })?;
         auth::announce(&config.keys, listener.local_addr().unwrap_or(config.addr));
-        let indexer = indexer::Indexer::start(store.clone(), config.rebuild_debounce);
+        let indexer = indexer::Indexer::start(
+            store.clone(),
+            config.rebuild_debounce,
+            indexer::BuildPool::new(config.build_threads, config.build_nice),
+        );
         let state = AppState {
             store,
             indexer,

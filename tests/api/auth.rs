@@ -443,3 +443,16 @@ fn keys_come_from_flags_variables_or_files_and_bad_combinations_are_refused() {
         assert!(e.contains(says), "{args:?}: {e}");
     }
 }
+
+// Not keys, but the same flags: full builds' threads and priority.
+#[test]
+fn full_builds_default_to_every_core_at_nice_10_and_refuse_a_nice_out_of_range() {
+    let c = check(&[]).unwrap();
+    assert_eq!((c.build_threads, c.build_nice), (0, 10));
+    let c = check(&["--build-threads", "1", "--build-nice", "0"]).unwrap();
+    assert_eq!((c.build_threads, c.build_nice), (1, 0));
+    for bad in ["--build-nice=20", "--build-nice=-1", "--build-nice=x"] {
+        let e = check(&[bad]).unwrap_err();
+        assert!(e.contains("build-nice"), "{e}");
+    }
+}

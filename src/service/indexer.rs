@@ -1186,7 +1186,7 @@ mod tests {
         assert_eq!(own_nice(), before);
         // A panic is an error, not a lost answer.
         assert_eq!(
-            pool.run(|| panic!("a test panic")).await.map(|()| ()),
+            pool.run(|| -> u8 { panic!("a test panic") }).await,
             Err("panicked".to_owned())
         );
     }

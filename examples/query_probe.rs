@@ -1,11 +1,12 @@
 //! Query cost at scale, quickly (a probe, not a test): builds the scaling
 //! bench's `N`x collection once and keeps its index (and the full scan's
 //! top 10 of every query) in a cache folder (built with the settings of
-//! `MOTIONDB_BENCH_SETTINGS`, like the index bench, when set), so that a change to the query
-//! path is measured in seconds instead of a build's minute. Prints the
-//! median, p99 and mean per stage over the 350 sample clips (each leaving
-//! its own stored copy out) and the candidate stage's recall of the full
-//! scan's top 10. Delete the cache after a change to the build or format.
+//! `MOTIONDB_BENCH_SETTINGS`, like the index bench, when set), so that a
+//! change to the query path is measured in seconds instead of a build's
+//! minute. Prints the median, p99 and mean per stage over the 350 sample
+//! clips (each leaving its own stored copy out), the mean by fifths of
+//! query length, and the candidate stage's recall of the full scan's top
+//! 10. Delete the cache after a change to the build or format.
 //!
 //! ```text
 //! cargo run --release --example query_probe -- 64 /tmp/probe-64x
@@ -88,6 +89,7 @@ fn main() {
     let mut ms = Vec::new();
     let mut stages: Vec<(&'static str, f64)> = Vec::new();
     let mut per_query: Vec<(f64, Vec<f64>)> = Vec::new();
+    let mut by_length: Vec<(usize, f64)> = Vec::new();
     let (mut kept, mut total, mut scored) = (0usize, 0usize, 0usize);
     let mut differ = 0usize;
     for round in 0..rounds {
@@ -102,6 +104,7 @@ fn main() {
                 .query_ranked(c, Some(q), Scan::Candidates, depth)
                 .unwrap();
             ms.push(t.elapsed().as_secs_f64() * 1e3);
+            by_length.push((c.frames, *ms.last().unwrap()));
             per_query.push((
                 *ms.last().unwrap(),
                 a.seconds.iter().map(|(_, s)| s * 1e3).collect(),
@@ -158,5 +161,23 @@ fn main() {
         })
         .collect();
     println!("  slowest 5 % (mean ms): {}", slow.join(", "));
+    // Cost against query length: the re-ranking DTW grows with the
+    // square of it, the rest about linearly.
+    by_length.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    let fifths: Vec<String> = (0..5)
+        .map(|f| {
+            let part = &by_length[f * by_length.len() / 5..(f + 1) * by_length.len() / 5];
+            let mean = part.iter().map(|x| x.1).sum::<f64>() / part.len().max(1) as f64;
+            format!(
+                "{}-{} frames {mean:.2}",
+                part.first().map_or(0, |x| x.0),
+                part.last().map_or(0, |x| x.0)
+            )
+        })
+        .collect();
+    println!(
+        "  by length, fifths of the queries (mean ms): {}",
+        fifths.join(", ")
+    );
     println!("  answers whose first 100 clips differ at a served depth: {differ}");
 }

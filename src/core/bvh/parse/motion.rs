@@ -123,10 +123,7 @@ impl Parser<'_, '_> {
             }
         };
         // Nothing else on the Frame Time line: frames start on the next one.
-        let mut pos = self.lex.pos;
-        while self.src.get(pos).is_some_and(|&b| is_blank(b)) {
-            pos += 1;
-        }
+        let mut pos = skip_blanks(self.src, self.lex.pos);
         match self.src.get(pos) {
             None => {}
             Some(b'\n') => pos += 1,
@@ -173,9 +170,7 @@ impl Parser<'_, '_> {
             }
             let mut count = 0usize;
             let line_end = loop {
-                while pos < n && is_blank(src[pos]) {
-                    pos += 1;
-                }
+                pos = skip_blanks(src, pos);
                 if pos >= n {
                     break n;
                 }
@@ -266,26 +261,30 @@ impl Parser<'_, '_> {
 /// anything else (then `out` holds a part of the line).
 #[inline(always)]
 fn plain_line(src: &[u8], mut pos: usize, width: usize, out: &mut Vec<f32>) -> Option<usize> {
-    let skip_blanks = |mut at: usize| {
-        while src.get(at).is_some_and(|&b| is_blank(b)) {
-            at += 1;
-        }
-        at
-    };
     for _ in 0..width {
-        pos = skip_blanks(pos);
+        pos = skip_blanks(src, pos);
         // A plain decimal ends at a blank, a line end or the input's end,
         // and is finite: the checks of the general loop hold.
         let (value, len) = plain_decimal(src.get(pos..)?)?;
         out.push(value);
         pos += len;
     }
-    pos = skip_blanks(pos);
+    pos = skip_blanks(src, pos);
     match src.get(pos) {
         None => Some(pos),
         Some(b'\n') => Some(pos + 1),
         Some(_) => None,
     }
+}
+
+/// The offset of the first byte at or after `at` that is not a blank (or
+/// the input's end).
+#[inline(always)]
+fn skip_blanks(src: &[u8], mut at: usize) -> usize {
+    while src.get(at).is_some_and(|&b| is_blank(b)) {
+        at += 1;
+    }
+    at
 }
 
 /// The word of a frame line starting at `pos` (for error messages).

@@ -213,10 +213,10 @@ pub(crate) fn banded_symmetric2(
         let c = &mut costs[lo..=hi];
         row_costs(i, lo, c);
         let out = &mut cur[lo + 1..=hi + 1];
-        // The left neighbour of column `lo` is outside the window.
-        let mut left = f64::INFINITY;
         if i == 0 {
-            // Row 0 starts at column 0: no diagonal or vertical step.
+            // Row 0 starts at column 0: no diagonal or vertical step. The
+            // left neighbour of column `lo` is outside the window.
+            let mut left = f64::INFINITY;
             for (k, (o, &c)) in out.iter_mut().zip(c.iter()).enumerate() {
                 let v = if k == 0 && lo == 0 {
                     2.0 * c
@@ -226,28 +226,36 @@ pub(crate) fn banded_symmetric2(
                 *o = v;
                 left = v;
             }
-        } else if penalty == 0.0 {
-            // The default. `x + 0.0 == x` for every cost and sum here (none
-            // is -0 or NaN), so dropping the penalty's add keeps the bits
-            // and shortens the chain through the row (about a tenth of the
-            // DTW's time).
-            let (diag, up) = (&prev[lo..=hi], &prev[lo + 1..=hi + 1]);
-            for (((o, &c), &d), &u) in out.iter_mut().zip(c.iter()).zip(diag).zip(up) {
-                let v = (d + 2.0 * c).min(u + c).min(left + c);
-                *o = v;
-                left = v;
-            }
         } else {
             let (diag, up) = (&prev[lo..=hi], &prev[lo + 1..=hi + 1]);
-            for (((o, &c), &d), &u) in out.iter_mut().zip(c.iter()).zip(diag).zip(up) {
-                let v = (d + 2.0 * c).min(u + c + penalty).min(left + c + penalty);
-                *o = v;
-                left = v;
+            if penalty == 0.0 {
+                // The default. `x + 0.0 == x` for every cost and sum here
+                // (none is -0 or NaN), so dropping the penalty's add keeps
+                // the bits and shortens the chain through the row (about a
+                // tenth of the DTW's time).
+                relax_row(out, c, diag, up, |x| x);
+            } else {
+                relax_row(out, c, diag, up, |x| x + penalty);
             }
         }
         std::mem::swap(&mut prev, &mut cur);
     }
     prev[m]
+}
+
+/// One row after the first of `banded_symmetric2`: each cell the least of
+/// the diagonal step (its cost twice) and the vertical and horizontal ones
+/// (its cost once, then `step`, the penalty). `diag` and `up` are the
+/// previous row's cells before and at each column; the left neighbour of
+/// the row's first cell is outside the window.
+#[inline(always)]
+fn relax_row(out: &mut [f64], c: &[f64], diag: &[f64], up: &[f64], step: impl Fn(f64) -> f64) {
+    let mut left = f64::INFINITY;
+    for (((o, &c), &d), &u) in out.iter_mut().zip(c).zip(diag).zip(up) {
+        let v = (d + 2.0 * c).min(step(u + c)).min(step(left + c));
+        *o = v;
+        left = v;
+    }
 }
 
 /// The band of each row `i < n` over columns `0..m` (`1 <= n <= m`): the

@@ -74,30 +74,21 @@ impl QueryPool {
             .pop()
             .ok_or_else(|| AppError::internal("query pool", "a permit without a pool"))?;
         let free = Arc::clone(&self.free);
-        let (tx, rx) = tokio::sync::oneshot::channel();
-        self.pools[at].spawn(move || {
-            let result = std::panic::catch_unwind(AssertUnwindSafe(work));
+        let release = move || {
             // The pool goes back before its permit, so a permit always
             // finds one.
             if let Ok(mut f) = free.lock() {
                 f.push(at);
             }
             drop(permit);
-            // The request may have gone (client closed): nothing to tell.
-            let _ = tx.send(result);
-        });
-        match rx.await {
-            Ok(Ok(value)) => Ok(value),
-            Ok(Err(panic)) => {
-                let what = panic
-                    .downcast_ref::<&str>()
-                    .map(|s| (*s).to_owned())
-                    .or_else(|| panic.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "a panic".to_owned());
-                Err(AppError::internal("query task", what))
-            }
-            Err(e) => Err(AppError::internal("query task", e)),
-        }
+        };
+        on_pool(&self.pools[at], work, release)
+            .await
+            .map_err(|e| match e {
+                PoolError::Panicked(what) | PoolError::Lost(what) => {
+                    AppError::internal("query task", what)
+                }
+            })
     }
 
     /// [`run`](Self::run) for a search: `work` failing on its query (a
@@ -115,6 +106,48 @@ impl QueryPool {
                 e.to_string(),
             )
         })
+    }
+}
+
+/// Why work handed to a rayon pool gave no answer.
+#[derive(Debug, PartialEq)]
+pub(super) enum PoolError {
+    /// It panicked (the panic's message).
+    Panicked(String),
+    /// Its answer never came back.
+    Lost(String),
+}
+
+/// Runs `work` on `pool` under `catch_unwind`, then `after` (after a
+/// panic too), and awaits the answer without holding a thread of the
+/// runtime meanwhile.
+pub(super) async fn on_pool<T, F, A>(
+    pool: &rayon::ThreadPool,
+    work: F,
+    after: A,
+) -> Result<T, PoolError>
+where
+    T: Send + 'static,
+    F: FnOnce() -> T + Send + 'static,
+    A: FnOnce() + Send + 'static,
+{
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    pool.spawn(move || {
+        let result = std::panic::catch_unwind(AssertUnwindSafe(work));
+        after();
+        // The caller may have gone (a client closed): nothing to tell.
+        let _ = tx.send(result);
+    });
+    match rx.await {
+        Ok(Ok(value)) => Ok(value),
+        Ok(Err(panic)) => Err(PoolError::Panicked(
+            panic
+                .downcast_ref::<&str>()
+                .map(|s| (*s).to_owned())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "a panic".to_owned()),
+        )),
+        Err(e) => Err(PoolError::Lost(e.to_string())),
     }
 }
 

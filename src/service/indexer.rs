@@ -30,6 +30,7 @@ use std::time::{Duration, Instant};
 
 use tokio::sync::Notify;
 
+use super::compute::PoolError;
 use super::metrics::Histogram;
 use crate::core::bvh::Clip;
 use crate::core::index::{self, Answer, Delta, Depth, Index, IndexError, Scan, Stage};
@@ -333,16 +334,12 @@ impl BuildPool {
         T: Send + 'static,
         F: FnOnce() -> T + Send + 'static,
     {
-        let (tx, rx) = tokio::sync::oneshot::channel();
-        self.pool.spawn(move || {
-            let result = std::panic::catch_unwind(AssertUnwindSafe(work));
-            let _ = tx.send(result);
-        });
-        match rx.await {
-            Ok(Ok(value)) => Ok(value),
-            Ok(Err(_)) => Err("panicked".into()),
-            Err(e) => Err(e.to_string()),
-        }
+        super::compute::on_pool(&self.pool, work, || {})
+            .await
+            .map_err(|e| match e {
+                PoolError::Panicked(_) => "panicked".to_owned(),
+                PoolError::Lost(e) => e,
+            })
     }
 }
 

@@ -755,3 +755,25 @@ fn floored_covariance_clips_only_the_eigenvalues_below_the_floor() {
     let ok = vec![2.0, 0.5, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0, 1.0];
     assert_eq!(floored_covariance(&ok, 3, 0.01).unwrap(), ok);
 }
+
+/// Weights far below any float's reach of the floor (a state all but never
+/// left, its expected transitions summing to the least subnormal) are
+/// still a distribution over the floor: a 64x build failed on such a row.
+#[test]
+fn floored_distribution_holds_the_floor_for_weights_near_underflow() {
+    for w in [
+        [0.0, 0.0, 5e-324],
+        [1e-320, 0.0, 3e-310],
+        [f64::MIN_POSITIVE, f64::MIN_POSITIVE, 0.0],
+    ] {
+        let p = floored_distribution(&w, 0.001);
+        assert!(p.iter().all(|v| *v >= 0.001), "{w:?} -> {p:?}");
+        assert!(
+            (p.iter().sum::<f64>() - 1.0).abs() < 1e-12,
+            "{w:?} -> {p:?}"
+        );
+    }
+    let p = floored_distribution(&[0.0, 0.0, 5e-324], 0.001);
+    assert_eq!(&p[..2], &[0.001, 0.001]);
+    assert!((p[2] - 0.998).abs() < 1e-15, "{p:?}");
+}

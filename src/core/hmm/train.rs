@@ -259,6 +259,9 @@ fn clip_eigenvalues(scatter: &[f64], d: usize, floor: f64) -> Vec<f64> {
     out
 }
 
+/// 2^64, exactly.
+const TWO_TO_64: f64 = 18_446_744_073_709_551_616.0;
+
 /// `argmax_p sum_j w_j ln p_j` over distributions with every `p_j >=
 /// floor` (requires `floor * len < 1`): `p_j = max(floor, w_j / lambda)`,
 /// `lambda` set so the sum is 1 (water-filling). The largest weight is never
@@ -270,6 +273,23 @@ pub(super) fn floored_distribution(w: &[f64], floor: f64) -> Vec<f64> {
     if total <= 0.0 || total.is_nan() {
         return vec![1.0 / n as f64; n];
     }
+    // The weights of a state all but never left (a row summing to 5e-324
+    // in a 64x build) are subnormal: `floor * lambda` underflows to 0,
+    // nothing is clamped and the row keeps zeros the model refuses. Such
+    // a row is scaled up by powers of two, which is exact: any other row
+    // gives the same bits as unscaled.
+    let mut scaled = Vec::new();
+    let mut largest = w.iter().copied().fold(0.0, f64::max);
+    let w = if largest < 1.0 {
+        scaled.extend_from_slice(w);
+        while largest < 1.0 {
+            scaled.iter_mut().for_each(|v| *v *= TWO_TO_64);
+            largest *= TWO_TO_64;
+        }
+        &scaled[..]
+    } else {
+        w
+    };
     let mut clamped = vec![false; n];
     loop {
         let n_clamped = clamped.iter().filter(|c| **c).count();

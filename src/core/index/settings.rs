@@ -216,7 +216,12 @@ impl IndexSettings {
             // recognition 0.2. The rates and sizes below (8-D, poses at
             // 15 Hz, HMMs at 7.5 Hz, re-ranking 100 clips at 10 Hz) cut a
             // query's CPU from 7.5 to 3 ms at the same P@10 (docs/EVALUATION.md, "What
-            // each change bought"). The positions are the canonical body's
+            // each change bought"); poses at 10 Hz with runs of one row
+            // in the strings and HMMs at 5 Hz took a further 7 % off at
+            // 64x, the retrieval figures within 0.002, recognition at 3
+            // states 0.914 -> 0.929, the segment search's mAP 0.711 ->
+            // 0.733 (docs/EVALUATION.md, "Lower rates"); 7.5 Hz poses
+            // lost 0.01 of mAP. The positions are the canonical body's
             // (`features.body = canonical`), so a collection takes clips of
             // every rig that maps onto it.
             Preset::Default => IndexSettings {
@@ -229,7 +234,7 @@ impl IndexSettings {
                     knn: 200,
                     kernel: KernelWidth::MedianKnn(20.0),
                     nystrom_k: 8,
-                    hz: Some(15.0),
+                    hz: Some(10.0),
                 },
                 clusters: ClusterSettings {
                     k: 40,
@@ -237,7 +242,7 @@ impl IndexSettings {
                     sample_size: None,
                     dims: None,
                 },
-                strings: StringSettings { min_run: 2 },
+                strings: StringSettings { min_run: 1 },
                 sets: SetSettings {
                     max_size: 16,
                     quantile: 0.9,
@@ -246,7 +251,7 @@ impl IndexSettings {
                 hmm: HmmSettings {
                     states: 3,
                     max_iters: 10,
-                    hz: Some(7.5),
+                    hz: Some(5.0),
                 },
                 rerank: Some(RerankSettings::default()),
                 candidates: CandidateSettings::default(),

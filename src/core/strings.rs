@@ -129,29 +129,44 @@ impl MotionString {
         let symbol =
             |label: usize| u32::try_from(label).map_err(|_| StringError::LabelTooLarge { label });
 
-        let mut runs: Vec<(u32, u32)> = Vec::new();
-        let mut leading = 0; // frames of short runs before the first kept run
+        let long_enough = |frames: u32| usize::try_from(frames).is_ok_and(|f| f >= params.min_run);
+        // Only the labels of kept runs (or of the one run kept when none
+        // is long enough) must fit a symbol.
+        let mut raw32 = Vec::with_capacity(raw.len());
         for &(label, frames) in &raw {
-            let long_enough = usize::try_from(frames).is_ok_and(|f| f >= params.min_run);
-            if long_enough {
-                let s = symbol(label)?;
-                match runs.last_mut() {
-                    Some((l, f)) if *l == s => *f += frames,
-                    _ => runs.push((s, frames)),
-                }
-            } else if let Some((_, f)) = runs.last_mut() {
-                *f += frames;
+            let s = if long_enough(frames) {
+                symbol(label)?
             } else {
-                leading += frames;
-            }
+                0
+            };
+            raw32.push((s, frames));
         }
-        if let Some((_, f)) = runs.first_mut() {
-            *f += leading;
-        } else if let Some(&(label, _)) = raw.iter().rev().max_by_key(|(_, frames)| *frames) {
+        let mut runs = keep_long_runs(&raw32, long_enough);
+        if runs.is_empty()
+            && let Some(&(label, _)) = raw.iter().rev().max_by_key(|(_, frames)| *frames)
+        {
             // `rev()` so that max_by_key, which keeps the last maximum, picks the first run.
-            runs.push((symbol(label)?, leading));
+            let frames = raw.iter().map(|r| r.1).sum();
+            runs.push((symbol(label)?, frames));
         }
         Ok(Self::from_runs(runs))
+    }
+
+    /// The string as `from_labels` with `min_run` would have made it from
+    /// the same labels, for a string made with a smaller one: runs shorter
+    /// than `min_run` fold into the run before them (the first kept run,
+    /// for those at the start).
+    pub fn coarsened(&self, min_run: usize) -> Self {
+        let mut runs = keep_long_runs(&self.runs, |f| {
+            usize::try_from(f).is_ok_and(|f| f >= min_run)
+        });
+        if runs.is_empty()
+            && let Some(&(s, _)) = self.runs.iter().rev().max_by_key(|(_, f)| *f)
+        {
+            // No run long enough: the first longest one holds every frame.
+            runs.push((s, self.frames.iter().sum()));
+        }
+        Self::from_runs(runs)
     }
 
     /// A motion string with the given symbols, one frame each; adjacent equal symbols merge.
@@ -567,6 +582,30 @@ impl Batch {
     }
 }
 
+/// The runs `long_enough` keeps, each short run folded into the kept run
+/// before it (those before the first kept run into that one), adjacent
+/// kept runs of one symbol merged. Empty when no run is kept.
+fn keep_long_runs(raw: &[(u32, u32)], long_enough: impl Fn(u32) -> bool) -> Vec<(u32, u32)> {
+    let mut runs: Vec<(u32, u32)> = Vec::new();
+    let mut leading = 0; // frames of short runs before the first kept run
+    for &(s, frames) in raw {
+        if long_enough(frames) {
+            match runs.last_mut() {
+                Some((l, f)) if *l == s => *f += frames,
+                _ => runs.push((s, frames)),
+            }
+        } else if let Some((_, f)) = runs.last_mut() {
+            *f += frames;
+        } else {
+            leading += frames;
+        }
+    }
+    if let Some((_, f)) = runs.first_mut() {
+        *f += leading;
+    }
+    runs
+}
+
 #[cfg(test)]
 mod tests {
     use rand::{Rng, SeedableRng};
@@ -762,6 +801,34 @@ mod tests {
         // Opposite ends of the line, one symbol each: the substitution costs the full 2 indel.
         let m = line_model(IndelRule::HalfLargestSubstitution);
         assert_eq!(weighted_levenshtein(&s(&[A]), &s(&[C]), &m).unwrap(), 1.0);
+    }
+
+    /// Coarsening a string of one-frame runs gives what the labels would
+    /// have given with the larger `min_run`, runs, frames and all.
+    #[test]
+    fn a_coarsened_string_is_the_string_of_the_larger_min_run() {
+        let mut rng = ChaCha8Rng::seed_from_u64(17);
+        for _ in 0..500 {
+            let len = rng.gen_range(0..60);
+            let mut labels = Vec::with_capacity(len);
+            while labels.len() < len {
+                let (label, run) = (rng.gen_range(0..5usize), rng.gen_range(1..5usize));
+                labels.extend(std::iter::repeat_n(label, run.min(len - labels.len())));
+            }
+            let fine =
+                MotionString::from_labels(&labels, &StringParams { min_run: 1 }.check().unwrap())
+                    .unwrap();
+            for min_run in 2..5 {
+                let want =
+                    MotionString::from_labels(&labels, &StringParams { min_run }.check().unwrap())
+                        .unwrap();
+                assert_eq!(
+                    fine.coarsened(min_run),
+                    want,
+                    "{labels:?}, min_run {min_run}"
+                );
+            }
+        }
     }
 
     #[test]

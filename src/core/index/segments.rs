@@ -11,7 +11,10 @@
 //!   around the query's motion words (2-grams of its motion string, where
 //!   the clip's string has them) are aligned, each widened by twice the
 //!   query's length on both sides: a take of minutes costs what its few
-//!   matching moments cost, not what all its frames would.
+//!   matching moments cost, not what all its frames would. Half the
+//!   places come from the strings as built, half from them coarsened
+//!   (`COARSE_RUN`): fine words place a take's moments well, coarse ones
+//!   survive the noise that flips one-row runs.
 //! - **Boundaries and rank**: subsequence DTW (`core::segments`) of the
 //!   query's ranking sequence (the re-ranking features, or the pose
 //!   embedding without re-ranking) against each stretch places each hit
@@ -26,6 +29,7 @@
 //!   log-likelihood per observation says how well the range fits the
 //!   query's motion model, on the same scale as a clip search's set scores.
 
+use std::borrow::Cow;
 use std::collections::{HashMap, HashSet};
 
 use rayon::prelude::*;
@@ -38,6 +42,14 @@ use crate::core::strings::MotionString;
 
 /// A clip no longer than this many query lengths is aligned whole.
 const WHOLE_CLIP: usize = 4;
+/// Half the places aligned in long clips come from the motion words of
+/// the strings with runs shorter than this folded away (the rest from the
+/// strings as built). A one-row run is what a little noise flips: in 10.6
+/// hours of noisy copies the built strings' words alone found mAP 0.859,
+/// coarse ones alone 0.888, half of each 0.888 (0.897 with the rates of
+/// before); on the sample's 24 takes the coarse words alone lost 0.055
+/// of mAP, half of each none (docs/EVALUATION.md, "Lower rates").
+const COARSE_RUN: usize = 2;
 /// Stretches around a shared motion word reach this many query lengths
 /// each way.
 const REACH: usize = 2;
@@ -337,33 +349,22 @@ impl Index {
 
         // Where to align: short clips whole; in long clips, the places
         // richest in the query's words, the best `windows` of them.
-        let words: HashMap<(u32, Option<u32>), usize> = query_words(front.string.symbols())
-            .into_iter()
-            .enumerate()
-            .map(|(k, w)| (w, k))
-            .collect();
         let windows = WINDOWS_PER_HIT * limit + MIN_WINDOWS;
-        let mut places: Vec<(usize, usize, usize)> = Vec::new(); // (words, clip, row)
-        for &clip in &clips {
-            let rows = starts[clip + 1] - starts[clip];
-            if rows > WHOLE_CLIP * n {
-                places.extend(
-                    self.word_places(clip, &words, n, rows)
-                        .into_iter()
-                        .map(|(row, count)| (count, clip, row)),
-                );
-            }
-        }
-        places.sort_by(|x, y| {
-            y.0.cmp(&x.0)
-                .then(self.priority[x.1].cmp(&self.priority[y.1]))
-                .then(x.2.cmp(&y.2))
-        });
+        let coarse_query = front.string.coarsened(COARSE_RUN);
+        let fine = self.places_by_words(&clips, &front.string, n, None);
+        let coarse = self.places_by_words(&clips, &coarse_query, n, Some(COARSE_RUN));
         let mut chosen: Vec<(usize, usize)> = Vec::new(); // (clip, row)
-        for &(_, clip, row) in &places {
-            if chosen.len() == windows {
-                break;
-            }
+        let (mut fine, mut coarse) = (fine.into_iter(), coarse.into_iter());
+        let mut from_coarse = false;
+        while chosen.len() < windows {
+            // Turn about, from the other list when one runs out.
+            let next = if from_coarse {
+                coarse.next().or_else(|| fine.next())
+            } else {
+                fine.next().or_else(|| coarse.next())
+            };
+            let Some((clip, row)) = next else { break };
+            from_coarse = !from_coarse;
             // A place within a query length of a kept one adds nothing.
             if !chosen
                 .iter()
@@ -504,19 +505,59 @@ impl Index {
         })
     }
 
-    /// The places (rows of clip `clip`'s ranking sequence, which has `rows`
-    /// rows) where its motion string has one of `words`, each with how
+    /// The places `(clip, row)` of the long clips among `clips` (over
+    /// `WHOLE_CLIP` query lengths of `n` rows) where their strings share
+    /// the query's motion words, those with the most different words near
+    /// them first. `coarse`: the clips' strings coarsened to this
+    /// `min_run`, as `query` was.
+    fn places_by_words(
+        &self,
+        clips: &[usize],
+        query: &MotionString,
+        n: usize,
+        coarse: Option<usize>,
+    ) -> Vec<(usize, usize)> {
+        let starts = self.sequence_starts();
+        let words: HashMap<(u32, Option<u32>), usize> = query_words(query.symbols())
+            .into_iter()
+            .enumerate()
+            .map(|(k, w)| (w, k))
+            .collect();
+        let mut places: Vec<(usize, usize, usize)> = Vec::new(); // (words, clip, row)
+        for &clip in clips {
+            let rows = starts[clip + 1] - starts[clip];
+            if rows > WHOLE_CLIP * n {
+                let string = match coarse {
+                    Some(min_run) => Cow::Owned(self.strings[clip].coarsened(min_run)),
+                    None => Cow::Borrowed(&self.strings[clip]),
+                };
+                places.extend(
+                    self.word_places(&string, &words, n, rows)
+                        .into_iter()
+                        .map(|(row, count)| (count, clip, row)),
+                );
+            }
+        }
+        places.sort_by(|x, y| {
+            y.0.cmp(&x.0)
+                .then(self.priority[x.1].cmp(&self.priority[y.1]))
+                .then(x.2.cmp(&y.2))
+        });
+        places.into_iter().map(|(_, c, r)| (c, r)).collect()
+    }
+
+    /// The places (rows of a clip's ranking sequence, which has `rows`
+    /// rows) where its motion string `string` has one of `words`, each with how
     /// many different query words occur within a query length (`n` rows)
     /// of it: a moment like the query shares most of its words, a chance
     /// match one. `words` numbers the query's words `0..words.len()`.
     fn word_places(
         &self,
-        clip: usize,
+        string: &MotionString,
         words: &HashMap<(u32, Option<u32>), usize>,
         n: usize,
         rows: usize,
     ) -> Vec<(usize, usize)> {
-        let string = &self.strings[clip];
         let symbols = string.symbols();
         let pose_rows: usize = string.frames().iter().map(|&f| f as usize).sum();
         let single = words.keys().any(|w| w.1.is_none());

@@ -348,7 +348,8 @@ impl Index {
         clock.lap("hmms");
 
         // Where to align: short clips whole; in long clips, the places
-        // richest in the query's words, the best `windows` of them.
+        // richest in the query's words, the best `windows` of them, taken
+        // in turn from the fine and the coarse words' lists.
         let windows = WINDOWS_PER_HIT * limit + MIN_WINDOWS;
         let coarse_query = front.string.coarsened(COARSE_RUN);
         let fine = self.places_by_words(&clips, &front.string, n, None);

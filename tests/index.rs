@@ -385,7 +385,7 @@ fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
     let walks = top.iter().filter(|c| **c == "walk").count();
     assert!(walks >= 8, "top 10 of the CMU walk: {top:?}");
     // The reverse: how many Bandai clips of other contents each Bandai
-    // walk ranks before the CMU walk (median 22 when measured; 63 before
+    // walk ranks before the CMU walk (median 21 when measured; 63 before
     // the canonical proportions and the 1/30 s velocities, when every
     // query put it behind all 35 runs).
     let content = |i: usize| names[i].split('_').nth(1).unwrap_or("");

@@ -441,16 +441,22 @@ fn normalised_row<S: std::borrow::Borrow<MotionString>>(
     strings: &[S],
     model: &CostModel,
 ) -> Vec<f64> {
+    // A batch runs as wide as its longest string, so the strings go into
+    // batches in order of length: lanes of one batch then end close
+    // together instead of idling behind one long clip. Each lane's value
+    // does not depend on its neighbours, so the order changes no bit.
+    let mut by_length: Vec<usize> = (0..strings.len()).collect();
+    by_length.sort_by_key(|&i| strings[i].borrow().len());
     let mut scratch = Batch::default();
-    let mut row = Vec::with_capacity(strings.len());
-    for chunk in strings.chunks(LANES) {
+    let mut row = vec![0.0; strings.len()];
+    for chunk in by_length.chunks(LANES) {
         let mut bs: [&[u32]; LANES] = [&[]; LANES];
-        for (slot, b) in bs.iter_mut().zip(chunk) {
-            *slot = b.borrow().symbols.as_slice();
+        for (slot, &i) in bs.iter_mut().zip(chunk) {
+            *slot = strings[i].borrow().symbols.as_slice();
         }
         let edits = scratch.edit_costs(a, &bs, model);
-        for (b, &edit) in chunk.iter().zip(&edits) {
-            row.push(normalise(edit, a.len(), b.borrow().len(), model.indel));
+        for (&i, &edit) in chunk.iter().zip(&edits) {
+            row[i] = normalise(edit, a.len(), strings[i].borrow().len(), model.indel);
         }
     }
     row

@@ -195,7 +195,8 @@ impl Default for RerankSettings {
             // Narrower than the baselines' 10 %: on the sample 7 % found
             // more of a query's content (P@10 0.885 -> 0.898, cross-style
             // P@10 0.819 -> 0.834) for a little of its style (fine mAP
-            // 0.910 -> 0.905), and costs a quarter less DTW (EVALUATION.md).
+            // 0.910 -> 0.905), and its DTW costs about a fifth less
+            // (EVALUATION.md, PERFORMANCE.md).
             distance: SeqDistParams {
                 band: 0.07,
                 ..SeqDistParams::default()

@@ -252,10 +252,20 @@ pub(crate) fn banded_symmetric2(
 fn relax_row(out: &mut [f64], c: &[f64], diag: &[f64], up: &[f64], step: impl Fn(f64) -> f64) {
     let mut left = f64::INFINITY;
     for (((o, &c), &d), &u) in out.iter_mut().zip(c).zip(diag).zip(up) {
-        let v = (d + 2.0 * c).min(step(u + c)).min(step(left + c));
+        let v = lesser(lesser(d + 2.0 * c, step(u + c)), step(left + c));
         *o = v;
         left = v;
     }
+}
+
+/// The smaller of two costs. `f64::min` also handles NaN, which costs here
+/// never are (sums of non-negative finite values and `+inf`): a compare and
+/// a select instead of its three instructions, on the chain through the
+/// row (each cell waits on its left neighbour's). The same value as `min`
+/// for every such input (no `-0` arises either).
+#[inline(always)]
+fn lesser(a: f64, b: f64) -> f64 {
+    if b < a { b } else { a }
 }
 
 /// The band of each row `i < n` over columns `0..m` (`1 <= n <= m`): the

@@ -665,6 +665,18 @@ components:
                 step_penalty: {type: number, minimum: 0}
                 charge_length: {type: boolean}
                 tempo_weight: {type: number, minimum: 0}
+            mixed:
+              type: object
+              nullable: true
+              additionalProperties: false
+              description: >-
+                In a collection whose clips have more than one skeleton (joint names, tree,
+                channels), the re-ranking features without the room origin: the canonical
+                body's origin point replaced by the pelvis `trajectory` seconds before and
+                after each frame. Default `{"trajectory": 3}`; null keeps the features as set
+                whatever the skeletons
+              properties:
+                trajectory: {type: number, exclusiveMinimum: true, minimum: 0}
         candidates:
           type: object
           additionalProperties: false
@@ -838,6 +850,15 @@ components:
             The most heap the last build needed (clips read, pipeline, stored generation)
             above what the server held when it started; null for a generation loaded at
             start-up
+        room_free:
+          type: boolean
+          nullable: true
+          description: >-
+            Whether the served index re-ranks without the room origin: it was built from
+            clips of more than one skeleton with `rerank.mixed` set (the default), so a
+            studio's room does not sort clips by studio. The first clip of another skeleton
+            is searchable after its incremental step and asks for the full build that
+            switches the features.
         last_error: {type: string, nullable: true}
         builds: {type: integer, description: Full builds completed since the server started}
         kind:

@@ -27,6 +27,13 @@ const FOREIGN_WALKS: [&str; 3] = [
     "IClone-CMU-Mocap__002_01.bvh",
     "deep-motion-editing__angry_13_000.bvh",
 ];
+/// More walks on other rigs (PyMO's 120 fps walk, bvh-toolbox's 24 fps
+/// one), added with `PROBE_MORE_WALKS=1`: a check on clips the default was
+/// not measured on.
+const MORE_WALKS: [&str; 2] = [
+    "PyMO__AV_8Walk_Meredith_HVHA_Rep1.bvh",
+    "bvh-toolbox__walk01.bvh",
+];
 /// Other-rig clips that are not walks.
 const FOREIGN_OTHER: [&str; 2] = ["bvh11__131_01.bvh", "deep-motion-editing__example.bvh"];
 
@@ -61,11 +68,15 @@ fn main() {
     if std::env::var("PROBE_ATTACHMENTS").is_ok() {
         return bandai_attachments(&clips);
     }
-    for f in FOREIGN_WALKS.iter().chain(&FOREIGN_OTHER) {
+    let mut foreign_walks: Vec<&str> = FOREIGN_WALKS.to_vec();
+    if std::env::var("PROBE_MORE_WALKS").is_ok() {
+        foreign_walks.extend(MORE_WALKS);
+    }
+    for f in foreign_walks.iter().chain(&FOREIGN_OTHER) {
         clips.push(parse(&data::corpus(f), &limits).unwrap());
         names.push(format!(
             "{}:{f}",
-            if FOREIGN_WALKS.contains(f) {
+            if foreign_walks.contains(f) {
                 "WALK"
             } else {
                 "other"
@@ -76,7 +87,7 @@ fn main() {
     let refs: Vec<&Clip> = clips.iter().collect();
     let index = build(&refs, &settings, &|_, _| {}).unwrap();
     let short = |n: &str| n.split(':').next().unwrap_or("").to_owned();
-    for (k, f) in FOREIGN_WALKS.iter().enumerate() {
+    for (k, f) in foreign_walks.iter().enumerate() {
         let q = bandai + k;
         let a = index.query(&clips[q], Some(q)).unwrap();
         let top: Vec<String> = a
@@ -92,7 +103,7 @@ fn main() {
     if std::env::var("PROBE_OFFSETS").is_ok() {
         joint_offsets(&settings.features, &clips, &walks, bandai);
     }
-    for (k, f) in FOREIGN_WALKS.iter().enumerate() {
+    for (k, f) in foreign_walks.iter().enumerate() {
         let target = bandai + k;
         let mut ranks = Vec::new();
         let mut ahead = Vec::new();

@@ -166,17 +166,31 @@ fn the_same_clips_and_settings_give_the_same_index_and_a_stored_index_answers_th
         );
         assert!(x == y && x == z, "query {q} answers differ");
     }
-    // An index stored before the splice frames (version 1, which ends
-    // where their section begins) still loads and answers the same.
+    // An index stored before the room-free flag (version 2: no flag byte
+    // after the settings) loads as one with the room origin, as it was
+    // built; one stored before the splice frames (version 1, which also
+    // ends where their section begins) still loads and answers the same.
+    assert!(!a.room_free(), "one skeleton keeps the room origin");
+    let flag = 5 + 8 + serde_json::to_vec(a.settings()).unwrap().len();
+    assert_eq!(bytes[flag], 0);
+    let mut v2 = bytes.clone();
+    v2.remove(flag);
+    v2[4] = 2;
+    let old = Index::from_bytes(&v2).expect("a version 2 index loads");
+    assert!(!old.room_free());
+    assert!(old.query(&clips[57], Some(57)).unwrap() == a.query(&clips[57], Some(57)).unwrap());
+    let mut damaged = bytes.clone();
+    damaged[flag] = 2;
+    assert!(Index::from_bytes(&damaged).is_err(), "a flag of 2 loads");
     let section = 8 + clips
         .iter()
         .map(|c| 8 + 4 * motiondb::core::index::splice_frames(c).len())
         .sum::<usize>();
-    let mut v1 = bytes[..bytes.len() - section].to_vec();
+    let mut v1 = v2[..v2.len() - section].to_vec();
     v1[4] = 1;
     let old = Index::from_bytes(&v1).expect("a version 1 index loads");
     assert!(old.query(&clips[57], Some(57)).unwrap() == a.query(&clips[57], Some(57)).unwrap());
-    v1[4] = 3;
+    v1[4] = 4;
     assert!(Index::from_bytes(&v1).is_err(), "an unknown version loads");
     // A damaged index is an error, never a panic.
     for cut in [0, 3, 5, 100, bytes.len() / 2, bytes.len() - 1] {
@@ -348,12 +362,14 @@ fn a_collection_no_larger_than_the_candidate_limit_is_scanned_whole() {
 }
 
 /// Issue 14's mixed rigs: the sample plus the CMU-rig clips of the corpus
-/// in one default collection. A CMU walk (CMU 12_01, 120 fps, 31 joints)
-/// finds Bandai walks: 9 of its top 10 when measured (the tenth another
-/// CMU clip). The reverse is weaker: Bandai walks rank that CMU walk 57th
-/// of 353 (median; 99th before poses were rebuilt on the canonical
-/// proportions and velocities taken over 1/30 s), behind the Bandai runs
-/// (docs/EVALUATION.md).
+/// in one default collection, re-ranked without the room origin (several
+/// skeletons, `rerank.mixed`). A CMU walk (CMU 12_01, 120 fps, 31 joints)
+/// finds Bandai walks: all of its top 10 when measured (9 and a run with
+/// the origin). The reverse is weaker: Bandai walks rank that CMU walk
+/// 43rd of 353 (median) with 8 clips of other contents ahead, mostly runs
+/// (57th and 21 with the origin; 99th and 63 before poses were rebuilt on
+/// the canonical proportions and velocities taken over 1/30 s;
+/// docs/EVALUATION.md).
 #[test]
 fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
     let files = sample_files();
@@ -375,7 +391,11 @@ fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
     let refs: Vec<&Clip> = clips.iter().collect();
     let settings = IndexSettings::preset(Preset::Default).check().unwrap();
     let index = build(&refs, &settings, &|_, _| {}).expect("a mixed-rig index builds");
+    assert!(index.room_free(), "several skeletons: re-ranked room-free");
+    let stored = Index::from_bytes(&index.to_bytes()).unwrap();
+    assert!(stored.room_free(), "the stored index says so too");
     let answer = index.query(&clips[walk], Some(walk)).unwrap();
+    assert!(answer == stored.query(&clips[walk], Some(walk)).unwrap());
     let top: Vec<&str> = answer
         .clips
         .iter()
@@ -383,11 +403,11 @@ fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
         .map(|h| names[h.clip].split('_').nth(1).unwrap_or(""))
         .collect();
     let walks = top.iter().filter(|c| **c == "walk").count();
-    assert!(walks >= 8, "top 10 of the CMU walk: {top:?}");
+    assert!(walks >= 9, "top 10 of the CMU walk: {top:?}");
     // The reverse: how many Bandai clips of other contents each Bandai
-    // walk ranks before the CMU walk (median 21 when measured; 63 before
-    // the canonical proportions and the 1/30 s velocities, when every
-    // query put it behind all 35 runs).
+    // walk ranks before the CMU walk (median 8 when measured; 21 with the
+    // room origin; 63 before the canonical proportions and the 1/30 s
+    // velocities, when every query put it behind all 35 runs).
     let content = |i: usize| names[i].split('_').nth(1).unwrap_or("");
     let mut ahead: Vec<usize> = (0..files.len())
         .filter(|&q| content(q) == "walk")
@@ -404,7 +424,7 @@ fn a_cmu_walk_finds_bandai_walks_in_a_mixed_rig_collection() {
     let median = ahead[ahead.len() / 2];
     println!("other contents before the CMU walk: median {median}, {ahead:?}");
     assert!(
-        median <= 30,
+        median <= 15,
         "Bandai walks rank {median} other clips before the CMU walk"
     );
 }

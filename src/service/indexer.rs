@@ -872,6 +872,12 @@ impl Indexer {
             });
             return skipped;
         }
+        // A clip of another skeleton is searchable after this step, with
+        // the served features; the room-free re-ranking of several
+        // skeletons (`rerank.mixed`) comes with the full build it asks for.
+        let foreign = adds
+            .iter()
+            .any(|c| served.index.wants_full_build_for(&c.clip));
         let started = Instant::now();
         let read = (started - began).as_secs_f64();
         let (n_add, n_remove) = (adds.len(), removes.len());
@@ -994,7 +1000,7 @@ impl Indexer {
             s.last_error = None;
             s.incremental_steps += 1;
         });
-        if due && !self.full_pending(name) {
+        if (due || foreign) && !self.full_pending(name) {
             self.request_full(name);
         }
         Outcome::Applied {

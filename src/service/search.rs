@@ -373,6 +373,7 @@ pub async fn index_status(
         "built_at": served.as_ref().map(|s| s.built_at.clone()),
         "build_seconds": served.as_ref().map(|s| s.build_seconds),
         "peak_bytes": served.as_ref().and_then(|s| s.peak_bytes),
+        "room_free": served.as_ref().map(|s| s.index.room_free()),
         "last_error": status.last_error,
         "builds": status.builds,
         "incremental_steps": status.incremental_steps,

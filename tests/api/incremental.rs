@@ -164,6 +164,32 @@ async fn an_upload_into_an_indexed_collection_is_searchable_without_a_full_build
     drop(tmp);
 }
 
+/// Issues 14 and 16: the first clip of another skeleton in an indexed
+/// collection is searchable after its incremental step, and asks for the
+/// full build whose re-ranking leaves the room origin out (`rerank.mixed`:
+/// a room's origin is one studio's); clips of one skeleton keep it.
+#[tokio::test]
+async fn a_clip_of_another_skeleton_is_searchable_at_once_and_brings_a_room_free_full_build() {
+    let app = spawn_app().await;
+    upload_all(&app, "skel", &bandai(40)).await;
+    let full = wait_ready(&app, "skel").await;
+    assert_eq!(full["room_free"], false, "one skeleton: {full}");
+    assert_eq!(full["builds"], 1);
+
+    let cmu = corpus("pybvh__cmu_12_01_walk.bvh");
+    let id = upload_one(&app, "skel", "cmu-walk", &cmu).await;
+    let rebuilt = wait_full_build(&app, "skel", 2).await;
+    assert_eq!(rebuilt["room_free"], true, "two skeletons: {rebuilt}");
+    assert_eq!(rebuilt["clips"], 41);
+    assert!(
+        rebuilt["incremental_steps"].as_u64() >= Some(1),
+        "the clip was applied by a step before the build: {rebuilt}"
+    );
+    let (_, ids) = search_first(&app, "skel", cmu).await;
+    assert_eq!(ids[0], id);
+    app.stop().await;
+}
+
 #[tokio::test]
 async fn a_clip_uploaded_when_a_full_build_starts_is_searchable_before_the_build_ends() {
     let app = spawn_app().await;

@@ -13,8 +13,10 @@ use crate::core::strings::{CostModel, MotionString};
 
 const MAGIC: &[u8; 4] = b"MDBI";
 /// 2 added each clip's splice frames after the build statistics; a
-/// version 1 index reads as one without splices.
-const VERSION: u8 = 2;
+/// version 1 index reads as one without splices. 3 added, after the
+/// settings, whether the re-ranking is room-free (several skeletons); a
+/// version 2 index reads as one with the room origin, as it was built.
+const VERSION: u8 = 3;
 
 pub(super) fn corrupt(what: &str) -> IndexError {
     IndexError::Corrupt(what.to_owned())
@@ -31,6 +33,7 @@ pub fn encode(ix: &Index) -> Vec<u8> {
     w.raw(MAGIC);
     w.u8(VERSION);
     w.bytes(&serde_json::to_vec(&ix.settings).unwrap_or_default());
+    w.u8(u8::from(ix.room_free));
     let skeleton_only = Clip {
         skeleton: ix.skeleton.clone(),
         frame_time: 1.0,
@@ -104,9 +107,25 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
     }
     let settings: IndexSettings =
         serde_json::from_slice(r.bytes()?).map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    let room_free = match version {
+        1 | 2 => false,
+        _ => match r.u8()? {
+            0 => false,
+            1 => true,
+            _ => return Err(corrupt("room-free flag")),
+        },
+    };
+    let skeletons = if room_free {
+        super::Skeletons::Several
+    } else {
+        super::Skeletons::One
+    };
     let checked = settings
-        .check()
+        .check_for(skeletons)
         .map_err(|e| IndexError::Corrupt(e.to_string()))?;
+    if checked.room_free != room_free {
+        return Err(corrupt("a room-free index without rerank.mixed"));
+    }
     let skeleton: Skeleton = decode_clip(r.bytes()?)
         .map_err(|e| IndexError::Corrupt(e.to_string()))?
         .skeleton;
@@ -238,5 +257,6 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         lookup,
         stats,
         splices,
+        room_free,
     })
 }

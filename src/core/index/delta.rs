@@ -319,10 +319,7 @@ impl Delta {
         base_frame_time: &(dyn Fn(usize) -> f64 + Sync),
     ) -> Result<Delta, IndexError> {
         self.check_base(base)?;
-        let checked = base
-            .settings
-            .check()
-            .map_err(|e| IndexError::Query(e.to_string()))?;
+        let checked = base.checked_settings()?;
         let mut d = self.clone();
         d.steps += 1;
         let model = match d.model {

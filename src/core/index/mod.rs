@@ -41,7 +41,9 @@ use crate::core::words::{WordError, WordIndex};
 
 pub use delta::Delta;
 pub use segments::{Exclude, SegmentAnswer, SegmentHit, splice_frames};
-pub use settings::{CheckedSettings, CollectionSettings, IndexSettings, Preset, SettingsError};
+pub use settings::{
+    CheckedSettings, CollectionSettings, IndexSettings, Preset, SettingsError, Skeletons,
+};
 
 #[derive(Debug, thiserror::Error)]
 pub enum IndexError {
@@ -169,6 +171,11 @@ pub struct Index {
     /// ascending: where segment hits end. Empty for an index stored before
     /// they were (index version 1).
     splices: Vec<Vec<u32>>,
+    /// Built from clips of several skeletons with `rerank.mixed`: the
+    /// re-ranking features are room-free (`CheckedSettings::room_free`).
+    /// False in indexes stored before it existed (index version 2), which
+    /// were built with the origin whatever their skeletons.
+    room_free: bool,
 }
 
 /// What the candidate stage reads: the motion-word index of the strings,
@@ -525,6 +532,21 @@ pub fn build(
             }
         }
     }
+    // Several skeletons: the features of `rerank.mixed` (a skeleton-bound
+    // collection never gets here with several).
+    let several = clips
+        .iter()
+        .any(|c| clips[0].skeleton.first_difference(&c.skeleton).is_some());
+    let resolved;
+    let settings = if several && !settings.room_free {
+        resolved = settings
+            .settings
+            .check_for(Skeletons::Several)
+            .map_err(|e| IndexError::Query(e.to_string()))?;
+        &resolved
+    } else {
+        settings
+    };
     let (features, clip_start) = stack_rows(clips, layout.n_dims(), &|i, c| {
         pose_rows(&settings.settings, &settings.features, &layout, c)
             .map_err(|source| IndexError::Features { clip: i, source })
@@ -651,6 +673,7 @@ pub fn build(
         lookup,
         stats,
         splices,
+        room_free: settings.room_free,
     })
 }
 
@@ -1035,6 +1058,39 @@ impl Index {
 
     pub fn to_bytes(&self) -> Vec<u8> {
         codec::encode(self)
+    }
+
+    /// Whether the re-ranking leaves the room out: built from clips of
+    /// several skeletons with `rerank.mixed` set.
+    pub fn room_free(&self) -> bool {
+        self.room_free
+    }
+
+    /// The settings this index was built with, checked as the build
+    /// checked them (room-free re-ranking features when it is).
+    pub fn checked_settings(&self) -> Result<CheckedSettings, IndexError> {
+        let skeletons = if self.room_free {
+            Skeletons::Several
+        } else {
+            Skeletons::One
+        };
+        self.settings
+            .check_for(skeletons)
+            .map_err(|e| IndexError::Query(e.to_string()))
+    }
+
+    /// Whether a full build with `clip` among this index's clips would
+    /// re-rank with other features than this index does: the clip's
+    /// skeleton is not this index's, whose re-ranking keeps the room origin
+    /// but whose settings leave it out for several skeletons. An
+    /// incremental step can add the clip (it is embedded with this
+    /// index's features); only a full build changes them.
+    pub fn wants_full_build_for(&self, clip: &Clip) -> bool {
+        !self.room_free
+            && self.settings.rerank.as_ref().is_some_and(|r| {
+                r.mixed.is_some() && r.features.body == crate::core::features::Body::Canonical
+            })
+            && self.skeleton.first_difference(&clip.skeleton).is_some()
     }
 
     pub fn from_bytes(bytes: &[u8]) -> Result<Index, IndexError> {

@@ -98,6 +98,40 @@ pub struct RerankSettings {
     /// Frames per second the sequences are resampled to.
     pub hz: f64,
     pub distance: SeqDistParams,
+    /// In a collection whose clips have more than one skeleton, the
+    /// re-ranking leaves the room out (`features.origin` off, the pelvis
+    /// trajectory on instead); `None`: the features as set, whatever the
+    /// skeletons. Missing in settings stored before it existed, which read
+    /// with the default.
+    pub mixed: Option<MixedRerank>,
+}
+
+/// The re-ranking features of a collection of several skeletons: the
+/// canonical body's room-origin point replaced by where the pelvis was and
+/// will be `trajectory` seconds around each frame (`FeatureParams::
+/// trajectory`). A room's origin is where one studio put it: among one
+/// studio's takes it carries where and facing what a take of a motion
+/// starts (on the Bandai sample it is worth mAP 0.010 and cross-style mAP
+/// 0.013 in the re-ranking), across studios it sorts clips by studio (in
+/// `examples/rig_probe` the Bandai walks rank the CMU walk behind 21 clips
+/// of other contents with it, behind 8 without). One skeleton is taken
+/// for one studio: the nearest proxy a collection has.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MixedRerank {
+    /// Seconds before and after each frame; 3 as measured for `trajectory`
+    /// (docs/EVALUATION.md, "Proportions, frame rates and the room").
+    pub trajectory: f64,
+}
+
+/// Whether a collection's clips share one skeleton (`Skeleton::
+/// fingerprint`: joint names, tree and channels), which decides
+/// `rerank.mixed`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Skeletons {
+    #[default]
+    One,
+    Several,
 }
 
 /// The candidate stage (`core::words`) that keeps a large collection's
@@ -201,6 +235,7 @@ impl Default for RerankSettings {
                 band: 0.07,
                 ..SeqDistParams::default()
             },
+            mixed: Some(MixedRerank { trajectory: 3.0 }),
         }
     }
 }
@@ -345,7 +380,15 @@ impl IndexSettings {
     }
 
     /// Checks every stage's parameters; the error names the field at fault.
+    /// The features are those of clips of one skeleton.
     pub fn check(&self) -> Result<CheckedSettings, SettingsError> {
+        self.check_for(Skeletons::One)
+    }
+
+    /// [`check`](Self::check) for clips of `skeletons`: with several, the
+    /// re-ranking features of `rerank.mixed` (where the body is canonical
+    /// and the settings say so).
+    pub fn check_for(&self, skeletons: Skeletons) -> Result<CheckedSettings, SettingsError> {
         let features = self
             .features
             .check()
@@ -427,6 +470,7 @@ impl IndexSettings {
                 "must be at least sets.max_size",
             ));
         }
+        let mut room_free = false;
         let rerank = match &self.rerank {
             None => None,
             Some(r) => {
@@ -439,8 +483,23 @@ impl IndexSettings {
                 if !(r.hz.is_finite() && r.hz > 0.0) {
                     return Err(SettingsError::new("rerank.hz", "must be a positive number"));
                 }
-                let features = r
-                    .features
+                if let Some(m) = &r.mixed
+                    && !(m.trajectory.is_finite() && m.trajectory > 0.0)
+                {
+                    return Err(SettingsError::new(
+                        "rerank.mixed.trajectory",
+                        "must be a positive number of seconds",
+                    ));
+                }
+                let mut features = r.features.clone();
+                if let (Skeletons::Several, Some(m)) = (skeletons, &r.mixed)
+                    && features.body == Body::Canonical
+                {
+                    features.origin = false;
+                    features.trajectory = Some(m.trajectory);
+                    room_free = true;
+                }
+                let features = features
                     .check()
                     .map_err(|err| SettingsError::new("rerank.features", err.to_string()))?
                     .with_overrides(&self.rig);
@@ -466,6 +525,7 @@ impl IndexSettings {
         };
         Ok(CheckedSettings {
             settings: self.clone(),
+            room_free,
             features,
             embed,
             clara,
@@ -603,6 +663,9 @@ fn merge(base: &mut serde_json::Value, patch: &serde_json::Value) {
 #[derive(Debug, Clone)]
 pub struct CheckedSettings {
     pub settings: IndexSettings,
+    /// `rerank.mixed` applied: checked for clips of several skeletons, the
+    /// re-ranking features without the room origin.
+    pub room_free: bool,
     pub features: crate::core::features::CheckedFeatureParams,
     pub embed: crate::core::embed::CheckedEmbedParams,
     pub clara: crate::core::cluster::CheckedClaraParams,
@@ -710,5 +773,41 @@ mod merge_tests {
         // Fields of larger objects still merge.
         let s = IndexSettings::from_json(&serde_json::json!({"clusters": {"k": 60}})).unwrap();
         assert_eq!((s.clusters.k, s.clusters.samples), (60, 50));
+    }
+
+    #[test]
+    fn several_skeletons_re_rank_without_the_room_origin_where_the_settings_say_so() {
+        let default = IndexSettings::default();
+        let one = default.check().unwrap();
+        let several = default.check_for(Skeletons::Several).unwrap();
+        assert!(!one.room_free && several.room_free);
+        let (a, b) = (
+            one.rerank.as_ref().unwrap().features.params(),
+            several.rerank.as_ref().unwrap().features.params(),
+        );
+        assert!(a.origin && a.trajectory.is_none());
+        assert!(!b.origin && b.trajectory == Some(3.0));
+        // Only the re-ranking changes, and the settings stay as given.
+        assert_eq!(one.features, several.features);
+        assert_eq!(several.settings, default);
+        // Off: the same features whatever the skeletons.
+        let off =
+            IndexSettings::from_json(&serde_json::json!({"rerank": {"mixed": null}})).unwrap();
+        let c = off.check_for(Skeletons::Several).unwrap();
+        assert!(!c.room_free);
+        assert!(c.rerank.unwrap().features.params().origin);
+        // The paper preset has no re-ranking; a bad lag names its field.
+        let paper = IndexSettings::preset(Preset::Paper);
+        assert!(!paper.check_for(Skeletons::Several).unwrap().room_free);
+        let err = IndexSettings::from_json(
+            &serde_json::json!({"rerank": {"mixed": {"trajectory": 0.0}}}),
+        )
+        .unwrap_err();
+        assert_eq!(err.field, "rerank.mixed.trajectory");
+        // Settings stored before the field read with the default.
+        let mut old = default.to_json();
+        old["rerank"].as_object_mut().unwrap().remove("mixed");
+        let old: IndexSettings = serde_json::from_value(old).unwrap();
+        assert_eq!(old, default);
     }
 }

@@ -384,13 +384,24 @@ impl LandmarkIndex {
                     let (bounds, slack) = self.screen.bounds(&centred, rows, d);
                     let mut val = vec![0.0f32; cand];
                     let mut seen = vec![false; m];
+                    // The previous row's candidates bound this row's: a
+                    // query's consecutive rows are nearby poses. Not with
+                    // `exclude_self`, where one of them may be the row's
+                    // own landmark.
+                    let mut previous = 0;
                     for (r, (brow, orow)) in bounds
                         .chunks_exact(m)
                         .zip(out.chunks_exact_mut(k))
                         .enumerate()
                     {
                         let skip = if exclude_self { start + r } else { usize::MAX };
-                        let found = smallest_k(brow, cand, skip, &mut idx, &mut val);
+                        let above = if previous == cand && !exclude_self {
+                            largest_at(brow, &idx[..cand])
+                        } else {
+                            None
+                        };
+                        let found = smallest_k(brow, cand, skip, above, &mut idx, &mut val);
+                        previous = found;
                         finish(r, found, &idx, orow);
                         // Every landmark left out has a bound of at least
                         // the largest bound let in: past the k-th distance,
@@ -420,7 +431,7 @@ impl LandmarkIndex {
                         .enumerate()
                     {
                         let skip = if exclude_self { start + r } else { usize::MAX };
-                        let found = smallest_k(srow, cand, skip, &mut idx, &mut val);
+                        let found = smallest_k(srow, cand, skip, None, &mut idx, &mut val);
                         finish(r, found, &idx, orow);
                     }
                 }
@@ -531,10 +542,17 @@ where
 /// on ties; returns how many were found (`k` unless the row is too short).
 /// Runs of 8 with no entry below the list's last are skipped after one
 /// branch-free test: once the list has filled, that is most of them.
+///
+/// `above`: a value that at least `k` entries other than `skip` do not
+/// exceed (the caller knows such entries: the previous query row's
+/// candidates, a pose a tenth of a second away). Entries above it cannot
+/// be among the `k` smallest, so runs of them are skipped before the list
+/// has filled too; the answer is the same with or without it.
 fn smallest_k<T: PartialOrd + Copy>(
     row: &[T],
     k: usize,
     skip: usize,
+    above: Option<T>,
     idx: &mut [usize],
     dist: &mut [T],
 ) -> usize {
@@ -549,16 +567,42 @@ fn smallest_k<T: PartialOrd + Copy>(
             if !chunk.iter().fold(false, |any, &d| any | (d < worst)) {
                 continue;
             }
+        } else if let Some(t) = above
+            // `!(d > t)`: a NaN entry is looked at, as without the bound.
+            && !chunk.iter().fold(false, |any, &d| any | !(d > t))
+        {
+            continue;
         }
         for (t, &d) in chunk.iter().enumerate() {
+            if above.is_some_and(|a| d > a) {
+                continue;
+            }
             insert(c * 8 + t, d, skip, k, &mut len, idx, dist);
         }
     }
     let base = row.len() - tail.len();
     for (t, &d) in tail.iter().enumerate() {
+        if above.is_some_and(|a| d > a) {
+            continue;
+        }
         insert(base + t, d, skip, k, &mut len, idx, dist);
     }
     len
+}
+
+/// The largest of `row`'s entries at `at`: a bound for `smallest_k`'s
+/// `above` when `at` holds at least `k` distinct indices; `None` when one
+/// of them is NaN (then no bound is known).
+fn largest_at(row: &[f32], at: &[usize]) -> Option<f32> {
+    let mut top = f32::NEG_INFINITY;
+    for &j in at {
+        let v = row[j];
+        if v.is_nan() {
+            return None;
+        }
+        top = if v > top { v } else { top };
+    }
+    Some(top)
 }
 
 /// One step of `smallest_k`: inserts `(j, d)` into the sorted list of `len`
@@ -638,6 +682,56 @@ mod tests {
                     assert_eq!(idx[t], all[t].1);
                     assert_eq!(dist[t], all[t].0);
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn a_bound_from_any_k_entries_leaves_the_k_smallest_unchanged() {
+        use rand::seq::SliceRandom;
+        let mut rng = ChaCha8Rng::seed_from_u64(21);
+        for _ in 0..500 {
+            let n = rng.gen_range(1..300);
+            let k = rng.gen_range(1..=n.min(24));
+            // Few distinct values, so ties are common.
+            let row: Vec<f32> = (0..n).map(|_| rng.gen_range(0..40) as f32).collect();
+            let (mut i0, mut d0) = (vec![0; k], vec![0.0; k]);
+            let f0 = smallest_k(&row, k, usize::MAX, None, &mut i0, &mut d0);
+            let mut at: Vec<usize> = (0..n).collect();
+            at.shuffle(&mut rng);
+            at.truncate(k);
+            let above = largest_at(&row, &at);
+            assert!(above.is_some());
+            let (mut i1, mut d1) = (vec![0; k], vec![0.0; k]);
+            let f1 = smallest_k(&row, k, usize::MAX, above, &mut i1, &mut d1);
+            assert_eq!((f0, &i0, &d0), (f1, &i1, &d1), "n {n} k {k}");
+        }
+        assert_eq!(largest_at(&[1.0, f32::NAN], &[0, 1]), None);
+    }
+
+    /// A query whose rows walk slowly (as a clip's poses do), so each
+    /// row's search starts from the previous row's candidates: the same
+    /// neighbours as a brute-force search.
+    #[test]
+    fn a_slowly_moving_query_finds_the_brute_force_neighbours() {
+        let mut rng = ChaCha8Rng::seed_from_u64(22);
+        let lm = random_rows(500, 24, 23, 10.0, -5.0);
+        let mut walk = vec![0.0; 24];
+        let mut data = Vec::new();
+        for _ in 0..300 {
+            for v in &mut walk {
+                *v += rng.r#gen::<f64>() - 0.5;
+            }
+            data.extend_from_slice(&walk);
+        }
+        let q = Rows::new(data, 24).unwrap();
+        let index = LandmarkIndex::new(lm.clone(), Metric::SqEuclidean);
+        let nb = index.nearest(&q, 8, false);
+        for i in 0..q.rows() {
+            let want = brute(Metric::SqEuclidean, &q, i, &lm, 8, usize::MAX);
+            let (idx, dist) = nb.row(i);
+            for (t, w) in want.iter().enumerate() {
+                assert_eq!((idx[t], dist[t]), (w.1, w.0), "row {i}");
             }
         }
     }

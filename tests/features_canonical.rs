@@ -519,3 +519,60 @@ fn trajectory_points_follow_the_path_wherever_the_room_s_origin_is() {
     };
     assert!(backwards.check().is_err());
 }
+
+/// The re-ranking features with bone directions hold the pose features
+/// (the same parameters without them) as columns, bit for bit, so a query
+/// extracts them once for both; also across a jump (two takes joined),
+/// where the velocities' one-sided rule reads the positions only.
+#[test]
+fn features_with_bones_hold_the_features_without_them_as_columns() {
+    let pose = FeatureParams::canonical().check().unwrap();
+    let bones = FeatureParams {
+        bones: true,
+        bone_weight: 0.5,
+        ..FeatureParams::canonical()
+    }
+    .check()
+    .unwrap();
+    let some = bandai(FILES[0]);
+    let (pose_layout, bones_layout) = (
+        pose.layout(&some.skeleton).unwrap(),
+        bones.layout(&some.skeleton).unwrap(),
+    );
+    let columns = bones
+        .columns_of(&bones_layout, &pose, &pose_layout)
+        .expect("bones on top of the pose features");
+    assert_eq!(columns.len(), pose_layout.n_dims());
+    let mut clips: Vec<Clip> = FILES.iter().map(|f| bandai(f)).collect();
+    clips.push(load("bvh-corpus", "pybvh__cmu_12_01_walk.bvh"));
+    let (a, b) = (bandai(FILES[0]), bandai(FILES[1]));
+    let mut take = a.clone();
+    take.motion.extend_from_slice(&b.motion);
+    take.frames = a.frames + b.frames;
+    clips.push(take);
+    for clip in &clips {
+        let want = pose.extract(clip).unwrap();
+        let all = bones.extract(clip).unwrap();
+        for (w, row) in want.iter().zip(all.iter()) {
+            let got: Vec<f64> = columns.iter().map(|&c| row[c]).collect();
+            assert!(
+                w.iter().zip(&got).all(|(x, y)| x.to_bits() == y.to_bits()),
+                "a frame's columns differ"
+            );
+        }
+    }
+    // Other parameters than bones alone: no columns.
+    let other = FeatureParams {
+        velocity_weight: 0.7,
+        ..FeatureParams::canonical()
+    }
+    .check()
+    .unwrap();
+    let other_layout = other.layout(&some.skeleton).unwrap();
+    assert!(
+        bones
+            .columns_of(&bones_layout, &other, &other_layout)
+            .is_none()
+    );
+    assert!(pose.columns_of(&pose_layout, &pose, &pose_layout).is_none());
+}

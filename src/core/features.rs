@@ -404,7 +404,9 @@ pub struct FeatureLayout {
     chain: Vec<usize>,
     swing_order: [usize; 3],
     angle_dims: usize,
+    /// Positions, with the bone directions as its last `bone_dims`.
     position_dims: usize,
+    bone_dims: usize,
     velocity_dims: usize,
     root_motion_dims: usize,
 }
@@ -564,6 +566,7 @@ impl CheckedFeatureParams {
             swing_order,
             angle_dims,
             position_dims,
+            bone_dims: 0,
             velocity_dims,
             root_motion_dims: if p.root_motion { ROOT_MOTION_DIMS } else { 0 },
         })
@@ -585,9 +588,49 @@ impl CheckedFeatureParams {
             swing_order: [2, 0, 1],
             angle_dims: 0,
             position_dims,
+            bone_dims: 3 * BONES.len() * usize::from(p.bones),
             velocity_dims: if p.velocities { position_dims } else { 0 },
             root_motion_dims: if p.root_motion { ROOT_MOTION_DIMS } else { 0 },
         }
+    }
+
+    /// When `other` is these parameters without bone directions (the
+    /// canonical body, the same joint overrides), the columns of this
+    /// layout's rows that hold `other`'s rows, in order: `other`'s features
+    /// of a clip are then these features' columns, the same bits, from one
+    /// forward-kinematics pass for both (the velocities' jump rule reads
+    /// the positions only, not the bone directions). `None` otherwise.
+    pub fn columns_of(
+        &self,
+        layout: &FeatureLayout,
+        other: &CheckedFeatureParams,
+        other_layout: &FeatureLayout,
+    ) -> Option<Vec<usize>> {
+        let without = FeatureParams {
+            bones: false,
+            bone_weight: other.params.bone_weight,
+            ..self.params.clone()
+        };
+        let shared = self.params.body == Body::Canonical
+            && self.params.bones
+            && !other.params.bones
+            && without == other.params
+            && self.overrides == other.overrides
+            && layout.bone_dims > 0
+            && other_layout.bone_dims == 0;
+        if !shared {
+            return None;
+        }
+        let (p, b) = (other_layout.position_dims, layout.bone_dims);
+        let mut cols: Vec<usize> = (0..p).collect();
+        let mut at = p + b;
+        if layout.velocity_dims > 0 {
+            cols.extend(at..at + p);
+            at += p + b;
+        }
+        cols.extend(at..at + layout.root_motion_dims);
+        (cols.len() == other_layout.n_dims() && at + layout.root_motion_dims == layout.n_dims())
+            .then_some(cols)
     }
 
     /// The pose matrix `(n_frames, n_dims)` of `clip`.
@@ -1080,10 +1123,14 @@ fn push_velocity(
         && lo < f
         && f < hi
     {
-        // Squared norms per squared frame of the two one-sided differences.
+        // Squared norms per squared frame of the two one-sided differences,
+        // over the angles and positions: a jump is the body's, and the bone
+        // directions (the block's last columns) leave the decision, and so
+        // the velocities of the other columns, as without them.
+        let judged = dims - layout.bone_dims;
         let norm = |a: usize, b: usize| {
             let (x, y) = (row(b), row(a));
-            let sum: f64 = (0..dims).map(|k| sq(diff(k, x[k], y[k]))).sum();
+            let sum: f64 = (0..judged).map(|k| sq(diff(k, x[k], y[k]))).sum();
             sum / sq((b - a) as f64)
         };
         let (back, ahead) = (norm(lo, f), norm(f, hi));

@@ -548,6 +548,8 @@ where
 /// candidates, a pose a tenth of a second away). Entries above it cannot
 /// be among the `k` smallest, so runs of them are skipped before the list
 /// has filled too; the answer is the same with or without it.
+// `!(d > t)` on purpose: a NaN entry is "not above" the bound.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 fn smallest_k<T: PartialOrd + Copy>(
     row: &[T],
     k: usize,

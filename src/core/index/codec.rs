@@ -239,7 +239,9 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
         sets: v[4],
         seconds,
     };
+    let pose_columns = super::pose_columns(&checked.features, &layout, rerank.as_ref());
     Ok(Index {
+        pose_columns,
         features: checked.features,
         settings,
         skeleton,

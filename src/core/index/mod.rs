@@ -176,6 +176,29 @@ pub struct Index {
     /// False in indexes stored before it existed (index version 2), which
     /// were built with the origin whatever their skeletons.
     room_free: bool,
+    /// Derived (not stored): when the pose features are the re-ranking
+    /// features without bone directions, the re-ranking rows' columns that
+    /// hold them (`CheckedFeatureParams::columns_of`), so a query's
+    /// features are extracted once for both.
+    pose_columns: Option<Vec<usize>>,
+}
+
+/// `Index::pose_columns` for these pose features and re-ranking stage.
+fn pose_columns(
+    features: &CheckedFeatureParams,
+    layout: &FeatureLayout,
+    rerank: Option<&rerank::Rerank>,
+) -> Option<Vec<usize>> {
+    rerank.and_then(|r| r.checked.features.columns_of(&r.layout, features, layout))
+}
+
+/// The `columns` of every row of `x`, in that order.
+fn select_columns(x: &Rows, columns: &[usize]) -> Result<Rows, IndexError> {
+    let mut out = Vec::with_capacity(x.rows() * columns.len());
+    for row in x.iter() {
+        out.extend(columns.iter().map(|&c| row[c]));
+    }
+    Rows::new(out, columns.len()).map_err(|e| IndexError::Query(e.to_string()))
 }
 
 /// What the candidate stage reads: the motion-word index of the strings,
@@ -655,7 +678,9 @@ pub fn build(
         sets: sets.len(),
         seconds: clock.laps,
     };
+    let pose_columns = pose_columns(&settings.features, &layout, rerank.as_ref());
     Ok(Index {
+        pose_columns,
         settings: settings.settings.clone(),
         features: settings.features.clone(),
         skeleton: clips[0].skeleton.clone(),
@@ -1004,7 +1029,15 @@ impl Index {
     /// What every query computes first: its embedded frames, motion string
     /// and ranking sequence (laps "features" to "ranking" on `clock`).
     fn query_front(&self, query: &Clip, clock: &mut StageClock) -> Result<QueryFront, IndexError> {
-        let full_rate = self.layout_features(query)?;
+        // With bone directions in the re-ranking features only, both come
+        // from the re-ranking's extraction (one forward-kinematics pass).
+        let (full_rate, ranking_rate) = match (&self.rerank, &self.pose_columns) {
+            (Some(r), Some(columns)) => {
+                let all = r.full_rate(query)?;
+                (select_columns(&all, columns)?, Some(all))
+            }
+            _ => (self.layout_features(query)?, None),
+        };
         let stride = pose_stride(&self.settings, query.frame_time);
         let features = every_nth(&full_rate, stride);
         clock.lap("features");
@@ -1016,9 +1049,10 @@ impl Index {
         // The query's ranking sequence: the re-ranking features, or none
         // (the pose embedding) without re-ranking.
         let ranking = match &self.rerank {
-            Some(r) => {
-                Some(r.embed_query(query, Some((&self.features, &self.layout, &full_rate)))?)
-            }
+            Some(r) => Some(match &ranking_rate {
+                Some(all) => r.embed_full_rate(query, all)?,
+                None => r.embed_query(query, Some((&self.features, &self.layout, &full_rate)))?,
+            }),
             None => None,
         };
         clock.lap("ranking");

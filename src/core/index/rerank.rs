@@ -122,6 +122,24 @@ impl Rerank {
         Ok(self.pca.embed(&f)?)
     }
 
+    /// A clip's re-ranking features at every frame.
+    pub fn full_rate(&self, clip: &Clip) -> Result<Rows, IndexError> {
+        self.checked
+            .features
+            .extract_with(&self.layout, clip)
+            .map_err(|source| IndexError::Features { clip: 0, source })
+    }
+
+    /// The query's sequence from its features at every frame
+    /// ([`full_rate`](Self::full_rate)).
+    pub fn embed_full_rate(&self, clip: &Clip, full_rate: &Rows) -> Result<Rows, IndexError> {
+        let f = super::every_nth(
+            full_rate,
+            super::frame_stride(clip.frame_time, Some(self.hz)),
+        );
+        Ok(self.pca.embed(&f)?)
+    }
+
     pub fn distance(&self, query: &Rows, clip: usize) -> f64 {
         let c = self
             .coords

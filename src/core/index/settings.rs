@@ -109,7 +109,9 @@ pub struct RerankSettings {
 /// The re-ranking features of a collection of several skeletons: the
 /// canonical body's room-origin point replaced by where the pelvis was and
 /// will be `trajectory` seconds around each frame (`FeatureParams::
-/// trajectory`). A room's origin is where one studio put it: among one
+/// trajectory`), and no bone directions (each rig's joints sit elsewhere
+/// on its bones: with them the Bandai walks put 46 other clips before the
+/// CMU walk in `examples/rig_probe`, docs/EVALUATION.md). A room's origin is where one studio put it: among one
 /// studio's takes it carries where and facing what a take of a motion
 /// starts (on the Bandai sample it is worth mAP 0.010 and cross-style mAP
 /// 0.013 in the re-ranking), across studios it sorts clips by studio (in
@@ -223,7 +225,21 @@ impl Default for RerankSettings {
     fn default() -> Self {
         RerankSettings {
             candidates: 100,
-            features: FeatureParams::canonical(),
+            // Bone directions at a quarter weight: on the sample every
+            // figure up or level (P@10 0.898 -> 0.902, mAP 0.808 -> 0.815,
+            // fine mAP 0.905 -> 0.912, cross-style P@10 0.834 -> 0.846,
+            // cross mAP 0.787 -> 0.795), at one extraction for both feature
+            // sets (`Index::pose_columns`). Half weight gains a little more
+            // on the sample but the direction of a short bone carries its
+            // markers' noise: at 64x noisy copies the candidate stage kept
+            // 0.9886 of the full scan's top 10 (0.9994 at a quarter). They
+            // carry the rig, so a collection of several skeletons leaves
+            // them out (`mixed`).
+            features: FeatureParams {
+                bones: true,
+                bone_weight: 0.25,
+                ..FeatureParams::canonical()
+            },
             dims: 16,
             hz: 10.0,
             // Narrower than the baselines' 10 %: on the sample 7 % found
@@ -497,6 +513,7 @@ impl IndexSettings {
                 {
                     features.origin = false;
                     features.trajectory = Some(m.trajectory);
+                    features.bones = false;
                     room_free = true;
                 }
                 let features = features
@@ -785,8 +802,8 @@ mod merge_tests {
             one.rerank.as_ref().unwrap().features.params(),
             several.rerank.as_ref().unwrap().features.params(),
         );
-        assert!(a.origin && a.trajectory.is_none());
-        assert!(!b.origin && b.trajectory == Some(3.0));
+        assert!(a.origin && a.trajectory.is_none() && a.bones);
+        assert!(!b.origin && b.trajectory == Some(3.0) && !b.bones);
         // Only the re-ranking changes, and the settings stay as given.
         assert_eq!(one.features, several.features);
         assert_eq!(several.settings, default);

@@ -299,12 +299,13 @@ impl FeatureParams {
     /// 0.5) as well: 0.889 / 0.792 / 0.842, cross-style mAP 0.774, but a
     /// third more query CPU and 45 clips of other contents ahead.
     ///
-    /// Bone directions (`bones`) are not on by default: with weight 0.5 as
-    /// pose and re-ranking features (and a 16-D embedding) they raise P@10
-    /// 0.885 -> 0.894, cross-style P@10 0.816 -> 0.837 and recognition at
-    /// 3 states 0.914 -> 0.977, but cost a third more query CPU, and a CMU
-    /// walk in a mixed collection then ranks Bandai walk-turns among the
-    /// walks (docs/EVALUATION.md).
+    /// Bone directions (`bones`) are off here: as pose features (weight
+    /// 0.5, with a 16-D embedding) they raise P@10 0.885 -> 0.894,
+    /// cross-style P@10 0.816 -> 0.837 and recognition at 3 states 0.914 ->
+    /// 0.977, but cost a third more query CPU (the nearest landmarks in 252
+    /// dimensions). The default preset's re-ranking features add them at
+    /// weight 0.25 for a collection of one skeleton only
+    /// (`RerankSettings::default`, docs/EVALUATION.md).
     pub fn canonical() -> Self {
         Self {
             body: Body::Canonical,

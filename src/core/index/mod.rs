@@ -570,10 +570,15 @@ pub fn build(
     } else {
         settings
     };
-    let (features, clip_start) = stack_rows(clips, layout.n_dims(), &|i, c| {
-        pose_rows(&settings.settings, &settings.features, &layout, c)
-            .map_err(|source| IndexError::Features { clip: i, source })
-    })?;
+    let (features, clip_start) = stack_rows(
+        clips,
+        layout.n_dims(),
+        settings.settings.embedding.hz,
+        &|i, c| {
+            pose_rows(&settings.settings, &settings.features, &layout, c)
+                .map_err(|source| IndexError::Features { clip: i, source })
+        },
+    )?;
     let total = features.rows();
     clock.lap(Stage::Features);
 
@@ -754,13 +759,24 @@ fn motion_sets(
 /// at a time and each batch is appended before the next starts, so the
 /// per-clip matrices of the whole collection are never held beside the
 /// stacked one (at 3.5 M frames they would be gigabytes).
+///
+/// `hz` is the rate `rows_of` samples each clip at (every `frame_stride`-th
+/// frame, the first included), so the stacked matrix is allocated once at
+/// its size: grown by doubling and then shrunk, a 2.4 GB matrix (64x the
+/// sample's re-ranking features) passed through copies of up to twice
+/// that. A `rows_of` that answers other counts is still stacked right.
 fn stack_rows(
     clips: &[&Clip],
     cols: usize,
+    hz: Option<f64>,
     rows_of: &(dyn Fn(usize, &Clip) -> Result<Rows, IndexError> + Sync),
 ) -> Result<(Rows, Vec<usize>), IndexError> {
     const BATCH: usize = 256;
-    let mut all: Vec<f64> = Vec::new();
+    let expected: usize = clips
+        .iter()
+        .map(|c| c.frames.div_ceil(frame_stride(c.frame_time, hz)))
+        .sum();
+    let mut all: Vec<f64> = Vec::with_capacity(expected.saturating_mul(cols));
     let mut starts = Vec::with_capacity(clips.len() + 1);
     let mut total = 0;
     for (b, batch) in clips.chunks(BATCH).enumerate() {

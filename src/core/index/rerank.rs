@@ -53,9 +53,10 @@ impl Rerank {
             .features
             .layout(&clips[0].skeleton)
             .map_err(|source| IndexError::Features { clip: 0, source })?;
-        let (features, starts) = super::stack_rows(clips, layout.n_dims(), &|_, c| {
-            Self::sequence_features(checked, &layout, c, settings.hz)
-        })?;
+        let (features, starts) =
+            super::stack_rows(clips, layout.n_dims(), Some(settings.hz), &|_, c| {
+                Self::sequence_features(checked, &layout, c, settings.hz)
+            })?;
         let fitted = embed::fit(&features, &checked.pca)?;
         Ok(Rerank {
             checked: checked.clone(),

@@ -115,13 +115,8 @@ pub fn decode(bytes: &[u8]) -> Result<Index, IndexError> {
             _ => return Err(corrupt("room-free flag")),
         },
     };
-    let skeletons = if room_free {
-        super::Skeletons::Several
-    } else {
-        super::Skeletons::One
-    };
     let checked = settings
-        .check_for(skeletons)
+        .check_for(super::Skeletons::of_room_free(room_free))
         .map_err(|e| IndexError::Corrupt(e.to_string()))?;
     if checked.room_free != room_free {
         return Err(corrupt("a room-free index without rerank.mixed"));

@@ -1119,13 +1119,8 @@ impl Index {
     /// The settings this index was built with, checked as the build
     /// checked them (room-free re-ranking features when it is).
     pub fn checked_settings(&self) -> Result<CheckedSettings, IndexError> {
-        let skeletons = if self.room_free {
-            Skeletons::Several
-        } else {
-            Skeletons::One
-        };
         self.settings
-            .check_for(skeletons)
+            .check_for(Skeletons::of_room_free(self.room_free))
             .map_err(|e| IndexError::Query(e.to_string()))
     }
 
@@ -1137,9 +1132,11 @@ impl Index {
     /// index's features); only a full build changes them.
     pub fn wants_full_build_for(&self, clip: &Clip) -> bool {
         !self.room_free
-            && self.settings.rerank.as_ref().is_some_and(|r| {
-                r.mixed.is_some() && r.features.body == crate::core::features::Body::Canonical
-            })
+            && self
+                .settings
+                .rerank
+                .as_ref()
+                .is_some_and(|r| r.mixed_applied().is_some())
             && self.skeleton.first_difference(&clip.skeleton).is_some()
     }
 

@@ -4,8 +4,6 @@
 //! these features under DTW separate motions that differ in pace (walk and
 //! run, raising and waving a hand) far better than joint angles do.
 
-use std::borrow::Cow;
-
 use rayon::prelude::*;
 
 use super::IndexError;
@@ -28,18 +26,26 @@ pub struct Rerank {
 }
 
 impl Rerank {
+    /// A clip's re-ranking features at every frame.
+    fn features_of(
+        checked: &CheckedRerank,
+        layout: &FeatureLayout,
+        clip: &Clip,
+    ) -> Result<Rows, IndexError> {
+        checked
+            .features
+            .extract_with(layout, clip)
+            .map_err(|source| IndexError::Features { clip: 0, source })
+    }
+
     fn sequence_features(
         checked: &CheckedRerank,
         layout: &FeatureLayout,
         clip: &Clip,
         hz: f64,
     ) -> Result<Rows, IndexError> {
-        let f = checked
-            .features
-            .extract_with(layout, clip)
-            .map_err(|source| IndexError::Features { clip: 0, source })?;
         Ok(super::every_nth_owned(
-            f,
+            Self::features_of(checked, layout, clip)?,
             super::frame_stride(clip.frame_time, Some(hz)),
         ))
     }
@@ -107,28 +113,19 @@ impl Rerank {
         clip: &Clip,
         full_rate: Option<(&CheckedFeatureParams, &FeatureLayout, &Rows)>,
     ) -> Result<Rows, IndexError> {
-        let f = match full_rate {
+        match full_rate {
             Some((params, layout, f))
                 if *params == self.checked.features && *layout == self.layout =>
             {
-                super::every_nth(f, super::frame_stride(clip.frame_time, Some(self.hz)))
+                self.embed_full_rate(clip, f)
             }
-            _ => Cow::Owned(Self::sequence_features(
-                &self.checked,
-                &self.layout,
-                clip,
-                self.hz,
-            )?),
-        };
-        Ok(self.pca.embed(&f)?)
+            _ => self.embed_full_rate(clip, &self.full_rate(clip)?),
+        }
     }
 
     /// A clip's re-ranking features at every frame.
     pub fn full_rate(&self, clip: &Clip) -> Result<Rows, IndexError> {
-        self.checked
-            .features
-            .extract_with(&self.layout, clip)
-            .map_err(|source| IndexError::Features { clip: 0, source })
+        Self::features_of(&self.checked, &self.layout, clip)
     }
 
     /// The query's sequence from its features at every frame

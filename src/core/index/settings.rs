@@ -111,19 +111,30 @@ pub struct RerankSettings {
 /// will be `trajectory` seconds around each frame (`FeatureParams::
 /// trajectory`), and no bone directions (each rig's joints sit elsewhere
 /// on its bones: with them the Bandai walks put 46 other clips before the
-/// CMU walk in `examples/rig_probe`, docs/EVALUATION.md). A room's origin is where one studio put it: among one
-/// studio's takes it carries where and facing what a take of a motion
-/// starts (on the Bandai sample it is worth mAP 0.010 and cross-style mAP
-/// 0.013 in the re-ranking), across studios it sorts clips by studio (in
-/// `examples/rig_probe` the Bandai walks rank the CMU walk behind 21 clips
-/// of other contents with it, behind 8 without). One skeleton is taken
-/// for one studio: the nearest proxy a collection has.
+/// CMU walk in `examples/rig_probe`, docs/EVALUATION.md). A room's origin
+/// is where one studio put it: among one studio's takes it carries where
+/// and facing what a take of a motion starts (on the Bandai sample it is
+/// worth mAP 0.010 and cross-style mAP 0.013 in the re-ranking), across
+/// studios it sorts clips by studio (in `examples/rig_probe` the Bandai
+/// walks rank the CMU walk behind 21 clips of other contents with it,
+/// behind 8 without). One skeleton is taken for one studio: the nearest
+/// proxy a collection has.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MixedRerank {
     /// Seconds before and after each frame; 3 as measured for `trajectory`
     /// (docs/EVALUATION.md, "Proportions, frame rates and the room").
     pub trajectory: f64,
+}
+
+impl RerankSettings {
+    /// `mixed` where it can apply: only the canonical body's features have
+    /// a room origin and a pelvis trajectory to trade.
+    pub fn mixed_applied(&self) -> Option<&MixedRerank> {
+        self.mixed
+            .as_ref()
+            .filter(|_| self.features.body == Body::Canonical)
+    }
 }
 
 /// Whether a collection's clips share one skeleton (`Skeleton::
@@ -134,6 +145,18 @@ pub enum Skeletons {
     #[default]
     One,
     Several,
+}
+
+impl Skeletons {
+    /// The skeletons a build with room-free re-ranking (or without) saw:
+    /// what its settings are checked for again when it is loaded.
+    pub fn of_room_free(room_free: bool) -> Skeletons {
+        if room_free {
+            Skeletons::Several
+        } else {
+            Skeletons::One
+        }
+    }
 }
 
 /// The candidate stage (`core::words`) that keeps a large collection's
@@ -508,9 +531,7 @@ impl IndexSettings {
                     ));
                 }
                 let mut features = r.features.clone();
-                if let (Skeletons::Several, Some(m)) = (skeletons, &r.mixed)
-                    && features.body == Body::Canonical
-                {
+                if let (Skeletons::Several, Some(m)) = (skeletons, r.mixed_applied()) {
                     features.origin = false;
                     features.trajectory = Some(m.trajectory);
                     features.bones = false;

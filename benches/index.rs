@@ -22,9 +22,13 @@
 #[allow(dead_code)]
 mod data;
 
+#[path = "common/cpu.rs"]
+mod cpu;
+
 use std::time::Instant;
 
 use clap::Parser;
+use cpu::cpu_seconds;
 use motiondb::core::bvh::Clip;
 use motiondb::core::index::{Depth, IndexSettings, Preset, Scan, build};
 use rand::{Rng, SeedableRng};
@@ -66,23 +70,6 @@ fn build_once(clips: &[Clip]) -> (motiondb::core::index::Index, f64) {
     let t = Instant::now();
     let index = build(&refs, &settings, &|_, _| {}).unwrap();
     (index, t.elapsed().as_secs_f64())
-}
-
-/// CPU seconds this process has used (user + system), from /proc: a
-/// per-query cost that other processes on the machine do not inflate the
-/// way they inflate wall time.
-fn cpu_seconds() -> f64 {
-    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
-    // Fields after the parenthesised command name; utime and stime are 14 and 15.
-    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
-    let f: Vec<f64> = rest
-        .split_whitespace()
-        .filter_map(|v| v.parse().ok())
-        .collect();
-    // `rest` starts at field 3 (state, not a number), so field 14 is f[10].
-    f.get(10)
-        .zip(f.get(11))
-        .map_or(f64::NAN, |(u, s)| (u + s) / 100.0)
 }
 
 /// The value `pct` percent of the way up `v` (sorting it): `v[len * pct / 100]`.

@@ -31,9 +31,13 @@
 #[path = "common/load_collection.rs"]
 mod load_collection;
 
+#[path = "common/cpu.rs"]
+mod cpu;
+
 use std::time::{Duration, Instant};
 
 use bytes::Bytes;
+use cpu::cpu_seconds;
 use load_collection::{delete_named, status};
 use motiondb::config::Config;
 use motiondb::service::Application;
@@ -69,6 +73,8 @@ struct Run {
     latencies_ms: Vec<f64>,
     errors: usize,
     seconds: f64,
+    /// CPU seconds of the whole process (server and clients) over the run.
+    cpu_seconds: f64,
 }
 
 impl Run {
@@ -82,8 +88,17 @@ impl Run {
                 l[((l.len() as f64 - 1.0) * p) as usize]
             }
         };
+        // The process's CPU per request, server and clients together: a
+        // change's cost that a machine running fast or slow moves less
+        // than the rate (the rate is about the cores over this).
+        let cpu_ms = self.cpu_seconds * 1e3 / l.len().max(1) as f64;
+        let cpu = if cpu_ms.is_finite() {
+            format!("; CPU {cpu_ms:.2} ms per request")
+        } else {
+            String::new()
+        };
         println!(
-            "{what}: {} answered, {} errors, {:.0} per second; latency p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+            "{what}: {} answered, {} errors, {:.0} per second; latency p50 {:.1} ms, p90 {:.1} ms, p99 {:.1} ms, max {:.1} ms{cpu}",
             l.len(),
             self.errors,
             l.len() as f64 / self.seconds,
@@ -106,6 +121,7 @@ async fn searches(
     rate: Option<f64>,
 ) -> Run {
     let start = Instant::now();
+    let cpu_start = cpu_seconds();
     let deadline = start + Duration::from_secs(seconds);
     let mut tasks = Vec::new();
     for c in 0..clients {
@@ -153,6 +169,7 @@ async fn searches(
         latencies_ms: Vec::new(),
         errors: 0,
         seconds: 0.0,
+        cpu_seconds: 0.0,
     };
     for t in tasks {
         let (l, e) = t.await.unwrap();
@@ -160,6 +177,7 @@ async fn searches(
         run.errors += e;
     }
     run.seconds = start.elapsed().as_secs_f64();
+    run.cpu_seconds = cpu_seconds() - cpu_start;
     run
 }
 
@@ -319,6 +337,8 @@ async fn main() {
         latencies_ms: Vec::new(),
         errors: 0,
         seconds: 0.0,
+        // Most of the process's CPU meanwhile is the rebuild's.
+        cpu_seconds: f64::NAN,
     };
     let (start, mut during) = (Instant::now(), 0usize);
     for (k, body) in bodies.iter().enumerate() {

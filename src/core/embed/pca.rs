@@ -94,23 +94,86 @@ pub(super) fn fit(landmarks: &Rows, dims: usize) -> Result<(Pca, EmbedStats), Em
 }
 
 /// `queries` (n, n_dims) -> (n, dims) row-major.
+///
+/// Each coordinate is the sum of `(x_j - mean_j) * axis_j` over the
+/// features in order, from the neutral element of `Iterator::sum`: the bits
+/// of `(x - mean).zip(axis).map(..).sum()` for each axis. The sums of one
+/// row advance together, a feature at a time, over the axes transposed:
+/// one chain of `n_dims` adds per axis, one axis after the other, was the
+/// whole of the re-ranking space's projection time (16 chains of about 130
+/// dependent adds a row); side by side they vectorise.
 pub(super) fn project(pca: &Pca, queries: &Rows) -> Vec<f64> {
     let dims = pca.components.rows();
+    let n_dims = queries.cols();
     let mut out = vec![0.0; queries.rows() * dims];
+    // (n_dims, dims): feature j's weight on every axis, contiguous.
+    let mut by_feature = vec![0.0; n_dims * dims];
+    for (k, axis) in pca.components.iter().enumerate() {
+        for (j, &e) in axis.iter().enumerate() {
+            by_feature[j * dims + k] = e;
+        }
+    }
+    let zero: f64 = std::iter::empty::<f64>().sum();
     // One row is `dims * n_dims` flops (2,000 for the re-ranking space):
     // rows go to rayon in runs, so a query's few dozen rows stay on one task.
     out.par_chunks_mut(dims)
-        .zip(queries.as_slice().par_chunks(queries.cols()))
+        .zip(queries.as_slice().par_chunks(n_dims))
         .with_min_len(64)
         .for_each(|(y, x)| {
-            for (yk, axis) in y.iter_mut().zip(pca.components.iter()) {
-                *yk = x
-                    .iter()
-                    .zip(&pca.mean)
-                    .zip(axis)
-                    .map(|((v, mu), e)| (v - mu) * e)
-                    .sum();
+            y.fill(zero);
+            for ((v, mu), weights) in x.iter().zip(&pca.mean).zip(by_feature.chunks_exact(dims)) {
+                let c = v - mu;
+                for (yk, e) in y.iter_mut().zip(weights) {
+                    *yk += c * e;
+                }
             }
         });
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+
+    /// `project` as first written: one sum per axis.
+    fn one_sum_per_axis(pca: &Pca, queries: &Rows) -> Vec<f64> {
+        queries
+            .iter()
+            .flat_map(|x| {
+                pca.components.iter().map(move |axis| {
+                    x.iter()
+                        .zip(&pca.mean)
+                        .zip(axis)
+                        .map(|((v, mu), e)| (v - mu) * e)
+                        .sum::<f64>()
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn projecting_a_feature_at_a_time_gives_the_bits_of_one_sum_per_axis() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let (n_dims, dims) = (131, 16);
+        let landmarks = Rows::new(
+            (0..300 * n_dims)
+                .map(|_| rng.gen_range(-50.0..50.0))
+                .collect(),
+            n_dims,
+        )
+        .unwrap();
+        let (pca, _) = fit(&landmarks, dims).unwrap();
+        let mut rows: Vec<f64> = (0..70 * n_dims).map(|_| rng.gen_range(-1e3..1e3)).collect();
+        // A row at the mean: every term is a signed zero.
+        rows.extend(&pca.mean);
+        let queries = Rows::new(rows, n_dims).unwrap();
+        let (got, want) = (project(&pca, &queries), one_sum_per_axis(&pca, &queries));
+        assert_eq!(got.len(), want.len());
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert_eq!(g.to_bits(), w.to_bits(), "coordinate {i}: {g} against {w}");
+        }
+    }
 }

@@ -24,6 +24,7 @@
 
 use std::panic::AssertUnwindSafe;
 use std::sync::{Arc, Mutex};
+use std::time::Instant;
 
 use axum::http::StatusCode;
 
@@ -63,6 +64,7 @@ impl QueryPool {
         T: Send + 'static,
         F: FnOnce() -> T + Send + 'static,
     {
+        let asked = Instant::now();
         let permit = Arc::clone(&self.running)
             .acquire_owned()
             .await
@@ -74,6 +76,12 @@ impl QueryPool {
             .pop()
             .ok_or_else(|| AppError::internal("query pool", "a permit without a pool"))?;
         let free = Arc::clone(&self.free);
+        let got = Instant::now();
+        let work = move || {
+            let began = Instant::now();
+            let value = work();
+            (value, began, Instant::now())
+        };
         let release = move || {
             // The pool goes back before its permit, so a permit always
             // finds one.
@@ -82,13 +90,27 @@ impl QueryPool {
             }
             drop(permit);
         };
-        on_pool(&self.pools[at], work, release)
-            .await
-            .map_err(|e| match e {
-                PoolError::Panicked(what) | PoolError::Lost(what) => {
-                    AppError::internal("query task", what)
-                }
-            })
+        let (value, began, ended) =
+            on_pool(&self.pools[at], work, release)
+                .await
+                .map_err(|e| match e {
+                    PoolError::Panicked(what) | PoolError::Lost(what) => {
+                        AppError::internal("query task", what)
+                    }
+                })?;
+        // Where a query's latency went, for `RUST_LOG=motiondb=debug`:
+        // waiting for a free pool, for its thread to start, on the pool,
+        // and for the runtime to pick the answer up. Under load the first
+        // is most of it (docs/PERFORMANCE.md, session 23).
+        let ms = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e3;
+        tracing::debug!(
+            queue_ms = ms(asked, got),
+            handoff_ms = ms(got, began),
+            work_ms = ms(began, ended),
+            wake_ms = ms(ended, Instant::now()),
+            "query pool"
+        );
+        Ok(value)
     }
 
     /// [`run`](Self::run) for a search: `work` failing on its query (a

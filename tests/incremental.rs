@@ -68,6 +68,7 @@ fn added_clips_find_themselves_first_and_removed_clips_never_appear() {
         let mut records: Vec<Vec<u8>> = Vec::new();
         for chunk in added.chunks(7) {
             let next = delta.apply(&index, chunk, &[], &frame_time).unwrap();
+            next.check_derived(&index).unwrap();
             records.push(match records.is_empty() {
                 true => next.to_bytes(),
                 false => next.diff_bytes(&delta).unwrap(),
@@ -87,6 +88,7 @@ fn added_clips_find_themselves_first_and_removed_clips_never_appear() {
         // Removing: base clips and added ones, in one step.
         let gone = [0, 5, base.len() + 1, base.len() + 9];
         let after = delta.apply(&index, &[], &gone, &frame_time).unwrap();
+        after.check_derived(&index).unwrap();
         assert_eq!(after.alive(), all.len() - gone.len());
         for q in base.iter().step_by(11).chain(added.iter().step_by(5)) {
             for scan in [Scan::Candidates, Scan::Full] {

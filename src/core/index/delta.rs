@@ -31,6 +31,7 @@
 //! while a delta grows. Pure and deterministic, like the build.
 
 use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
 
 use rayon::prelude::*;
 
@@ -85,12 +86,12 @@ pub struct Delta {
     /// Added clip `i` (number `base_clips + i`): its embedded frames
     /// `(rows, dims)`, motion string, ranking sequence (empty without
     /// re-ranking) and frame time.
-    coords: Vec<Rows>,
+    coords: Vec<Arc<Rows>>,
     strings: Vec<MotionString>,
-    ranking: Vec<Rows>,
+    ranking: Vec<Arc<Rows>>,
     frame_times: Vec<f64>,
     removed: BTreeSet<usize>,
-    sets: BTreeMap<usize, Option<DeltaSet>>,
+    sets: BTreeMap<usize, Option<Arc<DeltaSet>>>,
     new_sets: usize,
     model: Option<Model>,
     steps: u64,
@@ -101,15 +102,17 @@ pub struct Delta {
 #[derive(Clone, Default)]
 struct Derived {
     /// The motion-word index of the added clips' strings.
-    words: Option<std::sync::Arc<WordIndex>>,
+    words: Option<Arc<WordIndex>>,
     priority: Vec<u64>,
     /// Added clips' sequence summaries in the base's summary space (empty
     /// when the base has no summaries).
     summaries: Vec<Vec<f64>>,
+    /// How many added clips `words` indexes.
+    words_for: usize,
     /// Changed sets holding each clip, ascending.
     sets_of: BTreeMap<usize, Vec<usize>>,
-    /// New sets' medoid summaries (with the base's summaries).
-    new_set_summaries: Vec<(usize, Vec<f64>)>,
+    /// New sets' medoids and their summaries (with the base's summaries).
+    new_set_summaries: BTreeMap<usize, (usize, Vec<f64>)>,
 }
 
 /// A base and its delta, read as one index.
@@ -260,8 +263,8 @@ impl Delta {
                     self.derived
                         .new_set_summaries
                         .iter()
-                        .filter(|(_, p)| sq_dist(p, q) <= reach)
-                        .map(|&(s, _)| s),
+                        .filter(|(_, (_, p))| sq_dist(p, q) <= reach)
+                        .map(|(&s, _)| s),
                 );
                 s.sort_unstable();
                 s.dedup();
@@ -357,18 +360,121 @@ impl Delta {
         Ok(d)
     }
 
-    /// Recomputes what is derived from the stored parts.
+    /// Brings what is derived up to date with the stored parts, at the cost
+    /// of what changed since the last call, not of the whole delta (a step
+    /// calls it after each change; rebuilding everything made a step's cost
+    /// grow with the steps since the full build: at 16x the sample, 300
+    /// steps in, 11 ms of derivations a step against 2.6 ms at the start;
+    /// `examples/delta_probe.rs`). What only grows is extended: the words
+    /// of the added clips (rebuilt only when a clip was added since, their
+    /// weights depend on every clip), their priorities and summaries. The
+    /// new sets' medoid summaries are kept for the sets whose medoid has not
+    /// moved. `sets_of` is kept by [`Self::put_set`] (and built whole by
+    /// `replay`). The result is what a derivation from scratch gives.
     fn derive(&mut self, base: &Index) -> Result<(), IndexError> {
-        let symbols: Vec<&[u32]> = self.strings.iter().map(|s| s.symbols()).collect();
-        let words = if symbols.is_empty() {
-            None
-        } else {
-            Some(std::sync::Arc::new(WordIndex::build(&symbols)?))
-        };
+        let n = self.strings.len();
+        if self.derived.words_for != n {
+            let symbols: Vec<&[u32]> = self.strings.iter().map(|s| s.symbols()).collect();
+            self.derived.words = if symbols.is_empty() {
+                None
+            } else {
+                Some(Arc::new(WordIndex::build(&symbols)?))
+            };
+            self.derived.words_for = n;
+        }
         let seed = base.settings.seed;
-        let priority = (0..self.strings.len())
-            .map(|i| mix(seed, (self.base_clips + i) as u64))
-            .collect();
+        let have = self.derived.priority.len();
+        self.derived
+            .priority
+            .extend((have..n).map(|i| mix(seed, (self.base_clips + i) as u64)));
+        let Some(sm) = &base.lookup.summaries else {
+            return Ok(());
+        };
+        for i in self.derived.summaries.len()..n {
+            let seq = if self.ranking[i].rows() > 0 {
+                &self.ranking[i]
+            } else {
+                &self.coords[i]
+            };
+            self.derived.summaries.push(project(sm, seq)?);
+        }
+        let mut before = std::mem::take(&mut self.derived.new_set_summaries);
+        for (&s, entry) in self.sets.range(self.base_sets..) {
+            let Some(e) = entry else {
+                continue;
+            };
+            let m = e.set.medoid;
+            let p = match before.remove(&s) {
+                Some((was, p)) if was == m => p,
+                _ if m >= self.base_clips => self.derived.summaries[m - self.base_clips].clone(),
+                _ => {
+                    let (ranking, starts) = match &base.rerank {
+                        Some(r) => (&r.coords, r.starts.as_slice()),
+                        None => (&base.coords, base.clip_start.as_slice()),
+                    };
+                    project(sm, &ranking.slice_rows(starts[m], starts[m + 1]))?
+                }
+            };
+            self.derived.new_set_summaries.insert(s, (m, p));
+        }
+        Ok(())
+    }
+
+    /// Whether what `apply` kept derived step by step is what a derivation
+    /// from scratch gives (`Err` names the first part that differs). For
+    /// tests; costs a whole derivation.
+    #[doc(hidden)]
+    pub fn check_derived(&self, base: &Index) -> Result<(), String> {
+        let mut scratch = self.clone();
+        scratch.derived = Derived::default();
+        scratch.derived.sets_of = scratch.sets_of_from_scratch();
+        scratch.derive(base).map_err(|e| e.to_string())?;
+        let (a, b) = (&self.derived, &scratch.derived);
+        let parts = [
+            ("words", a.words == b.words && a.words_for == b.words_for),
+            ("priority", a.priority == b.priority),
+            ("summaries", a.summaries == b.summaries),
+            ("sets_of", a.sets_of == b.sets_of),
+            (
+                "new_set_summaries",
+                a.new_set_summaries == b.new_set_summaries,
+            ),
+        ];
+        match parts.iter().find(|(_, same)| !same) {
+            Some((part, _)) => Err(format!(
+                "derived {part} differs from a derivation from scratch"
+            )),
+            None => Ok(()),
+        }
+    }
+
+    /// Sets set `s`'s entry (`None`: the set is gone) and keeps the changed
+    /// sets of each clip (`derived.sets_of`) in step.
+    fn put_set(&mut self, s: usize, entry: Option<DeltaSet>) {
+        let sets_of = &mut self.derived.sets_of;
+        if let Some(Some(old)) = self.sets.get(&s) {
+            for m in &old.set.members {
+                if let Some(list) = sets_of.get_mut(m) {
+                    list.retain(|&x| x != s);
+                    if list.is_empty() {
+                        sets_of.remove(m);
+                    }
+                }
+            }
+        }
+        if let Some(e) = &entry {
+            for &m in &e.set.members {
+                let list = sets_of.entry(m).or_default();
+                if let Err(at) = list.binary_search(&s) {
+                    list.insert(at, s);
+                }
+            }
+        }
+        self.sets.insert(s, entry.map(Arc::new));
+    }
+
+    /// The changed sets holding each clip, ascending, from the sets alone.
+    fn sets_of_from_scratch(&self) -> BTreeMap<usize, Vec<usize>> {
         let mut sets_of: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
         for (&s, entry) in &self.sets {
             if let Some(e) = entry {
@@ -377,46 +483,7 @@ impl Delta {
                 }
             }
         }
-        let mut summaries = Vec::new();
-        let mut new_set_summaries = Vec::new();
-        if let Some(sm) = &base.lookup.summaries {
-            // Only the clips added since the last derivation are projected.
-            summaries = std::mem::take(&mut self.derived.summaries);
-            for i in summaries.len()..self.strings.len() {
-                let seq = if self.ranking[i].rows() > 0 {
-                    &self.ranking[i]
-                } else {
-                    &self.coords[i]
-                };
-                summaries.push(project(sm, seq)?);
-            }
-            for (&s, entry) in &self.sets {
-                if s < self.base_sets {
-                    continue;
-                }
-                if let Some(e) = entry {
-                    let m = e.set.medoid;
-                    let p = if m >= self.base_clips {
-                        summaries[m - self.base_clips].clone()
-                    } else {
-                        let (ranking, starts) = match &base.rerank {
-                            Some(r) => (&r.coords, r.starts.as_slice()),
-                            None => (&base.coords, base.clip_start.as_slice()),
-                        };
-                        project(sm, &ranking.slice_rows(starts[m], starts[m + 1]))?
-                    };
-                    new_set_summaries.push((s, p));
-                }
-            }
-        }
-        self.derived = Derived {
-            words,
-            priority,
-            summaries,
-            sets_of,
-            new_set_summaries,
-        };
-        Ok(())
+        sets_of
     }
 
     /// The whole delta as one record (`replay` of it alone gives it back).
@@ -486,10 +553,16 @@ impl Delta {
         };
         w.usize(removed.len());
         removed.iter().for_each(|&r| w.usize(r));
-        let sets: Vec<(&usize, &Option<DeltaSet>)> = self
+        // A set this delta shares with `earlier` is the same `Arc`: the
+        // pointer answers without comparing the HMMs.
+        let same = |a: &Option<Arc<DeltaSet>>, b: &Option<Arc<DeltaSet>>| match (a, b) {
+            (Some(a), Some(b)) => Arc::ptr_eq(a, b) || a == b,
+            _ => a == b,
+        };
+        let sets: Vec<(&usize, &Option<Arc<DeltaSet>>)> = self
             .sets
             .iter()
-            .filter(|(k, v)| earlier.is_none_or(|e| e.sets.get(k) != Some(v)))
+            .filter(|(k, v)| earlier.is_none_or(|e| e.sets.get(k).is_none_or(|w| !same(w, v))))
             .collect();
         w.usize(sets.len());
         for (&s, entry) in sets {
@@ -528,6 +601,7 @@ impl Delta {
                 .map_err(|e| IndexError::Corrupt(format!("delta record {i}: {e}")))?;
         }
         d.validate(base)?;
+        d.derived.sets_of = d.sets_of_from_scratch();
         d.derive(base)?;
         Ok(d)
     }
@@ -564,11 +638,11 @@ impl Delta {
         }
         let n = r.count(8)?;
         for _ in 0..n {
-            self.coords.push(r.rows()?);
+            self.coords.push(Arc::new(r.rows()?));
             let len = r.count(4)?;
             let symbols = (0..len).map(|_| r.u32()).collect::<Result<Vec<_>, _>>()?;
             self.strings.push(MotionString::from_symbols(&symbols));
-            self.ranking.push(r.rows()?);
+            self.ranking.push(Arc::new(r.rows()?));
             self.frame_times.push(r.f64()?);
         }
         let n_removed = r.count(8)?;
@@ -593,7 +667,7 @@ impl Delta {
                 }
                 _ => return Err(corrupt("delta set flag")),
             };
-            self.sets.insert(s, entry);
+            self.sets.insert(s, entry.map(Arc::new));
         }
         r.finish()?;
         self.new_sets = new_sets;
@@ -718,7 +792,7 @@ impl Step<'_> {
             .filter(|&m| m != clip)
             .collect();
             if members.is_empty() {
-                d.sets.insert(s, None);
+                d.put_set(s, None);
             } else {
                 changed.push((s, members));
             }
@@ -736,9 +810,9 @@ impl Step<'_> {
             ..
         } = base.query_front(clip, &mut StageClock::new())?;
         let me = d.clips();
-        d.coords.push(coords);
+        d.coords.push(Arc::new(coords));
         d.strings.push(string);
-        d.ranking.push(ranking.map_or_else(no_rows, Ok)?);
+        d.ranking.push(Arc::new(ranking.map_or_else(no_rows, Ok)?));
         d.frame_times.push(clip.frame_time);
         d.derive(base)?;
 
@@ -868,7 +942,7 @@ impl Step<'_> {
             })
             .collect::<Result<_, _>>()?;
         for (s, e) in trained {
-            d.sets.insert(s, Some(e));
+            d.put_set(s, Some(e));
         }
         Ok(())
     }
@@ -888,7 +962,7 @@ impl Live<'_> {
 
     fn coords_of(&self, clip: usize) -> Rows {
         match self.added(clip) {
-            Some(i) => self.delta.coords[i].clone(),
+            Some(i) => Rows::clone(&self.delta.coords[i]),
             None => self.base.clip_coords(clip),
         }
     }
@@ -1025,7 +1099,7 @@ impl View for Live<'_> {
             .par_iter()
             .with_min_len(4)
             .map(|&c| match self.added(c) {
-                Some(i) => seqdist::distance(query, &self.delta.ranking[i], &r.checked.distance),
+                Some(i) => seqdist::distance(query, &*self.delta.ranking[i], &r.checked.distance),
                 None => r.distance(query, c),
             })
             .collect()

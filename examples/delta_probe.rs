@@ -1,5 +1,5 @@
 //! Incremental steps as a delta grows (a probe, not a test): builds the
-//! scaling bench's `N`x collection (cached like `query_probe`'s), then
+//! scaling bench's `N`x collection (cached as `query_probe`'s), then
 //! applies steps that each add one new take (two sample clips back to
 //! back, as the incremental bench uploads) and remove one earlier clip,
 //! and prints the time of `Delta::apply` and of encoding the whole delta
@@ -15,11 +15,13 @@
 #[allow(dead_code)]
 mod data;
 
+#[path = "support/cached_index.rs"]
+mod cached_index;
+
 use std::path::Path;
 use std::time::Instant;
 
-use motiondb::core::bvh::Clip;
-use motiondb::core::index::{Delta, Index, IndexSettings, build};
+use motiondb::core::index::Delta;
 
 const EVERY: usize = 50;
 
@@ -28,20 +30,8 @@ fn main() {
     let times: usize = args.get(1).and_then(|v| v.parse().ok()).unwrap_or(16);
     let cache = Path::new(args.get(2).map_or("/tmp/probe-cache", String::as_str)).to_owned();
     let steps: usize = args.get(3).and_then(|v| v.parse().ok()).unwrap_or(400);
-    std::fs::create_dir_all(&cache).unwrap();
     let sample = data::bandai_clips();
-    let index_file = cache.join(format!("index-{times}x.bin"));
-    let index = match std::fs::read(&index_file) {
-        Ok(bytes) => Index::from_bytes(&bytes).unwrap(),
-        Err(_) => {
-            let clips = data::noisy_copies(&sample, times);
-            let refs: Vec<&Clip> = clips.iter().collect();
-            let settings = IndexSettings::default().check().unwrap();
-            let index = build(&refs, &settings, &|_, _| {}).unwrap();
-            std::fs::write(&index_file, index.to_bytes()).unwrap();
-            index
-        }
-    };
+    let index = cached_index::cached_index(&sample, times, &cache);
     let frame_time = |_: usize| 1.0 / 30.0;
     // `PROBE_CHECK=1`: after every step, check what it kept derived
     // against a derivation from scratch (slow).

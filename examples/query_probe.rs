@@ -16,37 +16,21 @@
 #[allow(dead_code)]
 mod data;
 
+#[path = "support/cached_index.rs"]
+mod cached_index;
+
 use std::path::Path;
 use std::time::Instant;
 
-use motiondb::core::bvh::Clip;
-use motiondb::core::index::{Depth, Index, IndexSettings, Scan, build};
+use motiondb::core::index::{Depth, Scan};
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let times: usize = args.get(1).and_then(|v| v.parse().ok()).unwrap_or(64);
     let cache = Path::new(args.get(2).map_or("/tmp/probe-cache", String::as_str)).to_owned();
-    std::fs::create_dir_all(&cache).unwrap();
     let sample = data::bandai_clips();
 
-    let index_file = cache.join(format!("index-{times}x.bin"));
-    let index = match std::fs::read(&index_file) {
-        Ok(bytes) => Index::from_bytes(&bytes).unwrap(),
-        Err(_) => {
-            let clips = data::noisy_copies(&sample, times);
-            let refs: Vec<&Clip> = clips.iter().collect();
-            let settings = match std::env::var("MOTIONDB_BENCH_SETTINGS") {
-                Ok(j) => IndexSettings::from_json(&serde_json::from_str(&j).unwrap()).unwrap(),
-                Err(_) => IndexSettings::default(),
-            };
-            let settings = settings.check().unwrap();
-            let t = Instant::now();
-            let index = build(&refs, &settings, &|_, _| {}).unwrap();
-            eprintln!("built in {:.1} s", t.elapsed().as_secs_f64());
-            std::fs::write(&index_file, index.to_bytes()).unwrap();
-            index
-        }
-    };
+    let index = cached_index::cached_index(&sample, times, &cache);
 
     // `MOTIONDB_PROBE_CANDIDATES=clips,nearest,sets`: other query-time
     // counts of the candidate stage on the cached index.

@@ -37,9 +37,22 @@ pub async fn spawn_app_configured(configure: impl FnOnce(&mut Config)) -> TestAp
 /// A server with the given configuration (its data folder is kept).
 pub async fn spawn_app_with(config: Config) -> TestApp {
     let data_dir = config.data_dir.clone();
-    let app = Application::build(config)
-        .await
-        .expect("application starts");
+    // A server stopped in this process a moment ago may not have let go of
+    // the folder yet: sled closes it from its own background thread after
+    // the last handle is dropped. A new process (a real restart) never
+    // meets this; a test restarting in place waits for it.
+    let started = std::time::Instant::now();
+    let app = loop {
+        match Application::build(config.clone()).await {
+            Err(e)
+                if e.to_string().contains("could not acquire lock")
+                    && started.elapsed() < std::time::Duration::from_secs(10) =>
+            {
+                tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+            }
+            other => break other.expect("application starts"),
+        }
+    };
     let base = format!("http://{}", app.local_addr());
     let indexer = app.indexer();
     let (tx, rx) = oneshot::channel::<()>();

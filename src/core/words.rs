@@ -171,6 +171,11 @@ impl WordIndex {
     /// Every clip sharing a word with `symbols`, with its score, best
     /// first, at most `limit` of them, `exclude` left out. Ties go to the
     /// lower `priority`.
+    /// How many clips' strings it indexes.
+    pub fn clips(&self) -> usize {
+        self.clips
+    }
+
     pub fn rank(
         &self,
         symbols: &[u32],

@@ -107,8 +107,6 @@ struct Derived {
     /// Added clips' sequence summaries in the base's summary space (empty
     /// when the base has no summaries).
     summaries: Vec<Vec<f64>>,
-    /// How many added clips `words` indexes.
-    words_for: usize,
     /// Changed sets holding each clip, ascending.
     sets_of: BTreeMap<usize, Vec<usize>>,
     /// New sets' medoids and their summaries (with the base's summaries).
@@ -370,17 +368,14 @@ impl Delta {
     /// weights depend on every clip), their priorities and summaries. The
     /// new sets' medoid summaries are kept for the sets whose medoid has not
     /// moved. `sets_of` is kept by [`Self::put_set`] (and built whole by
-    /// `replay`). The result is what a derivation from scratch gives.
+    /// [`Self::derive_from_scratch`]). The result is what a derivation from
+    /// scratch gives.
     fn derive(&mut self, base: &Index) -> Result<(), IndexError> {
         let n = self.strings.len();
-        if self.derived.words_for != n {
+        let indexed = self.derived.words.as_ref().map_or(0, |w| w.clips());
+        if indexed != n {
             let symbols: Vec<&[u32]> = self.strings.iter().map(|s| s.symbols()).collect();
-            self.derived.words = if symbols.is_empty() {
-                None
-            } else {
-                Some(Arc::new(WordIndex::build(&symbols)?))
-            };
-            self.derived.words_for = n;
+            self.derived.words = Some(Arc::new(WordIndex::build(&symbols)?));
         }
         let seed = base.settings.seed;
         let have = self.derived.priority.len();
@@ -426,12 +421,12 @@ impl Delta {
     #[doc(hidden)]
     pub fn check_derived(&self, base: &Index) -> Result<(), String> {
         let mut scratch = self.clone();
-        scratch.derived = Derived::default();
-        scratch.derived.sets_of = scratch.sets_of_from_scratch();
-        scratch.derive(base).map_err(|e| e.to_string())?;
+        scratch
+            .derive_from_scratch(base)
+            .map_err(|e| e.to_string())?;
         let (a, b) = (&self.derived, &scratch.derived);
         let parts = [
-            ("words", a.words == b.words && a.words_for == b.words_for),
+            ("words", a.words == b.words),
             ("priority", a.priority == b.priority),
             ("summaries", a.summaries == b.summaries),
             ("sets_of", a.sets_of == b.sets_of),
@@ -473,8 +468,9 @@ impl Delta {
         self.sets.insert(s, entry.map(Arc::new));
     }
 
-    /// The changed sets holding each clip, ascending, from the sets alone.
-    fn sets_of_from_scratch(&self) -> BTreeMap<usize, Vec<usize>> {
+    /// Everything derived, from the stored parts alone (`derive` from
+    /// nothing, with the sets of each clip listed from the sets).
+    fn derive_from_scratch(&mut self, base: &Index) -> Result<(), IndexError> {
         let mut sets_of: BTreeMap<usize, Vec<usize>> = BTreeMap::new();
         for (&s, entry) in &self.sets {
             if let Some(e) = entry {
@@ -483,7 +479,11 @@ impl Delta {
                 }
             }
         }
-        sets_of
+        self.derived = Derived {
+            sets_of,
+            ..Derived::default()
+        };
+        self.derive(base)
     }
 
     /// The whole delta as one record (`replay` of it alone gives it back).
@@ -601,8 +601,7 @@ impl Delta {
                 .map_err(|e| IndexError::Corrupt(format!("delta record {i}: {e}")))?;
         }
         d.validate(base)?;
-        d.derived.sets_of = d.sets_of_from_scratch();
-        d.derive(base)?;
+        d.derive_from_scratch(base)?;
         Ok(d)
     }
 
